@@ -1,0 +1,125 @@
+"""VS-IX001 signal conditioning (SPEC §4, thesis §6.1.3, §8.2.2). Pure stages.
+
+Order for one raw sample: drop failed reads → accel zero/scale → gyro offset and one
+integration (the gyro outputs angular *acceleration*) → optional walking-mode bias
+removal → IMU → torso axis mapping.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+
+def valid_mask(values_counts, threshold_counts: float):
+    """True where |value| ≤ threshold (§6.1.3: larger values are failed reads or ≥ 6 g).
+
+    Zero-valued dropouts pass on purpose: the thesis leaves them to the filter's low-pass.
+    """
+    v = np.asarray(values_counts, dtype=float)
+    return np.isfinite(v) & (np.abs(v) <= threshold_counts)
+
+
+class DropCounter:
+    """Counts dropped samples per named axis."""
+
+    def __init__(self, axes):
+        self.counts = {a: 0 for a in axes}
+
+    def check(self, axis: str, value_counts: float, threshold_counts: float) -> bool:
+        ok = math.isfinite(value_counts) and abs(value_counts) <= threshold_counts
+        if not ok:
+            self.counts[axis] += 1
+        return ok
+
+
+def condition_accel(raw_counts, zero_counts, one_g_counts):
+    """Subtract per-axis zeros, rescale X and Y so 1 g reads like Z (in Z's counts)."""
+    raw = np.asarray(raw_counts, dtype=float)
+    zero = np.asarray(zero_counts, dtype=float)
+    one_g = np.abs(np.asarray(one_g_counts, dtype=float))
+    scale = one_g[2] / one_g  # Z keeps its own scale (§6.1.3: "about 1000" per g)
+    return (raw - zero) * scale
+
+
+class GyroIntegrator:
+    """Angular acceleration counts → angular velocity, one integration, own Δt per sample.
+
+    ``ω_deg_s += c_p · (g − offset) · Δt`` per axis (§6.1.3). A dropped axis holds its
+    velocity for that sample. Δt ≤ 0 or above ``max_gap_s`` adds nothing.
+    """
+
+    def __init__(self, offset_counts, scale_deg_per_count_s2, max_gap_s: float = math.inf):
+        self.offset_counts = np.asarray(offset_counts, dtype=float)
+        self.scale_deg_per_count_s2 = np.asarray(scale_deg_per_count_s2, dtype=float)
+        self.max_gap_s = max_gap_s
+        self.reset()
+
+    def reset(self, omega_deg_s=None) -> None:
+        n = self.offset_counts.shape[0]
+        self.omega_deg_s = np.zeros(n) if omega_deg_s is None else np.asarray(omega_deg_s, float).copy()
+        self.t_s = None
+
+    def update(self, t_s: float, counts, valid=None) -> np.ndarray:
+        counts = np.asarray(counts, dtype=float)
+        if self.t_s is not None:
+            dt = t_s - self.t_s
+            if 0.0 < dt <= self.max_gap_s:
+                inc = self.scale_deg_per_count_s2 * (counts - self.offset_counts) * dt
+                if valid is not None:
+                    inc = np.where(valid, inc, 0.0)
+                self.omega_deg_s = self.omega_deg_s + inc
+        if self.t_s is None or t_s > self.t_s:
+            self.t_s = t_s
+        return self.omega_deg_s.copy()
+
+
+class MovingAverageBias:
+    """Subtract the mean of the last N samples (the current one included), §8.2.2.
+
+    O(1) per sample: a running sum adds the new sample and drops the one N back (the
+    thesis' footnote). Until N samples are in, the mean of those seen so far is used.
+    The sum is recomputed exactly every ``resum_every`` samples against float drift.
+    """
+
+    def __init__(self, window_samples: int, n_axes: int = 2, resum_every: int = 100_000):
+        if int(window_samples) < 1:
+            raise ValueError("window_samples must be >= 1")
+        self.window_samples = int(window_samples)
+        self.n_axes = n_axes
+        self.resum_every = resum_every
+        self.reset()
+
+    def reset(self) -> None:
+        self._buf = deque()
+        self._sum = np.zeros(self.n_axes)
+        self._since_resum = 0
+
+    def mean(self) -> np.ndarray:
+        return self._sum / max(1, len(self._buf))
+
+    def update(self, value) -> np.ndarray:
+        v = np.asarray(value, dtype=float)
+        self._buf.append(v)
+        self._sum = self._sum + v
+        if len(self._buf) > self.window_samples:
+            self._sum = self._sum - self._buf.popleft()
+        self._since_resum += 1
+        if self._since_resum >= self.resum_every:
+            self._sum = np.sum(np.array(self._buf), axis=0)
+            self._since_resum = 0
+        return v - self._sum / len(self._buf)
+
+
+def map_to_torso(imu_to_torso, v_imu):
+    """``v_torso = M @ v_imu`` with the 3x3 mapping (robot model / config owned)."""
+    return np.asarray(imu_to_torso, dtype=float) @ np.asarray(v_imu, dtype=float)
+
+
+def check_mapping(imu_to_torso) -> np.ndarray:
+    """Validate a mapping: a proper rotation (orthonormal, det +1) so the gyro maps too."""
+    M = np.asarray(imu_to_torso, dtype=float)
+    if M.shape != (3, 3) or not np.allclose(M @ M.T, np.eye(3), atol=1e-6) or np.linalg.det(M) < 0:
+        raise ValueError(f"imu_to_torso must be a 3x3 proper rotation, got {M.tolist()}")
+    return M

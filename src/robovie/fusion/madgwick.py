@@ -1,0 +1,238 @@
+"""Madgwick orientation filter core (SPEC §5, thesis §6.2), physical units, no bus.
+
+Quaternions are ``[w, x, y, z]`` sensor → earth, earth z up (``robovie.frames``), which is
+Madgwick's ``q1..q4`` convention: the gravity direction seen in the sensor frame is the
+third row of ``quat_to_matrix(q)``.
+
+Modes:
+
+* ``thesis``    — the thesis' no-yaw constraint exactly as written (eq. 6.15–6.18): the
+  estimate lives in ``q4 = 0``; ω_z is taken as zero (§6.2.3), the reduced f and J give the
+  gradient over (q1, q2, q3), and after each step q4 is set back to 0 before normalising.
+* ``projected`` — the standard gradient step, then the heading is removed by a swing–twist
+  projection (``frames.remove_heading``), which keeps the inclination exactly (zeroing q4
+  does not). Optionally (``gravity_rate_gain`` > 0) the rate about the sensor z axis that
+  the 2-axis gyro misses is estimated from the gravity vector's measured motion.
+* ``full``      — standard 6-axis Madgwick (x-io's published IMU update), for a Z gyro.
+
+The step functions are pure (tuples of floats in, tuple out); :class:`OrientationFilter`
+adds each sample's own Δt, re-initialisation on gaps and input checks.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robovie.frames import quat_from_roll_pitch, remove_heading
+
+MODES = ("thesis", "projected", "full")
+
+
+def _finite3(v) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+def _unit_acc(acc):
+    """Normalised accelerometer vector, or None if zero-norm / non-finite (skip correction)."""
+    ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    if not math.isfinite(n) or n == 0.0:
+        return None
+    return ax / n, ay / n, az / n
+
+
+def quat_from_accel(acc):
+    """Heading-free attitude whose gravity direction matches ``acc`` (sensor frame)."""
+    a = _unit_acc(acc)
+    if a is None:
+        raise ValueError(f"cannot initialise from accelerometer {acc!r}")
+    ax, ay, az = a
+    roll = math.atan2(ay, az)
+    pitch = math.atan2(-ax, math.hypot(ay, az))
+    return tuple(remove_heading(quat_from_roll_pitch(roll, pitch)).tolist())
+
+
+def _gyro_rate(q, gx, gy, gz):
+    """q̇_ω = ½ q ⊗ [0, ω] (eq. 6.5)."""
+    w, x, y, z = q
+    return (0.5 * (-x * gx - y * gy - z * gz),
+            0.5 * (w * gx + y * gz - z * gy),
+            0.5 * (w * gy - x * gz + z * gx),
+            0.5 * (w * gz + x * gy - y * gx))
+
+
+def _normalise4(a, b, c, d):
+    n = math.sqrt(a * a + b * b + c * c + d * d)
+    if not math.isfinite(n) or n == 0.0:
+        raise FloatingPointError("quaternion collapsed")
+    return a / n, b / n, c / n, d / n
+
+
+def step_full(q, gyro, a, beta, dt):
+    """One standard Madgwick IMU step; ``a`` normalised accel or None (gyro only)."""
+    w, x, y, z = q
+    dw, dx, dy, dz = _gyro_rate(q, gyro[0], gyro[1], gyro[2])
+    if a is not None:
+        ax, ay, az = a
+        f1 = 2.0 * (x * z - w * y) - ax          # eq. 6.10
+        f2 = 2.0 * (w * x + y * z) - ay
+        f3 = 2.0 * (0.5 - x * x - y * y) - az
+        s0 = -2.0 * y * f1 + 2.0 * x * f2        # J^T f with J of eq. 6.13
+        s1 = 2.0 * z * f1 + 2.0 * w * f2 - 4.0 * x * f3
+        s2 = -2.0 * w * f1 + 2.0 * z * f2 - 4.0 * y * f3
+        s3 = 2.0 * x * f1 + 2.0 * y * f2
+        n = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3)
+        if n > 0.0:
+            k = beta / n
+            dw -= k * s0
+            dx -= k * s1
+            dy -= k * s2
+            dz -= k * s3
+    return _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
+
+
+def step_thesis(q, gyro, a, beta, dt):
+    """One step constrained to q4 = 0 (eq. 6.15–6.18), ω_z = 0 (§6.2.3)."""
+    w, x, y, _ = q
+    z = 0.0
+    dw, dx, dy, _dz = _gyro_rate((w, x, y, z), gyro[0], gyro[1], 0.0)
+    if a is not None:
+        ax, ay, az = a
+        f1 = -2.0 * w * y - ax                   # eq. 6.17
+        f2 = 2.0 * w * x - ay
+        f3 = 2.0 * (0.5 - x * x - y * y) - az
+        # J (eq. 6.18) over (q1, q2, q3): [[-2q3, 0, -2q1], [2q2, 2q1, 0], [0, -4q2, -4q3]]
+        s0 = -2.0 * y * f1 + 2.0 * x * f2
+        s1 = 2.0 * w * f2 - 4.0 * x * f3
+        s2 = -2.0 * w * f1 - 4.0 * y * f3
+        n = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        if n > 0.0:
+            k = beta / n
+            dw -= k * s0
+            dx -= k * s1
+            dy -= k * s2
+    # q4 stays 0 by construction (eq. 6.15): the gyro term's q4 part is dropped.
+    return _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, 0.0)
+
+
+def step_projected(q, gyro, a, beta, dt):
+    """Standard step, then the swing–twist heading removal (inclination preserved)."""
+    return tuple(remove_heading(step_full(q, gyro, a, beta, dt)).tolist())
+
+
+_STEPS = {"thesis": step_thesis, "projected": step_projected, "full": step_full}
+
+
+class OrientationFilter:
+    """Madgwick filter with per-sample Δt, gap re-initialisation and input checks.
+
+    ``update(t_s, gyro_rad_s, acc)`` returns the new quaternion (numpy (4,)). ``status``
+    tells what the last update did: ``initialising`` (no valid accelerometer yet),
+    ``initialised`` / ``reinitialised`` (attitude taken from the accelerometer),
+    ``ok``, ``no_correction`` (accelerometer unusable: gyro only), ``rejected`` (non-finite
+    gyro or time: state unchanged).
+    """
+
+    def __init__(self, mode: str = "projected", beta: float = 0.1, max_gap_s: float = 0.1,
+                 gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
+        if not (beta >= 0.0 and math.isfinite(beta)):
+            raise ValueError("beta must be finite and >= 0")
+        if not max_gap_s > 0.0:
+            raise ValueError("max_gap_s must be > 0")
+        self.mode = mode
+        self.beta = float(beta)
+        self.max_gap_s = float(max_gap_s)
+        self.gravity_rate_gain = float(gravity_rate_gain)
+        self.gravity_rate_tau_s = float(gravity_rate_tau_s)
+        self._step = _STEPS[mode]
+        self.reset()
+
+    def reset(self) -> None:
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.t_s = None
+        self.initialised = False
+        self.status = "initialising"
+        self._a_lp = None          # low-passed unit accel (gravity-rate estimate)
+        self._da_lp = (0.0, 0.0, 0.0)
+
+    @property
+    def quat(self) -> np.ndarray:
+        return np.array(self.q)
+
+    def _init_from(self, a, t_s, status):
+        self.q = quat_from_accel(a)
+        self.t_s = t_s
+        self.initialised = True
+        self.status = status
+        self._a_lp = a
+        self._da_lp = (0.0, 0.0, 0.0)
+
+    def _gravity_rate_z(self, a, dt, gx, gy):
+        """Sensor-z rate that explains the gravity vector's measured motion.
+
+        ġ = g × ω (sensor frame); ω_z moves g along (g_y, −g_x, 0). The low-passed
+        accelerometer derivative minus the part the x/y gyro explains, projected on that
+        direction, gives ω_z (least squares over the x, y components).
+        """
+        if a is None or self._a_lp is None:
+            return 0.0
+        alpha = dt / (self.gravity_rate_tau_s + dt)
+        p = self._a_lp
+        lp = (p[0] + alpha * (a[0] - p[0]), p[1] + alpha * (a[1] - p[1]), p[2] + alpha * (a[2] - p[2]))
+        d = ((lp[0] - p[0]) / dt, (lp[1] - p[1]) / dt, (lp[2] - p[2]) / dt)
+        self._a_lp = lp
+        gx_s, gy_s, gz_s = lp
+        h2 = gx_s * gx_s + gy_s * gy_s
+        if h2 < 1e-4:      # sensor z near vertical: ω_z hardly moves g, nothing to learn
+            return 0.0
+        rx = d[0] + gz_s * gy          # ġ_x − (g × ω_xy)_x
+        ry = d[1] - gz_s * gx          # ġ_y − (g × ω_xy)_y
+        wz = (gy_s * rx - gx_s * ry) / h2
+        return self.gravity_rate_gain * wz
+
+    def update(self, t_s: float, gyro_rad_s, acc) -> np.ndarray:
+        t_s = float(t_s)
+        g = (float(gyro_rad_s[0]), float(gyro_rad_s[1]), float(gyro_rad_s[2]))
+        if not math.isfinite(t_s) or not _finite3(g):
+            self.status = "rejected"
+            return self.quat
+        a = _unit_acc(acc)
+        if not self.initialised:
+            if a is None:
+                self.status = "initialising"
+                self.t_s = t_s
+                return self.quat
+            self._init_from(a, t_s, "initialised")
+            return self.quat
+        dt = t_s - self.t_s if self.t_s is not None else 0.0
+        if dt <= 0.0 or dt > self.max_gap_s:
+            if a is not None:
+                self._init_from(a, t_s, "reinitialised")
+                return self.quat
+            # nothing to re-initialise from: hold the estimate, restart the clock
+            self.t_s = t_s
+            self.status = "no_correction"
+            return self.quat
+        if self.mode == "projected" and self.gravity_rate_gain > 0.0:
+            g = (g[0], g[1], g[2] + self._gravity_rate_z(a, dt, g[0], g[1]))
+        try:
+            self.q = self._step(self.q, g, a, self.beta, dt)
+        except FloatingPointError:
+            if a is not None:
+                self._init_from(a, t_s, "reinitialised")
+                return self.quat
+            self.q = (1.0, 0.0, 0.0, 0.0)
+            self.initialised = False
+        self.t_s = t_s
+        self.status = "ok" if a is not None else "no_correction"
+        return self.quat
+
+
+def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = None) -> OrientationFilter:
+    f = cfg["filter"]
+    return OrientationFilter(mode=mode or f["mode"], beta=f["beta"] if beta is None else beta,
+                             max_gap_s=f["max_gap_s"], gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
+                             gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05))

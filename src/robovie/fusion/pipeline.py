@@ -1,0 +1,147 @@
+"""FusionCore: one raw VS-IX001 sample in, torso orientation out (pure, no bus).
+
+Input dict (counts as read from the board, §4.2.3; ``t`` in seconds, any monotonic clock)::
+
+    {"t", "acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gyro_y_counts"}
+
+Output dict (torso frame, ``robovie.frames`` conventions)::
+
+    {"t", "quat_wxyz" (list of 4), "roll_deg", "pitch_deg", "gyro_x_rad_s", "gyro_y_rad_s",
+     "quality", "drops" (per-axis drop counts so far)}
+
+``quality`` (:class:`Quality`): ``ok``; ``initialising`` (no usable accelerometer sample
+yet: the quaternion is the identity, do not act on it); ``reinitialised`` (Δt ≤ 0 or a gap
+over ``max_gap_s``: attitude retaken from the accelerometer); ``dropped_sample`` (one or
+more axes were failed reads, > 6000 counts, §6.1.3: gyro axes hold their velocity, a
+dropped accelerometer axis skips the correction, the estimate is gyro-propagated);
+``rejected`` (non-finite time or missing keys: nothing changed, last estimate repeated).
+
+Config keys used (``load_fusion_config()`` sections): ``filter.mode``, ``filter.beta``,
+``filter.max_gap_s``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
+``conditioning.drop_threshold_counts``, ``bias.mode`` (``standing``/``walking``),
+``bias.window_samples``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
+"""
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+import numpy as np
+
+from robovie.calibration import Calibration
+from robovie.frames import roll_pitch_from_quat
+from robovie.fusion import load_fusion_config
+from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias,
+                                         check_mapping, condition_accel)
+from robovie.fusion.madgwick import filter_from_config
+
+ACC_KEYS = ("acc_x_counts", "acc_y_counts", "acc_z_counts")
+GYRO_KEYS = ("gyro_x_counts", "gyro_y_counts")
+BIAS_MODES = ("standing", "walking")
+
+
+class Quality(str, Enum):
+    OK = "ok"
+    INITIALISING = "initialising"
+    REINITIALISED = "reinitialised"
+    DROPPED_SAMPLE = "dropped_sample"
+    REJECTED = "rejected"
+
+    def __str__(self):
+        return self.value
+
+
+class FusionCore:
+    def __init__(self, calibration: Calibration, imu_to_torso=None, config: dict | None = None):
+        self.config = config or load_fusion_config()
+        self.calibration = calibration
+        M = self.config["imu_to_torso"]["matrix"] if imu_to_torso is None else imu_to_torso
+        self.imu_to_torso = check_mapping(M)
+        self.drop_threshold_counts = float(self.config["conditioning"]["drop_threshold_counts"])
+        self.filter = filter_from_config(self.config)
+        self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
+                                   max_gap_s=self.filter.max_gap_s)
+        self.bias = MovingAverageBias(self.config["bias"]["window_samples"], n_axes=2)
+        self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
+        self._bias_mode = "standing"
+        self.set_bias_mode(self.config["bias"]["mode"])
+        self._last = None
+
+    # -- mode switch (§8.2.2: walking needs the moving-average bias removal) --
+    @property
+    def bias_mode(self) -> str:
+        return self._bias_mode
+
+    def set_bias_mode(self, mode: str) -> None:
+        if mode not in BIAS_MODES:
+            raise ValueError(f"bias mode must be one of {BIAS_MODES}")
+        if mode != self._bias_mode:
+            self.bias.reset()
+        self._bias_mode = mode
+
+    def reset(self) -> None:
+        self.filter.reset()
+        self.gyro.reset()
+        self.bias.reset()
+        self._last = None
+
+    def _result(self, t, quality):
+        q = self.filter.quat
+        roll, pitch = roll_pitch_from_quat(q)
+        w = self._omega_torso
+        return {"t": t, "quat_wxyz": q.tolist(), "roll_deg": math.degrees(roll),
+                "pitch_deg": math.degrees(pitch), "gyro_x_rad_s": float(w[0]),
+                "gyro_y_rad_s": float(w[1]), "quality": quality, "drops": dict(self.drops.counts)}
+
+    _omega_torso = np.zeros(3)
+
+    def process(self, sample: dict) -> dict:
+        try:
+            t = float(sample["t"])
+            acc = [float(sample[k]) for k in ACC_KEYS]
+            gyr = [float(sample[k]) for k in GYRO_KEYS]
+        except (KeyError, TypeError, ValueError):
+            return self._rejected(sample)
+        if not math.isfinite(t):
+            return self._rejected(sample)
+        thr = self.drop_threshold_counts
+        acc_ok = [self.drops.check(k, v, thr) for k, v in zip(ACC_KEYS, acc)]
+        gyr_ok = [self.drops.check(k, v, thr) for k, v in zip(GYRO_KEYS, gyr)]
+        dropped = not (all(acc_ok) and all(gyr_ok))
+
+        # gyro: offset, one integration (§6.1.3), optional walking bias removal (§8.2.2)
+        omega_deg_s = self.gyro.update(t, [v if ok else 0.0 for v, ok in zip(gyr, gyr_ok)], valid=gyr_ok)
+        if self._bias_mode == "walking":
+            omega_deg_s = self.bias.update(omega_deg_s)
+        omega_imu = np.radians([omega_deg_s[0], omega_deg_s[1], 0.0])
+        self._omega_torso = self.imu_to_torso @ omega_imu
+
+        if all(acc_ok):
+            a_imu = condition_accel(acc, self.calibration.acc_zero_counts, self.calibration.acc_one_g_counts)
+            a_torso = self.imu_to_torso @ a_imu
+        else:
+            a_torso = (0.0, 0.0, 0.0)  # zero norm: the filter skips the correction
+        self.filter.update(t, self._omega_torso, a_torso)
+        st = self.filter.status
+        if st == "rejected":
+            return self._rejected(sample)
+        if st == "initialising":
+            quality = Quality.INITIALISING
+        elif st == "reinitialised":
+            quality = Quality.REINITIALISED
+            self.gyro.reset()     # the integrated velocity is meaningless across a gap
+            self.bias.reset()
+        elif dropped:
+            quality = Quality.DROPPED_SAMPLE
+        else:
+            quality = Quality.OK
+        self._last = self._result(t, quality)
+        return self._last
+
+    def _rejected(self, sample):
+        t = sample.get("t") if isinstance(sample, dict) else None
+        if self._last is None:
+            res = self._result(t, Quality.REJECTED)
+        else:
+            res = dict(self._last, quality=Quality.REJECTED)
+        return res
