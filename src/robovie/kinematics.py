@@ -113,7 +113,10 @@ def _wrap_rad(a: float) -> float:
 
 
 def foot_rotation(foot: FootPose) -> np.ndarray:
-    """Rotation matrix sole -> torso of a foot pose (see module docstring)."""
+    """Rotation matrix sole -> torso of a foot pose (see module docstring).
+
+    Defined for the physical branch, sole below the hip-roll joint (``dz_m < 0``), the
+    one :func:`leg_ik` solves for."""
     q1 = math.atan2(foot.dy_m, -foot.dz_m)
     return rot_x(q1) @ rot_y(foot.beta_rad) @ rot_x(foot.alpha_rad - q1)
 
@@ -138,7 +141,7 @@ def leg_ik(geom: "LegGeometry", side: str, foot: FootPose, clamp: bool = False) 
     # §5.2 frontal plane: hip roll puts G in the leg plane, at distance L below H.
     l_front = math.hypot(foot.dy_m, foot.dz_m)
     if l_front == 0.0:
-        raise UnreachableError(f"foot at hip-roll height on its axis, leg plane undefined: {foot!r}")
+        raise UnreachableError(f"{side} foot {foot!r} on the hip-roll axis: leg plane undefined")
     q1 = math.atan2(foot.dy_m, -foot.dz_m)
 
     # §5.3 sagittal plane (leg-plane coordinates: x forward, z along the rolled leg).
