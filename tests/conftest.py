@@ -1,0 +1,162 @@
+"""Shared test helpers: isolated Zenoh port ranges and processes that tests start and stop."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _ports_free(base: int, n: int = 12) -> bool:
+    for p in range(base, base + n):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                return False
+    return True
+
+
+@pytest.fixture
+def port_base(monkeypatch) -> int:
+    """A Zenoh port range of our own, so tests never see another run's processes."""
+    rnd = random.Random()
+    for _ in range(100):
+        base = rnd.randrange(20000, 60000, 16)
+        if _ports_free(base + 1):
+            monkeypatch.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
+            return base
+    raise RuntimeError("no free port range")
+
+
+class Procs:
+    """Processes started by one test; all stopped (SIGTERM, then SIGKILL) at its end."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.procs: list[tuple[str, subprocess.Popen, Path]] = []
+
+    def start(self, name: str, argv: list[str], env: dict | None = None) -> subprocess.Popen:
+        log = self.tmp / f"{name}-{len(self.procs)}.log"
+        f = log.open("wb")
+        p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, env=env or dict(os.environ),
+                             start_new_session=True, cwd=REPO)
+        self.procs.append((name, p, log))
+        return p
+
+    def service(self, name: str, *args: str) -> subprocess.Popen:
+        return self.start(name, [sys.executable, str(REPO / "services" / name / "main.py"), *args])
+
+    def robovie(self, name: str, *args: str) -> subprocess.Popen:
+        return self.start(name, [sys.executable, "-m", "robovie.cli", *args])
+
+    def log_of(self, name: str) -> str:
+        return "\n".join(log.read_text(errors="replace") for n, _p, log in self.procs if n == name)
+
+    def stop_all(self) -> None:
+        for _n, p, _l in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + 5
+        for _n, p, _l in self.procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+@pytest.fixture
+def procs(tmp_path, port_base):
+    group = Procs(tmp_path)
+    yield group
+    group.stop_all()
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.05, what: str = "condition"):
+    """Poll ``predicate`` until it returns a truthy value; fail with ``what`` on timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class BusProbe:
+    """A test's own Zenoh peer: collect samples, query status, send commands."""
+
+    def __init__(self):
+        from robovie.runtime import tool_session
+        self.session = tool_session()
+        self._subs = {}
+
+    def listen(self, pattern: str):
+        from robovie.runtime import subscribe_queue
+        sub, q = subscribe_queue(self.session, pattern)
+        self._subs[pattern] = (sub, q)
+        return q
+
+    def collect(self, pattern: str, n: int, timeout: float = 10.0, decode: bool = True) -> list:
+        """The next ``n`` samples on ``pattern`` (decoded dicts with ``_key``/``_recv``)."""
+        import queue as _queue
+        from robovie import bus
+        if pattern not in self._subs:
+            self.listen(pattern)
+        q = self._subs[pattern][1]
+        out = []
+        deadline = time.monotonic() + timeout
+        while len(out) < n and time.monotonic() < deadline:
+            try:
+                key, payload, _zts, recv = q.get(timeout=0.05)
+            except _queue.Empty:
+                continue
+            if decode:
+                msg = bus.decode(key, payload)
+                msg["_key"], msg["_recv"] = key, recv
+                out.append(msg)
+            else:
+                out.append((key, payload, recv))
+        if len(out) < n:
+            raise AssertionError(f"only {len(out)} of {n} samples on {pattern} in {timeout} s")
+        return out
+
+    def status(self, service: str, timeout: float = 1.0) -> dict | None:
+        from robovie import bus
+        from robovie.runtime import query_json
+        r = query_json(self.session, bus.status_key(service), timeout_s=timeout)
+        return r[0] if r else None
+
+    def command(self, service: str, command: str, payload: dict | None = None, timeout: float = 2.0) -> dict:
+        from robovie import bus
+        from robovie.runtime import query_json
+        r = query_json(self.session, bus.cmd_key(service, command), payload or {}, timeout_s=timeout)
+        if not r:
+            raise AssertionError(f"no reply to {service} {command}")
+        return r[0]
+
+    def publisher(self, key: str):
+        from robovie.runtime import raw_publisher
+        return raw_publisher(self.session, key)
+
+    def close(self):
+        self.session.close()
+
+
+@pytest.fixture
+def probe(port_base):
+    p = BusProbe()
+    yield p
+    p.close()
