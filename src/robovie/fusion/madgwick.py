@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from robovie.frames import quat_from_roll_pitch, remove_heading
+from robovie.frames import remove_heading
 
 MODES = ("thesis", "projected", "full")
 
@@ -43,14 +43,21 @@ def _unit_acc(acc):
 
 
 def quat_from_accel(acc):
-    """Heading-free attitude whose gravity direction matches ``acc`` (sensor frame)."""
+    """Heading-free attitude whose gravity direction matches ``acc`` (sensor frame).
+
+    The shortest rotation taking the measured "up" ``a`` onto earth z: axis a × z =
+    (a_y, −a_x, 0), so q4 = 0 (a pure swing, no heading); half-angle form
+    ``[1 + a_z, a_y, −a_x, 0]`` normalised; upside down (a = −z) picks π about x.
+    """
     a = _unit_acc(acc)
     if a is None:
         raise ValueError(f"cannot initialise from accelerometer {acc!r}")
     ax, ay, az = a
-    roll = math.atan2(ay, az)
-    pitch = math.atan2(-ax, math.hypot(ay, az))
-    return tuple(remove_heading(quat_from_roll_pitch(roll, pitch)).tolist())
+    w, x, y = 1.0 + az, ay, -ax
+    n = math.sqrt(w * w + x * x + y * y)
+    if n < 1e-9:
+        return (0.0, 1.0, 0.0, 0.0)
+    return (w / n, x / n, y / n, 0.0)
 
 
 def _gyro_rate(q, gx, gy, gz):

@@ -1,0 +1,94 @@
+"""VS-IX001 conditioning stages (SPEC §4, thesis §6.1.3, §8.2.2)."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from robovie.fusion import load_fusion_config
+from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias, check_mapping,
+                                         condition_accel, map_to_torso, valid_mask)
+
+THR = load_fusion_config()["conditioning"]["drop_threshold_counts"]
+
+
+def test_valid_mask_drops_failed_reads_but_keeps_zeros():
+    v = np.array([0, 6000, -6000, 6001, -32767, 32767, 123, np.nan])
+    assert valid_mask(v, THR).tolist() == [True, True, True, False, False, False, True, False]
+
+
+def test_drop_counter_counts_per_axis():
+    c = DropCounter(["ax", "gy"])
+    assert c.check("ax", 32767, THR) is False
+    assert c.check("ax", 10, THR) is True
+    assert c.check("gy", -32767, THR) is False
+    assert c.check("gy", -7000, THR) is False
+    assert c.counts == {"ax": 1, "gy": 2}
+
+
+def test_condition_accel_removes_zeros_and_rescales_to_z():
+    zero = np.array([14.0, -22.0, 31.0])
+    one_g = np.array([968.0, 1034.0, 1000.0])
+    g_vec = np.array([0.3, -0.5, 0.81])              # in g, per axis
+    raw = zero + one_g * g_vec
+    out = condition_accel(raw, zero, one_g)
+    assert np.allclose(out, one_g[2] * g_vec)          # every axis in Z's counts per g
+
+
+def test_gyro_integrator_one_integration_with_own_dt():
+    rng = np.random.default_rng(3)
+    off = np.array([2.6, -1.8])
+    c_p = np.array([4.8, 5.3])
+    alpha_deg_s2 = np.array([10.0, -4.0])            # constant angular acceleration
+    integ = GyroIntegrator(off, c_p)
+    t = 0.0
+    integ.update(t, off + alpha_deg_s2 / c_p)
+    for _ in range(300):
+        t += rng.uniform(0.003, 0.008)               # jittered sample times
+        w = integ.update(t, off + alpha_deg_s2 / c_p)
+    assert np.allclose(w, alpha_deg_s2 * t, rtol=1e-9)
+
+
+def test_gyro_integrator_holds_dropped_axis_and_ignores_bad_dt():
+    integ = GyroIntegrator([0.0, 0.0], [1.0, 1.0], max_gap_s=0.1)
+    integ.update(0.0, [0, 0])
+    w = integ.update(0.01, [100.0, 100.0], valid=[True, False])
+    assert np.allclose(w, [1.0, 0.0])
+    assert np.allclose(integ.update(0.01, [100.0, 100.0]), w)   # Δt = 0
+    assert np.allclose(integ.update(5.0, [100.0, 100.0]), w)    # gap
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(min_value=1, max_value=12),
+       xs=st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)), min_size=1, max_size=60))
+def test_moving_average_running_sum_equals_naive_mean(n, xs):
+    b = MovingAverageBias(n, n_axes=2)
+    arr = np.array(xs)
+    for k in range(len(arr)):
+        out = b.update(arr[k])
+        naive = arr[k] - np.mean(arr[max(0, k - n + 1):k + 1], axis=0)
+        assert np.allclose(out, naive, atol=1e-9)
+
+
+def test_moving_average_removes_an_offset_from_an_oscillation():
+    n = 200                                            # one full period of the oscillation
+    b = MovingAverageBias(n, n_axes=1)
+    k = np.arange(2000)
+    sig = np.sin(2 * np.pi * k / n)
+    out = np.array([b.update([s + 0.7])[0] for s in sig])
+    assert np.max(np.abs(out[n:] - sig[n:])) < 0.02    # the 0.7 bias is gone after one window
+    with pytest.raises(ValueError):
+        MovingAverageBias(0)
+
+
+def test_vsix001_mapping_from_config():
+    M = check_mapping(load_fusion_config()["imu_to_torso"]["matrix"])
+    # IMU X points to the robot's left, IMU Y forward, IMU Z to the feet (§6.1.3)
+    assert np.allclose(map_to_torso(M, [1, 0, 0]), [0, 1, 0])
+    assert np.allclose(map_to_torso(M, [0, 1, 0]), [1, 0, 0])
+    assert np.allclose(map_to_torso(M, [0, 0, 1]), [0, 0, -1])
+
+
+def test_check_mapping_rejects_a_reflection():
+    with pytest.raises(ValueError):
+        check_mapping(np.diag([1.0, 1.0, -1.0]))

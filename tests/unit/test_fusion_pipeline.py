@@ -1,0 +1,121 @@
+"""FusionCore: raw VS-IX001 samples → torso orientation."""
+import math
+
+import numpy as np
+import pytest
+
+from robovie.calibration import Calibration
+from robovie.frames import quat_from_roll_pitch, quat_to_matrix, remove_heading
+from robovie.fusion import load_fusion_config
+from robovie.fusion.pipeline import FusionCore, Quality
+
+CAL = Calibration([14.0, -22.0, 31.0], [968.0, 1034.0, 1000.0], [2.6, -1.8], [4.8, 5.3])
+CFG = load_fusion_config()
+M = np.array(CFG["imu_to_torso"]["matrix"])  # v_torso = M v_imu
+
+
+def raw_sample(t, up_torso, alpha_torso_deg_s2=(0.0, 0.0, 0.0)):
+    """Board counts for a torso 'up' direction (specific force, g) and angular accel."""
+    f_imu = M.T @ np.asarray(up_torso, float)
+    acc = np.asarray(CAL.acc_zero_counts) + np.asarray(CAL.acc_one_g_counts) * f_imu
+    a_imu = (M.T @ np.asarray(alpha_torso_deg_s2, float))[:2]
+    gyr = np.asarray(CAL.gyro_offset_counts) + a_imu / np.asarray(CAL.gyro_scale_deg_per_count_s2)
+    return {"t": t, "acc_x_counts": acc[0], "acc_y_counts": acc[1], "acc_z_counts": acc[2],
+            "gyro_x_counts": gyr[0], "gyro_y_counts": gyr[1]}
+
+
+def up_for(roll_deg, pitch_deg):
+    return quat_to_matrix(quat_from_roll_pitch(math.radians(roll_deg), math.radians(pitch_deg)))[2, :]
+
+
+def test_output_keys_and_level_robot():
+    core = FusionCore(CAL)
+    r = core.process(raw_sample(0.0, [0, 0, 1]))
+    assert set(r) >= {"quat_wxyz", "roll_deg", "pitch_deg", "gyro_x_rad_s", "gyro_y_rad_s", "quality"}
+    r = core.process(raw_sample(0.005, [0, 0, 1]))
+    assert r["quality"] == Quality.OK == "ok"
+    assert abs(r["roll_deg"]) < 1e-6 and abs(r["pitch_deg"]) < 1e-6
+
+
+@pytest.mark.parametrize("roll_deg,pitch_deg", [(10.0, 0.0), (0.0, 15.0), (-8.0, 12.0)])
+def test_tilted_robot_reads_its_roll_and_pitch(roll_deg, pitch_deg):
+    core = FusionCore(CAL)
+    for i in range(400):
+        r = core.process(raw_sample(i * 0.005, up_for(roll_deg, pitch_deg)))
+    # the normalised gradient step leaves a limit cycle of about 2·β·Δt
+    tol_deg = math.degrees(2 * CFG["filter"]["beta"] * 0.005) * 1.1
+    assert r["roll_deg"] == pytest.approx(roll_deg, abs=tol_deg)
+    assert r["pitch_deg"] == pytest.approx(pitch_deg, abs=tol_deg)
+
+
+def test_angular_acceleration_is_integrated_to_torso_rate():
+    core = FusionCore(CAL)
+    t = 0.0
+    core.process(raw_sample(t, [0, 0, 1]))
+    for _ in range(100):                       # 20 deg/s² about torso x for 0.5 s
+        t += 0.005
+        r = core.process(raw_sample(t, [0, 0, 1], (20.0, 0.0, 0.0)))
+    assert r["gyro_x_rad_s"] == pytest.approx(math.radians(10.0), rel=1e-6)
+    assert abs(r["gyro_y_rad_s"]) < 1e-9
+
+
+@pytest.mark.parametrize("bad", [0, 32767, -32767])
+def test_dropouts_in_raw_counts(bad):
+    core = FusionCore(CAL)
+    for i in range(50):
+        s = raw_sample(i * 0.005, up_for(5.0, 0.0))
+        if i % 3 == 1:
+            s["acc_y_counts"] = bad
+        if i % 5 == 2:
+            s["gyro_x_counts"] = bad
+        r = core.process(s)
+        assert np.all(np.isfinite(r["quat_wxyz"])) and abs(np.linalg.norm(r["quat_wxyz"]) - 1) < 1e-9
+        if bad and (i % 3 == 1 or i % 5 == 2):
+            assert r["quality"] == Quality.DROPPED_SAMPLE
+    if bad:
+        assert r["drops"]["acc_y_counts"] == len(range(1, 50, 3))
+        assert r["drops"]["gyro_x_counts"] == len(range(2, 50, 5))
+        assert abs(r["gyro_x_rad_s"]) < 1e-9          # a ±32767 read never reached the integrator
+    assert r["roll_deg"] == pytest.approx(5.0, abs=1.0)
+
+
+def test_repeated_timestamp_and_gap_reinitialise():
+    core = FusionCore(CAL)
+    core.process(raw_sample(0.0, [0, 0, 1]))
+    core.process(raw_sample(0.005, [0, 0, 1]))
+    r = core.process(raw_sample(0.005, up_for(20.0, 0.0)))
+    assert r["quality"] == Quality.REINITIALISED and r["roll_deg"] == pytest.approx(20.0, abs=1e-6)
+    r = core.process(raw_sample(10.0, up_for(0.0, -10.0)))
+    assert r["quality"] == Quality.REINITIALISED and r["pitch_deg"] == pytest.approx(-10.0, abs=1e-6)
+
+
+def test_missing_key_or_nan_time_is_rejected_and_repeats_last():
+    core = FusionCore(CAL)
+    good = core.process(raw_sample(0.0, up_for(3.0, 0.0)))
+    r = core.process({"t": 0.01})
+    assert r["quality"] == Quality.REJECTED and r["quat_wxyz"] == good["quat_wxyz"]
+    r = core.process(raw_sample(float("nan"), [0, 0, 1]))
+    assert r["quality"] == Quality.REJECTED
+
+
+def test_walking_mode_removes_a_gyro_offset_that_standing_mode_integrates():
+    wrong = Calibration(CAL.acc_zero_counts, CAL.acc_one_g_counts, [2.0, -1.8], CAL.gyro_scale_deg_per_count_s2)
+    rates = {}
+    for mode in ("standing", "walking"):
+        cfg = load_fusion_config(overrides={"bias": {"mode": mode, "window_samples": 100}})
+        core = FusionCore(wrong, config=cfg)    # offset 0.6 counts off on x
+        for i in range(600):
+            r = core.process(raw_sample(i * 0.005, [0, 0, 1]))
+        rates[mode] = abs(r["gyro_y_rad_s"])    # IMU x is the torso's y
+    assert rates["standing"] > 0.05
+    assert rates["walking"] < 0.2 * rates["standing"]
+
+
+def test_bias_mode_switch_and_bad_values():
+    core = FusionCore(CAL)
+    core.set_bias_mode("walking")
+    assert core.bias_mode == "walking"
+    with pytest.raises(ValueError):
+        core.set_bias_mode("running")
+    with pytest.raises(ValueError):
+        FusionCore(CAL, imu_to_torso=np.diag([1.0, 1.0, -1.0]))
