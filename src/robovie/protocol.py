@@ -22,6 +22,7 @@ byte 14 (its data fills 04..13). The constants below are the one place to change
 """
 from __future__ import annotations
 
+import array
 import struct
 
 # --- constants (thesis §4) -------------------------------------------------------------
@@ -128,6 +129,8 @@ def _set_var_code(pkt: bytearray) -> None:
 
 
 def _as_packet(packet) -> bytes:
+    if isinstance(packet, array.array) and packet.typecode == "B":   # what pyusb's read returns
+        packet = packet.tobytes()
     if not isinstance(packet, (bytes, bytearray, memoryview)):
         raise MalformedPacket(f"packet must be bytes, got {type(packet).__name__}")
     packet = bytes(packet)
