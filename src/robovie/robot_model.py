@@ -63,7 +63,7 @@ class LegGeometry:
         return self.hip_roll_to_pitch_m + self.thigh_m + self.shank_m + self.ankle_to_sole_m
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: identity equality
 class RobotModel:
     joints: Mapping[str, Joint]                 # board order
     leg: LegGeometry
