@@ -269,14 +269,16 @@ class BridgeCore:
         return cycle
 
     def shutdown(self) -> bool:
-        """Zero every offset on exit; True if the board acknowledged the link."""
+        """Zero every offset on exit; True once a read after the writes came back (writes
+        get no reply, §4.2.1; packets are in order, so the board has processed them)."""
         if not self.link.connected:
             return False
         try:
             for var, units in self.writer.zero_all():
                 self.link.write_var(var, units)
+            self.link.read_var(self.status_var)
             return True
-        except Disconnected:
+        except (Disconnected, LinkTimeout):
             return False
         finally:
             self.link.close()
