@@ -135,6 +135,15 @@ def main():
               "|---|" + "---|" * len(betas)]
     for c in configs:
         lines.append(f"| {c} | " + " | ".join(f"{best[c]['sweep_mean'][b]:.2f}" for b in betas) + " |")
+    from robovie.fusion import load_fusion_config
+    dcfg = load_fusion_config()["filter"]
+    dname = f"{dcfg['mode']} / gz dropped"
+    if dname in configs and dcfg["beta"] in betas and dcfg.get("gravity_rate_gain", 0.0) == 0.0:
+        lines += ["", f"## Default config (mode `{dcfg['mode']}`, β = {dcfg['beta']:g}, defaults.toml) vs VQF, gz dropped", "",
+                  "| trial | default | VQF gz dropped | default better |", "|---|---|---|---|"]
+        for n in names:
+            a, v = sweep[dname][dcfg["beta"]][n], vqf["VQF / gz dropped"][n]
+            lines.append(f"| {n} | {a:.2f} | {v:.2f} | {'yes' if a < v else 'no'} |")
     text = "\n".join(lines) + "\n"
     OUT.mkdir(exist_ok=True)
     (OUT / "fusion_broad.md").write_text(text)

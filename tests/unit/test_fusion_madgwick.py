@@ -172,3 +172,15 @@ def test_filter_from_config_uses_defaults_and_rejects_bad_mode():
     assert f.mode == cfg["filter"]["mode"] and f.beta == cfg["filter"]["beta"]
     with pytest.raises(ValueError):
         OrientationFilter("yawless")
+
+
+def test_zeta_learns_a_constant_gyro_bias_at_rest():
+    bias = np.array([0.03, -0.02, 0.0])
+    err = {}
+    for zeta in (0.0, 0.2):
+        f = OrientationFilter("full", beta=0.02, max_gap_s=1.0, bias_gain_zeta=zeta)
+        for i in range(6000):
+            q = f.update(i * 0.005, bias, [0.0, 0.0, 1.0])
+        err[zeta] = inclination_rad(q)
+    assert np.allclose(f.gyro_bias_rad_s[:2], bias[:2], atol=2e-3)
+    assert err[0.2] < err[0.0]

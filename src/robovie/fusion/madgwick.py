@@ -142,7 +142,8 @@ class OrientationFilter:
     """
 
     def __init__(self, mode: str = "projected", beta: float = 0.1, max_gap_s: float = 0.1,
-                 gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05):
+                 gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05,
+                 bias_gain_zeta: float = 0.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         if not (beta >= 0.0 and math.isfinite(beta)):
@@ -154,6 +155,9 @@ class OrientationFilter:
         self.max_gap_s = float(max_gap_s)
         self.gravity_rate_gain = float(gravity_rate_gain)
         self.gravity_rate_tau_s = float(gravity_rate_tau_s)
+        # Madgwick 2010 §3.4 gyro bias drift compensation (ζ): b += ζ·(2 q* ⊗ Δq_ε)/Δt.
+        # 0 = off, the plain update (the peer-matched one).
+        self.bias_gain_zeta = float(bias_gain_zeta)
         self._step = _STEPS[mode]
         self.reset()
 
@@ -164,6 +168,7 @@ class OrientationFilter:
         self.status = "initialising"
         self._a_lp = None          # low-passed unit accel (gravity-rate estimate)
         self._da_lp = (0.0, 0.0, 0.0)
+        self.gyro_bias_rad_s = [0.0, 0.0, 0.0]
 
     @property
     def quat(self) -> np.ndarray:
@@ -200,6 +205,21 @@ class OrientationFilter:
         wz = (gy_s * rx - gx_s * ry) / h2
         return self.gravity_rate_gain * wz
 
+    def _learn_bias(self, q_gyro_only, dt):
+        # correction rotation between the gyro-only and the fused step, in the sensor frame
+        w0, x0, y0, z0 = q_gyro_only
+        w1, x1, y1, z1 = self.q
+        # 2·(q_gyro* ⊗ q_fused) vector part / dt = the rate the accelerometer added
+        ex = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+        ey = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+        ez = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+        k = 2.0 * self.bias_gain_zeta  # ζ in 1/s: b -= ζ·(correction rate)·Δt
+        b = self.gyro_bias_rad_s
+        lim = 0.2
+        self.gyro_bias_rad_s = [min(lim, max(-lim, b[0] - k * ex)),
+                                min(lim, max(-lim, b[1] - k * ey)),
+                                min(lim, max(-lim, b[2] - k * ez if self.mode == "full" else 0.0))]
+
     def update(self, t_s: float, gyro_rad_s, acc) -> np.ndarray:
         t_s = float(t_s)
         g = (float(gyro_rad_s[0]), float(gyro_rad_s[1]), float(gyro_rad_s[2]))
@@ -225,8 +245,15 @@ class OrientationFilter:
             return self.quat
         if self.mode == "projected" and self.gravity_rate_gain > 0.0:
             g = (g[0], g[1], g[2] + self._gravity_rate_z(a, dt, g[0], g[1]))
+        zeta = self.bias_gain_zeta
+        if zeta > 0.0:
+            b = self.gyro_bias_rad_s
+            g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
+            q_gyro_only = self._step(self.q, g, None, 0.0, dt)
         try:
             self.q = self._step(self.q, g, a, self.beta, dt)
+            if zeta > 0.0 and a is not None:
+                self._learn_bias(q_gyro_only, dt)
         except FloatingPointError:
             if a is not None:
                 self._init_from(a, t_s, "reinitialised")
