@@ -2,15 +2,18 @@
 
 This is the one place the project's frames are stated.
 
-* **Torso (sensor) frame** ``T``: the VS-IX001 board is mounted with its axes on the
-  torso's: ``x`` forward, ``y`` to the robot's left, ``z`` up (REP-103).
+* **Torso frame** ``T``: ``x`` forward, ``y`` to the robot's left, ``z`` up (REP-103),
+  origin at the IMU. The VS-IX001's own axes differ (§6.1.3: accelerometer Z towards the
+  feet, X towards the robot's left, so Y forward); the robot model holds that mounting
+  (``imu_axes_in_torso``) and fusion maps raw counts into ``T`` before anything else.
 * **Earth frame** ``E``: ``z`` up (against gravity); heading is arbitrary and unobservable
   on this robot (no Z gyro, no magnetometer), so only inclination is meaningful.
 * **Quaternions** are ``[w, x, y, z]`` (scalar first, as Madgwick's ``q1..q4``) and rotate
   torso-frame vectors into the earth frame ("sensor → earth").
 * **Roll / pitch** are the ZYX Euler angles of that rotation with yaw discarded:
-  ``roll`` about ``x`` (positive = left side up), ``pitch`` about ``y`` (positive = nose
-  down, i.e. falling forward, as the thesis' θ in §7.1.4).
+  ``roll`` about ``x`` (positive = left side up; the thesis' φ in §7.1.4 is positive
+  with the right side up, i.e. φ = −roll), ``pitch`` about ``y`` (positive = nose down,
+  i.e. falling forward, as the thesis' θ in §7.1.4).
 * **Slope** of the ground is the roll/pitch of a frame fixed to a flat sole on the ground,
   with the same convention; facing uphill therefore reads a *negative* slope pitch, and a
   plane whose left side is higher reads a positive slope roll.
