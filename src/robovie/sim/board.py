@@ -10,7 +10,8 @@ Board behaviour the thesis implies but does not spell out (documented choices):
   operation block before each pose does;
 * offsets are latched at each motor tick (``offset_latch = "tick"``), or only when a
   pose begins (``"pose"``: RobovieMaker variables change between poses, §2.2);
-* an IMU read faster than ``imu_max_rate_hz`` repeats the last conversion.
+* the IMU converts on a free-running ``imu_max_rate_hz`` grid; a read within the
+  same grid slot as the previous one repeats the last conversion.
 """
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ class SimBoard:
         self._t_body_s = None            # last body step time
         self._t_motor_s = None           # last motor tick time
         self._pose = None
-        self._last_imu_t_s = None
+        self._last_imu_slot = None
         self._last_imu = (0, 0, 0, 0, 0)
         self.counters = {"writes": 0, "reads": 0, "imu_reads": 0, "imu_conversions": 0,
                          "dropped_packets": 0, "refused_writes": 0, "motor_ticks": 0}
@@ -174,11 +175,13 @@ class SimBoard:
         return [proto.imu_reply_packet(*self._imu_values(), packet_id=req[1])]
 
     def _imu_values(self) -> tuple[int, ...]:
-        now = self.sim_time_s()
-        if self._last_imu_t_s is None or now - self._last_imu_t_s >= self.imu_min_interval_s:
+        # the ADC free-runs at imu_max_rate_hz; a read returns the latest conversion, so
+        # two reads within one conversion period see the same values
+        slot = int(self.sim_time_s() / self.imu_min_interval_s)
+        if self._last_imu_slot is None or slot != self._last_imu_slot:
             f, alpha = self.body.imu_inputs()
             self._last_imu = self.imu.convert(f, alpha)
-            self._last_imu_t_s = now
+            self._last_imu_slot = slot
             self.counters["imu_conversions"] += 1
             for i, v in enumerate(self._last_imu):   # §4.2: variables 129..133 mirror the IMU
                 self._mem[proto.IMU_VAR_FIRST + i] = max(proto.VALUE_MIN, min(proto.VALUE_MAX, v))
