@@ -68,3 +68,19 @@ def test_format_summary_says_whether_anything_was_lost():
     _feed(tr, "robovie/orient", [0, 4])
     text = format_summary(tr.summary())
     assert "LOST 3" in text and "robovie/orient" in text
+
+
+from hypothesis import given, strategies as st
+
+
+@given(st.lists(st.booleans(), min_size=2, max_size=300))
+def test_lost_equals_the_samples_dropped_between_first_and_last_kept(keep):
+    kept = [i for i, k in enumerate(keep) if k]
+    tr = SeqTracker()
+    _feed(tr, "a", kept)
+    if not kept:
+        assert tr.summary()["lost"] == 0
+        return
+    k = tr.summary()["keys"]["a"]
+    assert k["lost"] == (kept[-1] - kept[0] + 1) - len(kept)
+    assert k["count"] == len(kept) and k["restarts"] == 0

@@ -250,3 +250,45 @@ def test_garbage_file_is_not_mistaken_for_a_recording(tmp_path):
     p.write_bytes(b"hello world, not an mcap file at all")
     with pytest.raises(ValueError, match="not an MCAP"):
         read_messages(p)
+
+
+def test_complete_files_open_with_mcaps_own_indexed_reader(tmp_path):
+    from mcap.reader import make_reader
+    p = tmp_path / "r.mcap"
+    rec = McapRecorder(p, chunk_size=1024)
+    _fill(rec, n=30)
+    rec.close()
+    with open(p, "rb") as fh:
+        r = make_reader(fh)
+        summary = r.get_summary()
+        assert summary.statistics.message_count == 2 * 30 * len(ALL_KEYS)
+        assert len(summary.chunk_indexes) > 1                    # really chunked
+        assert {c.compression for c in summary.chunk_indexes} <= {"zstd", "lz4"}
+        topics = {c.topic for c in summary.channels.values()}
+        assert bus.IMU_RAW in topics and bus.IMU_RAW + "/@msgpack" in topics
+        n = sum(1 for s, c, m in r.iter_messages(topics=[bus.ORIENT]))
+        assert n == 30
+        assert {m.name for m in r.iter_metadata()} >= {"robovie", "summary"}
+        assert [a.name for a in r.iter_attachments()] == ["summary.json"]
+
+
+def test_record_and_poll_from_two_threads_lose_nothing(tmp_path):
+    import threading
+    p = tmp_path / "r.mcap"
+    rec = McapRecorder(p, chunk_size=512, flush_seconds=0.001)
+    stop = threading.Event()
+
+    def timer():
+        while not stop.is_set():
+            rec.poll()
+
+    th = threading.Thread(target=timer)
+    th.start()
+    try:
+        _fill(rec, n=500, keys=[bus.IMU_RAW])
+    finally:
+        stop.set()
+        th.join()
+    rec.close()
+    seqs = [msgpack.unpackb(m.data)["seq"] for m in read_messages(p, roles=["raw"]).messages]
+    assert seqs == list(range(500))

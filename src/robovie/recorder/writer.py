@@ -22,6 +22,7 @@ import errno
 import json
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import BinaryIO, Callable, Mapping
@@ -189,6 +190,7 @@ class McapRecorder:
         self._closed = False
         self._start = _dt.datetime.now(_dt.timezone.utc)
         self._writer: Writer | None = None
+        self._lock = threading.RLock()  # record() from Zenoh threads, poll() from a timer
         self._open_next()
 
     # ---------------------------------------------------------------- files
@@ -290,7 +292,12 @@ class McapRecorder:
                publish_time_ns: int | None = None) -> bool:
         """Store one received sample. Returns True if it decoded (stored as JSON and
         msgpack), False if it did not (stored on ``<key>/@invalid`` and counted).
-        ``publish_time_ns`` defaults to the sample's ``t``. Raises RecorderError."""
+        ``publish_time_ns`` defaults to the sample's ``t``. Raises RecorderError.
+        Thread-safe."""
+        with self._lock:
+            return self._record(key, payload, log_time_ns, publish_time_ns)
+
+    def _record(self, key, payload, log_time_ns, publish_time_ns) -> bool:
         self._check_usable()
         if not isinstance(key, str) or not key:
             raise ValueError(f"key must be a non-empty str, got {key!r}")
@@ -334,9 +341,10 @@ class McapRecorder:
     def poll(self) -> None:
         """Close the open chunk if it is older than ``flush_seconds``. Call from a timer
         when traffic may stop; :meth:`record` does it too."""
-        self._check_usable()
-        with self._guard():
-            self._poll_locked()
+        with self._lock:
+            self._check_usable()
+            with self._guard():
+                self._poll_locked()
 
     def _poll_locked(self) -> None:
         now = self._clock()
@@ -348,10 +356,11 @@ class McapRecorder:
 
     def flush(self) -> None:
         """Close the open chunk now."""
-        self._check_usable()
-        with self._guard():
-            self._writer.flush()
-            self._chunk_open_ns = None
+        with self._lock:
+            self._check_usable()
+            with self._guard():
+                self._writer.flush()
+                self._chunk_open_ns = None
 
     def _maybe_split(self, log_time_ns: int) -> None:
         if (self.split_seconds is not None and self._file_first_ns is not None
@@ -384,6 +393,10 @@ class McapRecorder:
     def close(self) -> dict:
         """Finish the file (indexes, summary) and return the summary. After an error,
         only closes the file (what was flushed stays readable) and re-raises."""
+        with self._lock:
+            return self._close()
+
+    def _close(self) -> dict:
         if self._closed:
             return self.summary()
         if self.error is not None:
