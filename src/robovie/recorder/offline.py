@@ -17,7 +17,6 @@ and are stamped with the input sample's log time.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from robovie import bus
