@@ -182,8 +182,13 @@ class Corrector:
             t = float(t)
         except (TypeError, ValueError):
             return None, math.nan, "orientation invalid"
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or float(q @ q) < 1e-12:
+        if q.shape != (4,) or not np.all(np.isfinite(q)):
             return None, t, "orientation invalid"
+        m = float(np.max(np.abs(q)))
+        if not m > 0:
+            return None, t, "orientation invalid"
+        q = q / m  # pre-scale so huge components cannot overflow the norm
+        q = q / math.sqrt(float(q @ q))
         if not math.isfinite(t) or not math.isfinite(now_s):
             return q, t, "orientation time invalid"
         age = now_s - t
