@@ -78,3 +78,23 @@ def test_both_feet_average_of_equal_soles_is_exact():
 def test_unknown_feet_refused():
     with pytest.raises(ValueError, match="feet"):
         measure_slope(MODEL, [1, 0, 0, 0], MODEL.erect_pose_deg, feet="middle")
+
+
+def test_walking_phase_plus_offsets_reconstructs_the_commanded_joints():
+    """pose (index, since) + offset map → walk value at that instant + offsets → the plane."""
+    from test_corrector_core import synthetic_walk
+    walk = synthetic_walk()
+    est = SlopeEstimator(MODEL, walk, config=load_slope_config(
+        overrides={"measurement": {"feet": "right"}}))
+    offsets = {"right_ankle_pitch": 4.0, "right_ankle_roll": -6.0}
+    for k in range(260):
+        t = k * 0.005
+        pose = walk.pose_at(t % walk.period_s)
+        cmd = walk.joints_deg_at(walk.time_of(*pose))
+        j = {n: v + offsets.get(n, 0.0) for n, v in cmd.items()}
+        q = torso_on_plane(-6.0, 4.0, j, side="right")
+        e = est.update(t, q, now_s=t, pose=pose, offsets_deg=offsets)
+        if k >= 1:
+            assert e.measured_pitch_deg == pytest.approx(4.0, abs=1e-6)
+            assert e.measured_roll_deg == pytest.approx(-6.0, abs=1e-6)
+    assert e.mode == "walking"
