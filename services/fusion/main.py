@@ -8,15 +8,15 @@ from pathlib import Path
 
 from robovie import bus
 from robovie.fusion import load_fusion_config
-from robovie.fusion.service_core import FusionStage
+from robovie.stages.fusion import FusionStage
 from robovie.runtime import Service
+from robovie.stages.common import service_defaults
 
 HERE = Path(__file__).resolve().parent
 
 
 def main(argv=None) -> int:
-    from robovie.config import load_toml
-    svc = Service("fusion", {**load_fusion_config(), **load_toml(HERE / "config.toml")}, __doc__)
+    svc = Service("fusion", service_defaults(load_fusion_config(), HERE / "config.toml"), __doc__)
     cfg = svc.configure(argv)
     stage = FusionStage(cfg)
     pub = svc.publisher(bus.ORIENT)

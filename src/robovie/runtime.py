@@ -440,7 +440,9 @@ class Service:
                 for t in self._ticks:
                     if now_m >= t[1]:
                         t[1] += t[0]
-                        if t[1] < now_m:  # fell behind: skip, do not burst
+                        # A short stall (scheduler, GC) is caught up so the average rate
+                        # holds; after a long one the missed ticks are skipped, not burst.
+                        if now_m - t[1] > self.cfg["runtime"]["max_catchup_ticks"] * t[0]:
                             t[1] = now_m + t[0]
                         try:
                             t[2](time.time())
