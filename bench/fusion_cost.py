@@ -74,7 +74,7 @@ def main():
         gdeg = np.degrees(gyr)
         ag = acc / 9.81
         for i in range(N):
-            ahrs_.update_no_magnetometer(gdeg[i], ag[i], DT)
+            ahrs_.update_no_magnetometer(gdeg[i], ag[i])  # this imufusion takes Δt from its settings
     rows.append(("imufusion.Ahrs.update_no_magnetometer (C)", time_per_sample(run_imufusion)))
 
     from ahrs.filters import Madgwick
