@@ -1,0 +1,46 @@
+"""slope-estimator: the ground's pitch and roll under the robot (SPEC §6, §7, §8.3).
+
+Plane = torso orientation ⊗ the sole orientation predicted by forward kinematics of the
+commanded joints (walk at this instant + offsets in force); a Kalman filter smooths it.
+Command: robovie slope reset (robovie/@cmd/slope-estimator/reset) re-runs the rest
+initialisation.
+"""
+import sys
+from pathlib import Path
+
+from robovie import bus
+from robovie.runtime import Service
+from robovie.slope import load_slope_config
+from robovie.stages.common import service_defaults
+from robovie.stages.slope import SlopeStage
+
+HERE = Path(__file__).resolve().parent
+
+
+def main(argv=None) -> int:
+    svc = Service("slope-estimator", service_defaults(load_slope_config(), HERE / "config.toml"), __doc__)
+    cfg = svc.configure(argv)
+    stage = SlopeStage(cfg)
+    pub = svc.publisher(bus.SLOPE)
+    events = svc.publisher(bus.event_key("slope-estimator"))
+
+    def on_orient(msg, meta):
+        out = stage.on_orient(msg, meta.recv_time)
+        if out is None:
+            return
+        pub.put(out)
+        if stage.ready_changed(out):
+            events.put(dict(t=out["t"], kind="ready" if out["ready"] else "not_ready",
+                            detail=stage.status()["reason"] or "estimate initialised"))
+        svc.set_state("running" if out["ready"] else "not_ready", stage.status()["reason"])
+
+    svc.subscribe(bus.ORIENT, on_orient)
+    svc.subscribe(bus.IMU_RAW, lambda msg, meta: stage.on_raw(msg))
+    svc.subscribe(bus.OFFSETS, lambda msg, meta: stage.on_offsets(msg))
+    svc.command("reset", lambda req: stage.reset())
+    svc.status_extra = stage.status
+    return svc.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
