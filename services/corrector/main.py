@@ -6,24 +6,19 @@ published on robovie/events/corrector. Commands under robovie/@cmd/corrector/: o
 set (run-time gains within validated bounds).
 """
 import sys
-from pathlib import Path
 
 from robovie import bus
 from robovie.config import require
-from robovie.corrector import load_corrector_config
 from robovie.runtime import Service
-from robovie.stages.common import service_defaults
+from robovie.stages.common import stage_defaults
 from robovie.stages.corrector import CorrectorStage
-
-HERE = Path(__file__).resolve().parent
-
 
 def validate(cfg):
     require(cfg, "stage.rate_hz", 1 <= cfg["stage"]["rate_hz"] <= 200, "must be in [1, 200]")
 
 
 def main(argv=None) -> int:
-    svc = Service("corrector", service_defaults(load_corrector_config(), HERE / "config.toml"), __doc__, validate)
+    svc = Service("corrector", stage_defaults("corrector"), __doc__, validate)
     cfg = svc.configure(argv)
     stage = CorrectorStage(cfg)
     pub = svc.publisher(bus.OFFSETS)

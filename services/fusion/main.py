@@ -4,19 +4,14 @@ Subscribes robovie/imu/raw (and robovie/vgyro), publishes robovie/orient for eve
 sample. The algorithm is robovie.fusion.FusionCore; this file only wires it to the bus.
 """
 import sys
-from pathlib import Path
 
 from robovie import bus
-from robovie.fusion import load_fusion_config
 from robovie.stages.fusion import FusionStage
 from robovie.runtime import Service
-from robovie.stages.common import service_defaults
-
-HERE = Path(__file__).resolve().parent
-
+from robovie.stages.common import stage_defaults
 
 def main(argv=None) -> int:
-    svc = Service("fusion", service_defaults(load_fusion_config(), HERE / "config.toml"), __doc__)
+    svc = Service("fusion", stage_defaults("fusion"), __doc__)
     cfg = svc.configure(argv)
     stage = FusionStage(cfg)
     pub = svc.publisher(bus.ORIENT)

@@ -6,19 +6,14 @@ Command: robovie slope reset (robovie/@cmd/slope-estimator/reset) re-runs the re
 initialisation.
 """
 import sys
-from pathlib import Path
 
 from robovie import bus
 from robovie.runtime import Service
-from robovie.slope import load_slope_config
-from robovie.stages.common import service_defaults
+from robovie.stages.common import stage_defaults
 from robovie.stages.slope import SlopeStage
 
-HERE = Path(__file__).resolve().parent
-
-
 def main(argv=None) -> int:
-    svc = Service("slope-estimator", service_defaults(load_slope_config(), HERE / "config.toml"), __doc__)
+    svc = Service("slope-estimator", stage_defaults("slope-estimator"), __doc__)
     cfg = svc.configure(argv)
     stage = SlopeStage(cfg)
     pub = svc.publisher(bus.SLOPE)

@@ -10,10 +10,7 @@ from robovie import bus
 from robovie.config import ConfigError, require
 from robovie.runtime import Service
 from robovie.stages.bridge import BridgeStage
-from robovie.stages.common import service_defaults
-
-HERE = __import__("pathlib").Path(__file__).resolve().parent
-
+from robovie.stages.common import stage_defaults
 
 def validate(cfg):
     b = cfg["bridge"]
@@ -25,8 +22,7 @@ def validate(cfg):
 
 
 def main(argv=None) -> int:
-    from robovie.sim.config import load_usb_config
-    svc = Service("usb-bridge", service_defaults({"usb": load_usb_config()["usb"]}, HERE / "config.toml"), __doc__, validate)
+    svc = Service("usb-bridge", stage_defaults("usb-bridge"), __doc__, validate)
     cfg = svc.configure(argv)
     stage = BridgeStage(cfg)
     pub = svc.publisher(bus.IMU_RAW)

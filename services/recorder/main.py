@@ -1,0 +1,23 @@
+"""recorder: records the bus to MCAP (robovie/** by default), losing nothing and saying so.
+
+A summary (counts, rates, gaps, lost samples per key) is printed at the end and stored in
+the file. A full disk or an unwritable path stops recording with a clear error and keeps
+what was written; a SIGKILL loses at most the last second.
+"""
+import sys
+from pathlib import Path
+
+from robovie.runtime import Service
+from robovie.stages.recorder import run_recorder
+
+HERE = Path(__file__).resolve().parent
+
+
+def main(argv=None) -> int:
+    svc = Service("recorder", HERE / "config.toml", __doc__)
+    cfg = svc.configure(argv)
+    return run_recorder(svc, cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
