@@ -173,3 +173,49 @@ def test_imu_variables_mirror_the_conversion():
 def test_board_rejects_non_user_offset_variable():
     with pytest.raises(ValueError):
         SimBoard(CFG["board"], None, None, HeldPose({}), OffsetMap({"a": 5}, {"a": 1.0}), 100, ManualClock())
+
+
+def _walk_on_plane(scenario, seconds=4.0, dt=1 / 240):
+    """The default walk on the real model's kinematic body: per-step (t, |f|/g, stance, p)."""
+    from robovie.robot_model import load_robot_model
+    from robovie.walk import load_walk
+    body = KinematicBody.from_model(load_robot_model(), make_scenario(scenario), 9.52,
+                                    stance_hysteresis_m=CFG["board"]["stance_hysteresis_m"])
+    walk = load_walk("default")
+    rows = []
+    for k in range(int(seconds / dt)):
+        body.step(k * dt, walk.joints_deg_at(k * dt))
+        f, _ = body.imu_inputs()
+        t = body.truth()
+        rows.append((k * dt, float(np.linalg.norm(f)) / GRAVITY_M_S2, t["stance"], np.array(t["torso_pos_m"])))
+    return rows[3:]       # the first steps have no finite-difference history
+
+
+@pytest.mark.parametrize("scenario", ["fixed", {"kind": "fixed", "pitch_deg": 10.0, "roll_deg": -5.0}])
+def test_walk_specific_force_stays_near_gravity_across_stance_switches(scenario):
+    rows = _walk_on_plane(scenario)
+    switches = [i for i in range(1, len(rows)) if rows[i][2] != rows[i - 1][2]]
+    assert len(switches) >= 8                      # 4 gait cycles: at least two per cycle
+    g = np.array([r[1] for r in rows])
+    # a hard re-anchoring of the stance sole gave 3.7 g here; the walk's own bobbing is < 0.25 g
+    assert np.all(np.abs(g - 1.0) < 0.3), f"|f| in [{g.min():.3f}, {g.max():.3f}] g"
+    for i in switches:                             # no spike at (or right after) a switch
+        assert np.all(np.abs(g[i - 1:i + 3] - 1.0) < 0.3)
+
+
+def test_walk_torso_position_is_continuous_and_does_not_sink():
+    dt = 1 / 240
+    rows = _walk_on_plane("fixed", seconds=4.0, dt=dt)
+    p = np.array([r[3] for r in rows])
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert step.max() < 0.001                      # < 0.24 m/s anywhere: no jump
+    # velocity continuous too: each position within 0.05 mm (≈ 0.3 g·dt²) of the linear
+    # extrapolation of the two before it, also at every stance switch
+    switches = [i for i in range(2, len(rows)) if rows[i][2] != rows[i - 1][2]]
+    assert switches
+    resid = np.linalg.norm(p[2:] - (2 * p[1:-1] - p[:-2]), axis=1)
+    assert resid.max() < 5e-5, f"max second difference {resid.max() * 1e3:.3f} mm"
+    # the walk is periodic (1 s cycle): the torso height repeats, no sinking step by step
+    per_cycle = int(round(1.0 / dt))
+    dz = p[per_cycle:, 2] - p[:-per_cycle, 2]
+    assert np.abs(dz).max() < 5e-5, f"torso height drifts {np.abs(dz).max() * 1e3:.3f} mm per cycle"

@@ -9,6 +9,18 @@ Stance foot = the LOWER sole: a foot is a valid stance if, with it flat on the p
 the other sole is not below the plane; of the two, the one leaving the other higher
 wins, with a hysteresis so double support does not chatter. (The walk's own notion of
 stance is not used: RobovieMaker poses carry none, thesis §3.1 assumes it is known.)
+``truth()['stance']`` reports that choice.
+
+Contact is soft, so the torso pose is continuous (and smooth) across a change of
+stance: each sole carries a load share ``w = σ((H_own − H_other) / contact_softness_m)``
+(H = the torso's height over the plane if that sole touched it; the lower sole carries
+the load, the two share it in double support over a band of about ±2 softness). The
+torso's orientation is the load-weighted blend of the two flat-sole orientations; its
+height over the plane is the load-weighted mean of the two heights (memoryless, so the
+body never sinks or floats across steps); along the plane it moves so that the
+load-weighted contact does not slip (an unloaded swing foot moves freely). A hard
+switch of the anchor sole would instead turn the soles' relative velocity at touchdown
+into a velocity step of the torso, i.e. a spike of several g in the specific force.
 
 Servos follow the command at most at ``servo_max_speed_rad_s`` (VS-S092J 9.52 rad/s,
 thesis §2.1), so offset steps do not become infinite accelerations. A physics body
@@ -44,6 +56,15 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
     return th / (2.0 * math.sin(th)) * w
 
 
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues; inverse of _log_so3)."""
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
 def plane_matrix(pitch_rad: float, roll_rad: float) -> np.ndarray:
     """Plane (sole) frame → earth, slope convention of robovie.frames, no yaw."""
     return quat_to_matrix(quat_from_roll_pitch(roll_rad, pitch_rad))
@@ -60,9 +81,16 @@ class KinematicBody:
     """
 
     def __init__(self, sole_fn: SoleFn, scenario, servo_max_speed_rad_s: float,
-                 stance_hysteresis_m: float = 0.001, initial_joints_deg: dict | None = None):
+                 stance_hysteresis_m: float = 0.001, initial_joints_deg: dict | None = None,
+                 contact_softness_m: float = 0.002):
         if servo_max_speed_rad_s <= 0:
             raise ValueError("servo_max_speed_rad_s must be > 0")
+        if not contact_softness_m > 0:
+            raise ValueError("contact_softness_m must be > 0")
+        self.softness_m = contact_softness_m
+        self.load = {"left": 0.5, "right": 0.5}  # load share of each sole
+        self._plane_pose: tuple[np.ndarray, np.ndarray] | None = None  # torso in plane frame (Q, P)
+        self._rel_prev: dict | None = None        # sole positions in the plane frame, torso-relative
         self.sole_fn = sole_fn
         self.scenario = scenario
         self.max_speed_deg_s = math.degrees(servo_max_speed_rad_s)
@@ -71,7 +99,6 @@ class KinematicBody:
         self.commanded_deg: dict = {}
         self.t_s: float | None = None
         self.stance: str | None = None
-        self.anchor_plane = np.zeros(3)          # stance sole origin, plane frame
         self._hist: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, R_earth_torso, p)
         self._f = np.array([0.0, 0.0, GRAVITY_M_S2])
         self._alpha = np.zeros(3)
@@ -97,15 +124,10 @@ class KinematicBody:
         self._tilt = (pitch, roll)
         R_plane = plane_matrix(pitch, roll)
         soles = {s: self.sole_fn(s, self.joints_deg) for s in SIDES}
-        stance = self._choose_stance(R_plane, soles)
-        R_ts, p_s = soles[stance]
-        R_et = R_plane @ R_ts.T                          # sole flat on the plane
-        if stance != self.stance:
-            if self.stance is not None:                  # new stance sole stays where it is
-                p_world = self._hist[-1][2] + self._hist[-1][1] @ p_s
-                self.anchor_plane = R_plane.T @ p_world
-            self.stance = stance
-        p_torso = R_plane @ self.anchor_plane - R_et @ p_s
+        self.stance = self._choose_stance(R_plane, soles)
+        Q, P = self._contact_pose(soles)
+        R_et = R_plane @ Q
+        p_torso = R_plane @ P
         self._hist = (self._hist + [(t_s, R_et, p_torso)])[-3:]
         self.t_s = t_s
         self._differentiate()
@@ -120,11 +142,33 @@ class KinematicBody:
         roll, pitch = roll_pitch_from_quat(q)
         return {"t_s": self.t_s, "torso_quat": q.tolist(), "torso_roll_rad": roll, "torso_pitch_rad": pitch,
                 "plane_pitch_rad": self._tilt[0], "plane_roll_rad": self._tilt[1],
-                "stance": self.stance, "torso_pos_m": self._hist[-1][2].tolist(),
+                "stance": self.stance, "sole_load": dict(self.load), "torso_pos_m": self._hist[-1][2].tolist(),
                 "angular_velocity_rad_s": self._omega.tolist(),
                 "commanded_joints_deg": dict(self.commanded_deg), "joints_deg": dict(self.joints_deg)}
 
     # --- internals ----------------------------------------------------------------------
+    def _contact_pose(self, soles: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Torso pose in the plane frame (Q torso→plane, P torso origin) under the soft
+        two-sole contact described in the module docstring."""
+        # each sole flat on the plane: torso orientation (plane frame) = R_sole→torso^T
+        Qs = {s: soles[s][0].T for s in SIDES}
+        H = {s: float(-(Qs[s] @ soles[s][1])[2]) for s in SIDES}   # torso height if s touched
+        x = (H["left"] - H["right"]) / self.softness_m
+        w_left = 1.0 / (1.0 + math.exp(-x)) if x > -700 else 0.0   # the lower sole carries it
+        load = {"left": w_left, "right": 1.0 - w_left}
+        Q = Qs["right"] @ _exp_so3(w_left * _log_so3(Qs["right"].T @ Qs["left"]))
+        rel = {s: Q @ soles[s][1] for s in SIDES}                   # sole − torso, plane frame
+        height = -sum(load[s] * rel[s][2] for s in SIDES)
+        if self._plane_pose is None:                                # loaded soles at the origin
+            xy = -sum(load[s] * rel[s][:2] for s in SIDES)
+        else:
+            # no slip of the load-weighted contact (mid-step loads): Δ(torso) = −Σ w Δ(sole − torso)
+            xy = self._plane_pose[1][:2] - sum(
+                0.5 * (load[s] + self.load[s]) * (rel[s][:2] - self._rel_prev[s][:2]) for s in SIDES)
+        P = np.array([xy[0], xy[1], height])
+        self.load, self._rel_prev, self._plane_pose = load, rel, (Q, P)
+        return Q, P
+
     def _follow(self, t_s: float, cmd: dict) -> None:
         self.commanded_deg = dict(cmd)
         if self.joints_deg is None or self.t_s is None:
