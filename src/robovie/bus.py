@@ -311,7 +311,8 @@ SCHEMAS: dict[str, Schema] = {s.key: s for s in (
        Field("plane_roll_deg", "float", "ground tilt, slope convention", **_ANGLE_DEG),
        Field("joints_deg", "fmap", "commanded joints (walk + offsets), deg", max_len=32,
              lo=-360.0, hi=360.0),
-       Field("pose_index", "int", "pose now playing", lo=0, hi=65535),
+       Field("pose_index", "int", "pose now playing (-1: the walk has not started)", lo=-1,
+             hi=65535),
        Field("fallen", "bool", "the body is down (physics only)", optional=True),
        unit_quat=("torso_quat_wxyz",)),
 )}

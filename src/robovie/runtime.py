@@ -175,7 +175,7 @@ class Publisher:
         self.meter = RateMeter()
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = svc.session.declare_publisher(
-            key, encoding=zenoh.Encoding(bus.ENCODING), congestion_control=cc, express=True)
+            key, encoding=zenoh.Encoding(bus.ENCODING), congestion_control=cc)
 
     def put(self, msg: dict) -> bool:
         """Encode (validating) and publish; a message that fails validation is counted as
@@ -393,7 +393,8 @@ class Service:
             q = self._status_q.try_recv()
             if q is None:
                 break
-            q.reply(q.key_expr, json.dumps(self.status(), default=str),
+            # reply on our own key: replies to robovie/@status/* must not collapse into one
+            q.reply(bus.status_key(self.name), json.dumps(self.status(), default=str),
                     encoding=zenoh.Encoding("application/json"))
         for key, (handler, zq) in self._commands.items():
             while True:
@@ -476,6 +477,7 @@ def query_json(session: zenoh.Session, selector: str, payload: dict | None = Non
     if payload is not None:
         kw["payload"] = json.dumps(payload)
     out = []
+    kw["target"] = zenoh.QueryTarget.ALL  # every service answers, not the nearest one
     for rep in session.get(selector, **kw):
         if rep.ok is not None:
             try:
@@ -511,7 +513,7 @@ def raw_publisher(session: zenoh.Session, key: str, block: bool = False):
     replay): ``put(payload)`` with the bus encoding and a Zenoh timestamp."""
     cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
     pub = session.declare_publisher(key, encoding=zenoh.Encoding(bus.ENCODING),
-                                    congestion_control=cc, express=True)
+                                    congestion_control=cc)
 
     def put(payload: bytes) -> None:
         pub.put(payload, timestamp=session.new_timestamp())

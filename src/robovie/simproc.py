@@ -3,7 +3,8 @@
 The board (robovie.sim) answers the real USB protocol on a Unix socket, which the bridge
 reaches through a pyusb backend, so the bridge's code path is the one used on the robot.
 This shell adds the bus: ground truth on ``robovie/sim/truth`` and the commands
-``robovie/@cmd/sim/{unplug,replug,scenario}`` (tests pull the cable with them).
+``robovie/@cmd/sim/{unplug,replug,scenario,var}`` (tests pull the cable with them; ``var``
+reads one board variable, ``{"index": N}`` → ``{"index": N, "value": V}``).
 """
 from __future__ import annotations
 
@@ -59,6 +60,30 @@ def _validate(cfg: dict) -> None:
         parse_scenario(s["scenario"])
     except ValueError as e:
         raise ConfigError("sim.scenario", str(e)) from None
+    try:
+        imu_quirks(s)
+    except ValueError as e:
+        raise ConfigError("sim.imu_quirks_off", str(e)) from None
+    require(cfg, "sim.imu_quirks_off", s["body"] == "kinematic" or not s["imu_quirks_off"],
+            "only the kinematic body takes it")
+
+
+def imu_quirks(s: dict):
+    """``sim.imu_quirks_off`` (quirk names, or ["all"]) over the board config's quirks;
+    None = the board config's own."""
+    off = s["imu_quirks_off"]
+    if not off:
+        return None
+    from dataclasses import fields
+
+    from .sim.config import load_board_config
+    from .sim.imu_model import ImuQuirks
+    known = [f.name for f in fields(ImuQuirks)]
+    bad = [n for n in off if n != "all" and n not in known]
+    if bad:
+        raise ValueError(f"unknown IMU quirk(s) {bad}; known: {known} or 'all'")
+    base = load_board_config(s["board"])["imu"].get("quirks", {})
+    return ImuQuirks.from_dict({**base, **{n: False for n in (known if "all" in off else off)}})
 
 
 def add_arguments(p) -> None:
@@ -92,14 +117,48 @@ def _argv_from(args) -> list[str]:
     return argv
 
 
+class DelayedStart:
+    """A walk that begins after ``start_s`` of the erect pose, with status 0 meanwhile (the
+    walk program has not started): how a session on the real robot begins (§7.1.2: the
+    PC initialises on the robot at rest). The first ``blend_s`` of the walk are blended
+    from the erect pose, as a pose transition would, so the servos do not jump."""
+
+    def __init__(self, walk, erect_deg: dict, start_s: float, blend_s: float):
+        self.walk, self.erect_deg = walk, dict(erect_deg)
+        self.start_s, self.blend_s = start_s, blend_s
+
+    def joints_deg_at(self, t_s: float) -> dict:
+        if t_s < self.start_s:
+            return dict(self.erect_deg)
+        w = self.walk.joints_deg_at(t_s - self.start_s)
+        x = (t_s - self.start_s) / self.blend_s if self.blend_s > 0 else 1.0
+        if x >= 1.0:
+            return w
+        k = x * x * (3.0 - 2.0 * x)  # smoothstep: no step in velocity at either end
+        return {n: self.erect_deg.get(n, v) + k * (v - self.erect_deg.get(n, v)) for n, v in w.items()}
+
+    def pose_at(self, t_s: float):
+        return (-1, t_s) if t_s < self.start_s else self.walk.pose_at(t_s - self.start_s)
+
+    def status_of(self, pose_index: int) -> int:
+        return 0 if pose_index == -1 else self.walk.status_of(pose_index)
+
+
 def build_board(s: dict):
+    from .robot_model import load_robot_model
+    from .sim.config import load_board_config
+    from .walk import load_walk
+
     scenario = parse_scenario(s["scenario"])
-    walk = s["walk"] or None
+    model = load_robot_model()
+    walk = load_walk(s["walk"] or load_board_config(s["board"])["board"]["walk"], model=model)
+    if s["walk_start_s"] > 0:
+        walk = DelayedStart(walk, model.erect_pose_deg, s["walk_start_s"], s["walk_blend_s"])
     if s["body"] == "physics":
         from .physics.body import build_physics_board
         return build_physics_board(scenario=scenario, seed=s["seed"], board=s["board"], walk=walk)
     from .sim.factory import build_sim_board
-    return build_sim_board(board=s["board"], walk=walk, scenario=scenario, seed=s["seed"])
+    return build_sim_board(board=s["board"], walk=walk, scenario=scenario, seed=s["seed"], model=model)
 
 
 def run(args) -> int:
@@ -132,6 +191,14 @@ def run(args) -> int:
         server.set_scenario(parse_scenario(spec))
         return {"scenario": spec}
 
+    def var(req):
+        index = req.get("index")
+        if isinstance(index, bool) or not isinstance(index, int):
+            raise ValueError("payload must be {\"index\": N} (1..256)")
+        with server._lock:
+            return {"index": index, "value": server.board.var(index)}
+
+    svc.command("var", var)
     svc.command("unplug", unplug)
     svc.command("replug", replug)
     svc.command("scenario", scenario)

@@ -170,7 +170,10 @@ class SlopeEstimator:
 
         if not self.kf.initialised:
             if z is not None:
-                done = self.init.add(*z)
+                # A restart mid-walk must still converge: walking, the sway is the
+                # measurement noise (§8.3), so the batch may move by the walking limit.
+                limit = self.cfg["init"]["walking_max_range_deg"] if self.mode == "walking" else None
+                done = self.init.add(*z, max_range_deg=limit)
                 if done is not None:
                     self.kf.initialise(*done)
         elif z is not None:

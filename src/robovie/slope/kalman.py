@@ -33,14 +33,16 @@ class RestInitializer:
     def count(self) -> int:
         return len(self._buf)
 
-    def add(self, roll_deg: float, pitch_deg: float):
-        """Add one sample; returns (mean[2], var[2]) when a still batch is complete, else None."""
+    def add(self, roll_deg: float, pitch_deg: float, max_range_deg: float | None = None):
+        """Add one sample; returns (mean[2], var[2]) when a still batch is complete, else None.
+        ``max_range_deg`` overrides the stillness limit for this batch (walking)."""
         self._buf.append((roll_deg, pitch_deg))
         if len(self._buf) < self.samples:
             return None
         a = np.asarray(self._buf)
         self._buf.clear()
-        if np.any(np.ptp(a, axis=0) > self.max_range_deg):
+        limit = self.max_range_deg if max_range_deg is None else float(max_range_deg)
+        if np.any(np.ptp(a, axis=0) > limit):
             self.rejections += 1  # moved during the capture: restart (§8.3 "a robot immobile")
             return None
         return a.mean(axis=0), a.var(axis=0, ddof=self.ddof)
