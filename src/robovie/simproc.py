@@ -158,7 +158,8 @@ def build_board(s: dict):
         from .physics.body import build_physics_board
         return build_physics_board(scenario=scenario, seed=s["seed"], board=s["board"], walk=walk)
     from .sim.factory import build_sim_board
-    return build_sim_board(board=s["board"], walk=walk, scenario=scenario, seed=s["seed"], model=model)
+    return build_sim_board(board=s["board"], walk=walk, scenario=scenario, seed=s["seed"], model=model,
+                           quirks=imu_quirks(s))
 
 
 def run(args) -> int:
