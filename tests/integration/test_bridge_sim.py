@@ -1,0 +1,290 @@
+"""The usb-bridge service process against `robovie sim` (the simulated board process) on a
+real Zenoh bus: the bridge's own pyusb code path over the sim's socket backend.
+
+Board variables are read back through the sim's ``robovie/@cmd/sim/var`` command, so
+what is checked is what the board holds, not what the bridge believes it wrote.
+"""
+from __future__ import annotations
+
+import math
+import os
+import queue
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from robovie import bus
+from robovie.robot_model import load_robot_model
+from conftest import wait_for
+
+pytestmark = pytest.mark.integration
+
+MODEL = load_robot_model()
+JOINT = "left_ankle_pitch"
+VAR = MODEL.offset_var_of(JOINT)
+UNITS_PER_DEG = MODEL.joints[JOINT].servo_units_per_deg
+
+
+def units(deg: float, joint: str = JOINT) -> int:
+    return round(deg * MODEL.joints[joint].servo_units_per_deg)
+
+
+def start_rig(procs, probe, tmp_path, *bridge_sets: str, sim_args: tuple = (), sock_name: str = "sim.sock"):
+    """`robovie sim` + the usb-bridge service on our own socket; returns (sock, bridge
+    process) once samples flow on robovie/imu/raw."""
+    sock = str(tmp_path / sock_name)
+    procs.robovie("sim", "sim", "--socket", sock, *sim_args)
+    wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
+    bridge = procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"',
+                           *[x for s in bridge_sets for x in ("--set", s)])
+    probe.listen(bus.IMU_RAW)
+    try:
+        probe.collect(bus.IMU_RAW, 5, timeout=10)
+    except AssertionError:
+        raise AssertionError("no samples; bridge log:\n" + procs.log_of("usb-bridge")[-3000:]) from None
+    return sock, bridge
+
+
+def drain(probe, pattern=bus.IMU_RAW) -> list[dict]:
+    """Everything queued on ``pattern`` so far, decoded, with ``_recv``."""
+    q = probe._subs[pattern][1]
+    out = []
+    while True:
+        try:
+            key, payload, _zts, recv = q.get_nowait()
+        except queue.Empty:
+            return out
+        m = bus.decode(key, payload)
+        m["_recv"] = recv
+        out.append(m)
+
+
+def board_var(probe, index: int) -> int:
+    r = probe.command("sim", "var", {"index": index})
+    assert r["ok"], r
+    return r["value"]
+
+
+class OffsetsSender:
+    def __init__(self, probe):
+        self.put = probe.publisher(bus.OFFSETS)
+        self.seq = 0
+
+    def send(self, offsets: dict, t: float | None = None) -> float:
+        t = time.time() if t is None else t
+        self.put(bus.encode(bus.OFFSETS, dict(seq=self.seq, t=t, offsets_deg=offsets, active=True, reason="")))
+        self.seq += 1
+        return t
+
+
+def bridge_status(probe) -> dict:
+    st = probe.status("usb-bridge")
+    assert st is not None, "usb-bridge does not answer its status query"
+    return st
+
+
+# ----------------------------------------------------------------------------- rate
+
+def test_bridge_publishes_consecutive_samples_at_200_hz(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    drain(probe)
+    msgs = probe.collect(bus.IMU_RAW, 1100, timeout=10)
+    seq = np.array([m["seq"] for m in msgs])
+    assert np.all(np.diff(seq) == 1), f"seq gaps at {np.nonzero(np.diff(seq) != 1)[0][:5]}"
+    t = np.array([m["t"] for m in msgs])
+    recv = np.array([m["_recv"] for m in msgs])
+    rate_t = (len(t) - 1) / (t[-1] - t[0])
+    rate_recv = (len(recv) - 1) / (recv[-1] - recv[0])
+    dt_ms, dr_ms = np.diff(t) * 1e3, np.diff(recv) * 1e3
+    print(f"\n[rate] {len(msgs)} samples: by sample t {rate_t:.2f} Hz (interval p50 {np.percentile(dt_ms, 50):.2f}"
+          f" p99 {np.percentile(dt_ms, 99):.2f} max {dt_ms.max():.2f} ms); by arrival {rate_recv:.2f} Hz"
+          f" (p50 {np.percentile(dr_ms, 50):.2f} p99 {np.percentile(dr_ms, 99):.2f} max {dr_ms.max():.2f} ms)")
+    assert 190.0 <= rate_t <= 210.0
+    assert 190.0 <= rate_recv <= 210.0
+    assert all(m["source"] == "usb" for m in msgs)
+
+
+# ----------------------------------------------------------------------------- offsets
+
+def test_offset_reaches_the_board_variable_within_100_ms(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    sender = OffsetsSender(probe)
+    assert board_var(probe, VAR) == 0
+    latencies = []
+    for deg in (3.0, -2.0, 4.5):
+        t0 = sender.send({JOINT: deg})
+        want = units(deg)
+        seen = wait_for(lambda: board_var(probe, VAR) == want and time.time(), 2.0, 0.002,
+                        f"variable {VAR} = {want}")
+        latencies.append(seen - t0)
+        time.sleep(0.1)
+    print(f"\n[offset latency] publish → board variable: {[round(x * 1e3, 1) for x in latencies]} ms "
+          f"(includes the var query round trip)")
+    assert max(latencies) < 0.100
+    st = bridge_status(probe)
+    assert st["extra"]["offsets_accepted"] >= 3 and st["extra"]["offsets_stale"] == 0
+
+
+def test_stale_offsets_are_not_written_and_are_counted(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    sender = OffsetsSender(probe)
+    max_age = bridge_status(probe)["config"]["bridge"]["offset_max_age_s"]
+    for _ in range(5):
+        sender.send({JOINT: 6.0}, t=time.time() - max_age - 0.3)
+        time.sleep(0.02)
+    st = wait_for(lambda: (s := bridge_status(probe))["extra"]["offsets_stale"] >= 5 and s, 3,
+                  what="5 stale offsets counted")
+    assert st["drop_reasons"].get("stale_offsets", 0) >= 5
+    assert st["extra"]["offsets_accepted"] == 0
+    time.sleep(0.1)                                   # several write slots later
+    assert board_var(probe, VAR) == 0
+    sender.send({JOINT: 1.0})                          # a fresh one right after is written
+    wait_for(lambda: board_var(probe, VAR) == units(1.0), 1, 0.005, "the fresh offset")
+
+
+def test_watchdog_ramps_the_offset_to_zero_after_offsets_stop(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    cfg = bridge_status(probe)["config"]["bridge"]
+    timeout_s, ramp_s = cfg["offset_timeout_s"], cfg["offset_ramp_s"]
+    sender = OffsetsSender(probe)
+    deg = 8.0
+    for _ in range(10):                                # a corrector publishing, then dying
+        t_last = sender.send({JOINT: deg})
+        time.sleep(0.02)
+    wait_for(lambda: board_var(probe, VAR) == units(deg), 1, 0.005, "the offset written")
+    trace = []
+    while time.time() < t_last + timeout_s + ramp_s + 0.3:
+        trace.append((time.time() - t_last, board_var(probe, VAR)))
+        time.sleep(0.005)
+    v = np.array(trace)
+    full = units(deg)
+    # held until the timeout, zero by timeout + ramp (+ one write slot and the query time)
+    assert np.all(v[v[:, 0] < timeout_s - 0.02, 1] == full)
+    assert np.all(v[v[:, 0] > timeout_s + ramp_s + 0.06, 1] == 0)
+    # a ramp, not a step: several intermediate values, never increasing
+    middle = v[(v[:, 1] != 0) & (v[:, 1] != full)]
+    assert len(np.unique(middle[:, 1])) >= 3, trace
+    assert np.all(np.diff(v[:, 1]) <= 0)
+    t_zero = v[v[:, 1] == 0][0, 0]
+    print(f"\n[watchdog] last offsets → first ramp value {middle[0, 0] * 1e3:.0f} ms, zero at {t_zero * 1e3:.0f} ms "
+          f"(timeout {timeout_s * 1e3:.0f} + ramp {ramp_s * 1e3:.0f} ms)")
+    assert bridge_status(probe)["extra"]["watchdog_ramps"] == 1
+
+
+def test_sigterm_zeroes_every_offset_variable(procs, probe, tmp_path):
+    _sock, bridge = start_rig(procs, probe, tmp_path)
+    sender = OffsetsSender(probe)
+    offsets = {name: 2.0 + 0.5 * i for i, name in enumerate(MODEL.joints)}
+    offsets = {n: MODEL.clamp_deg(n, v) for n, v in offsets.items()}
+    sender.send(offsets)
+    variables = {MODEL.offset_var_of(n): units(v, n) for n, v in offsets.items()}
+    wait_for(lambda: all(board_var(probe, i) == u for i, u in variables.items()), 2, 0.01,
+             "every offset written")
+    sender.send(offsets)                               # fresh, so no watchdog ramp is under way
+    os.killpg(bridge.pid, signal.SIGTERM)
+    assert bridge.wait(timeout=5) == 0
+    assert all(board_var(probe, i) == 0 for i in variables), {i: board_var(probe, i) for i in variables}
+    assert "offsets zeroed on exit: True" in procs.log_of("usb-bridge")
+
+
+# ----------------------------------------------------------------------------- unplug
+
+def unplug_for(probe, seconds: float, while_out=None) -> tuple[float, float, float, float]:
+    """Pull the simulated cable for ``seconds``; returns the times (unplug sent, unplug
+    acknowledged, replug sent, replug acknowledged). ``while_out()`` runs once the bridge
+    reports disconnected."""
+    t_unplug = time.time()
+    assert probe.command("sim", "unplug")["plugged"] is False
+    t_unplugged = time.time()
+    wait_for(lambda: bridge_status(probe)["state"] == "disconnected", 3, what="bridge reports disconnected")
+    if while_out is not None:
+        while_out()
+    time.sleep(max(0.0, seconds - (time.time() - t_unplugged)))
+    st = bridge_status(probe)
+    assert st["state"] == "disconnected" and st["extra"]["connected"] is False, st["state"]
+    t_replug = time.time()
+    assert probe.command("sim", "replug")["plugged"] is True
+    return t_unplug, t_unplugged, t_replug, time.time()
+
+
+def test_unplug_replug_cycle(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    retry_s = bridge_status(probe)["config"]["bridge"]["reconnect_interval_s"]
+    drain(probe)
+    time.sleep(0.3)
+    t_unplug, t_unplugged, t_replug, t_replugged = unplug_for(probe, 1.5)
+    wait_for(lambda: bridge_status(probe)["state"] == "running", retry_s + 2, what="bridge running again")
+    time.sleep(0.3)
+    msgs = drain(probe)
+    t = np.array([m["t"] for m in msgs])
+    before, after = t[t < t_unplugged], t[t > t_unplugged]
+    assert len(before) > 20 and len(after) > 20
+    # nothing was read while the cable was out (a sample in flight at the unplug aside)
+    assert not np.any((t > t_unplugged + 0.01) & (t < t_replug))
+    gap = after[0] - before[-1]
+    unplugged = t_replugged - t_unplug
+    print(f"\n[unplug] cable out {unplugged * 1e3:.0f} ms, sample gap {gap * 1e3:.0f} ms "
+          f"(first sample {(after[0] - t_replugged) * 1e3:.0f} ms after replug; retry every {retry_s} s)")
+    assert gap <= unplugged + retry_s + 0.1
+    assert np.all(np.diff([m["seq"] for m in msgs]) == 1)   # seq counts publications: no hole
+    st = bridge_status(probe)
+    assert st["extra"]["link"]["connects"] == 2 and st["extra"]["disconnected_cycles"] > 0
+    sender = OffsetsSender(probe)                      # a fresh offset after replug is written
+    sender.send({JOINT: 1.5})
+    wait_for(lambda: board_var(probe, VAR) == units(1.5), 1, 0.005, "the fresh offset")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bridge bug (src/robovie/stages/bridge.py, not ours): BridgeStage.on_offsets records "
+    "last_offsets_t/last_offsets_deg even when BridgeCore.submit drops the offsets because the "
+    "link is down; after replug the watchdog (offsets older than offset_timeout_s) ramps FROM "
+    "those unplugged values, so the first ramp write is the full offset sent while unplugged"))
+def test_offset_sent_while_unplugged_is_never_written(procs, probe, tmp_path):
+    start_rig(procs, probe, tmp_path)
+    retry_s = bridge_status(probe)["config"]["bridge"]["reconnect_interval_s"]
+    sender = OffsetsSender(probe)
+
+    def send_while_out():
+        for _ in range(10):
+            sender.send({JOINT: 5.0})
+            time.sleep(0.03)
+
+    assert board_var(probe, VAR) == 0
+    _, _, _, t_replugged = unplug_for(probe, 1.0, send_while_out)
+    wait_for(lambda: bridge_status(probe)["state"] == "running", retry_s + 2, what="bridge running again")
+    trace = []
+    while time.time() < t_replugged + 1.2 + retry_s:      # past the watchdog's timeout + ramp
+        trace.append(board_var(probe, VAR))
+        time.sleep(0.01)
+    assert set(trace) == {0}, f"offset sent while unplugged was written after replug: {sorted(set(trace))}"
+
+
+# ----------------------------------------------------------------------------- accelerometer
+
+def test_accelerometer_through_the_bridge_points_as_the_truth_on_a_10_deg_plane(procs, probe, tmp_path):
+    from robovie.frames import quat_to_matrix
+    from robovie.sim.config import load_board_config
+    from robovie.sim.imu_model import ImuQuirks, Vsix001Model, accel_counts_to_torso_g
+    cfg = load_board_config()
+    calib = Vsix001Model(cfg["imu"], np.random.default_rng(0), ImuQuirks.all_off()).nominal_calibration()
+    for scenario in ("fixed:pitch_deg=10", "fixed:roll_deg=10"):
+        start_rig(procs, probe, tmp_path, sock_name=f"sim-{scenario[6:11]}.sock", sim_args=("--scenario", scenario, "--walk", "standing",
+                                                    "--set", 'sim.imu_quirks_off=["all"]'))
+        truth = probe.collect(bus.SIM_TRUTH, 3, timeout=5)[-1]
+        msgs = probe.collect(bus.IMU_RAW, 50, timeout=5)
+        counts = np.array([[m["acc_x_counts"], m["acc_y_counts"], m["acc_z_counts"]] for m in msgs])
+        assert np.all(counts == counts[0])             # quirks off: no noise, no dropouts
+        g_torso = accel_counts_to_torso_g(counts.mean(axis=0), calib, cfg["imu"]["axes_in_torso"])
+        up_torso = quat_to_matrix(truth["torso_quat_wxyz"]).T @ [0.0, 0.0, 1.0]
+        err_deg = math.degrees(math.acos(min(1.0, float(np.dot(g_torso, up_torso) / np.linalg.norm(g_torso)))))
+        tilt = truth["plane_pitch_deg"] if "pitch" in scenario else truth["plane_roll_deg"]
+        print(f"\n[accel] {scenario}: truth tilt {tilt:.3f}°, accel vs truth up {err_deg:.4f}°")
+        assert abs(tilt - 10.0) < 1e-6
+        assert abs(max(abs(truth["torso_pitch_deg"]), abs(truth["torso_roll_deg"])) - 10.0) < 0.5
+        assert err_deg < 0.1
+        procs.stop_all()
+        procs.procs.clear()
+        probe._subs.pop(bus.IMU_RAW)[0].undeclare()
+        probe._subs.pop(bus.SIM_TRUTH)[0].undeclare()
