@@ -1,0 +1,123 @@
+"""Issue 2 acceptance: `robovie up` starts real processes on a real Zenoh bus; samples
+cross processes on every key; a killed service is restarted; malformed payloads on every
+key are counted in robovie/@status/... while the services keep running."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+
+import msgpack
+import pytest
+
+from conftest import REPO, BusProbe, Procs, _ports_free, wait_for
+from robovie import bus
+
+pytestmark = pytest.mark.integration
+STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    import random
+    tmp = tmp_path_factory.mktemp("up")
+    mp = pytest.MonkeyPatch()
+    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
+    procs = Procs(tmp)
+    up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
+                            "--record-dir", str(tmp / "rec"), "--status-every", "0"])
+    probe = BusProbe()
+    try:
+        wait_for(lambda: all(probe.status(s, 0.5) for s in STAGES), 40, 0.2, "every service's status")
+        yield procs, probe, up, tmp
+    finally:
+        probe.close()
+        procs.stop_all()
+        mp.undo()
+
+
+def test_a_sample_crosses_processes_on_each_of_the_four_keys(pipeline):
+    procs, probe, up, _tmp = pipeline
+    raw = probe.collect(bus.IMU_RAW, 20, 15)
+    orient = probe.collect(bus.ORIENT, 20, 15)
+    slope = probe.collect(bus.SLOPE, 5, 15)
+    offsets = probe.collect(bus.OFFSETS, 5, 15)
+    assert {m["source"] for m in raw} == {"usb"}
+    # each stage consumed what the previous one published, in another process
+    fusion = probe.status("fusion")
+    slope_st = probe.status("slope-estimator")
+    corr = probe.status("corrector")
+    bridge = probe.status("usb-bridge")
+    assert fusion["inputs"][bus.IMU_RAW]["received"] > 0 and fusion["outputs"][bus.ORIENT]["published"] > 0
+    assert slope_st["inputs"][bus.ORIENT]["received"] > 0 and slope_st["outputs"][bus.SLOPE]["published"] > 0
+    assert corr["inputs"][bus.SLOPE]["received"] > 0 and corr["outputs"][bus.OFFSETS]["published"] > 0
+    assert bridge["inputs"][bus.OFFSETS]["received"] > 0
+    pids = {s: probe.status(s)["pid"] for s in STAGES}
+    assert len(set(pids.values())) == len(STAGES) and os.getpid() not in pids.values()
+    # an orientation carries the source time of the raw sample it was computed from
+    later_raw_t = {m["t"] for m in probe.collect(bus.IMU_RAW, 50, 15)}
+    later_orient = probe.collect(bus.ORIENT, 20, 15)
+    assert sum(m["t"] in later_raw_t for m in later_orient) >= 10
+    assert all(isinstance(m["ready"], bool) for m in slope) and all(len(m["offsets_deg"]) in (0, 17) for m in offsets)
+
+
+def test_a_killed_service_is_restarted_by_the_launcher(pipeline):
+    procs, probe, up, _tmp = pipeline
+    old = probe.status("fusion")["pid"]
+    os.kill(old, signal.SIGKILL)
+    new = wait_for(lambda: (st := probe.status("fusion", 0.5)) and st["pid"] != old and st["pid"],
+                   20, 0.2, "fusion restarted with a new pid")
+    assert new != old
+    wait_for(lambda: probe.status("fusion")["outputs"].get(bus.ORIENT, {}).get("published", 0) > 10,
+             15, 0.2, "the restarted fusion publishing again")
+    assert up.poll() is None
+
+
+def _hostile_payloads(key: str) -> list[bytes]:
+    good = {bus.IMU_RAW: dict(seq=0, t=time.time(), acc_x_counts=0, acc_y_counts=0, acc_z_counts=-1000,
+                              gyro_x_counts=0, gyro_y_counts=0, pose_status=0),
+            bus.ORIENT: dict(seq=0, t=time.time(), quat_wxyz=[1.0, 0, 0, 0], roll_deg=0.0, pitch_deg=0.0,
+                             gyro_x_rad_s=0.0, gyro_y_rad_s=0.0, quality="ok"),
+            bus.SLOPE: dict(seq=0, t=time.time(), slope_pitch_deg=0.0, slope_roll_deg=0.0, var_pitch_deg2=1.0,
+                            var_roll_deg2=1.0, mode="standing", ready=True),
+            bus.OFFSETS: dict(seq=0, t=time.time(), offsets_deg={"left_knee": 1.0}, active=True, reason="")}[key]
+    first_num = next((k for k, v in good.items() if k not in ("seq", "t") and isinstance(v, (int, float))
+                      and not isinstance(v, bool)), "t")
+    return [
+        b"\xc1\xc1 definitely not msgpack",
+        msgpack.packb({**good, "v": 1, first_num: "a string"}),
+        msgpack.packb({**good, "v": 1, first_num: math.nan}),
+        msgpack.packb({**good, "v": 1, "huge": list(range(60))}),
+        msgpack.packb(list(range(5000))),
+        b"\x00" * (bus.MAX_PAYLOAD_BYTES + 10),
+    ]
+
+
+def test_malformed_payloads_on_every_key_are_counted_and_services_keep_running(pipeline):
+    procs, probe, up, _tmp = pipeline
+    subscribers = {bus.IMU_RAW: ["fusion", "slope-estimator", "corrector"], bus.ORIENT: ["slope-estimator", "corrector"],
+                   bus.SLOPE: ["corrector"], bus.OFFSETS: ["usb-bridge", "slope-estimator"]}
+    before = {(s, k): probe.status(s)["inputs"].get(k, {}).get("dropped", 0)
+              for k, subs in subscribers.items() for s in subs}
+    for key in subscribers:
+        put = probe.publisher(key)
+        for p in _hostile_payloads(key):
+            put(p)
+            time.sleep(0.01)
+
+    def counted():
+        return all(probe.status(s)["inputs"].get(k, {}).get("dropped", 0) - before[(s, k)] >= 6
+                   for k, subs in subscribers.items() for s in subs)
+
+    wait_for(counted, 10, 0.2, "every hostile payload counted by every subscriber")
+    for s in STAGES:
+        st = probe.status(s)
+        assert st is not None and st["state"] not in ("stopping", "failed"), st["state"]
+    assert probe.status("fusion")["drop_reasons"].get("malformed", 0) >= 6
+    # still working: fresh samples keep flowing on every key
+    for k in (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS):
+        probe.collect(k, 3, 10)
+    assert up.poll() is None
