@@ -42,7 +42,7 @@ def _foot_track(phase: float, swing_start: float, half_travel_m: float, lift_m: 
 
 
 def generate_walk_poses(model: RobotModel | None = None, *, step_length_m: float = 0.025,
-                        lift_m: float = 0.018, sway_m: float = 0.015, period_s: float = 1.0,
+                        lift_m: float = 0.018, sway_m: float = 0.024, period_s: float = 1.0,
                         arm_swing_deg: float = 8.0) -> list[dict]:
     """The pose list of the walk: dicts ``name, status, time_s, joints_deg`` (17 joints).
 
@@ -97,7 +97,7 @@ def poses_to_toml(poses: list[dict], name: str, description: str) -> str:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     out = argv[0] if argv else str(resources.files("robovie").joinpath("data/walks/default_walk.toml"))
-    defaults = dict(step_length_m=0.025, lift_m=0.018, sway_m=0.015, period_s=1.0, arm_swing_deg=8.0)
+    defaults = dict(step_length_m=0.025, lift_m=0.018, sway_m=0.024, period_s=1.0, arm_swing_deg=8.0)
     text = poses_to_toml(generate_walk_poses(**defaults), "default",
                          "Gentle forward walk, 8 poses per 1 s cycle: " +
                          ", ".join(f"{k}={v}" for k, v in defaults.items()))
