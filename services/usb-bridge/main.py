@@ -36,7 +36,9 @@ def main(argv=None) -> int:
             svc.set_state("disconnected", f"{stage.last_error}; retrying every {cfg['bridge']['reconnect_interval_s']} s")
 
     def on_offsets(msg, meta):
-        if not stage.on_offsets(msg):
+        if not stage.connected:
+            stage.on_offsets(msg)  # counted, never written later
+        elif not stage.on_offsets(msg):
             svc.count_drop(bus.OFFSETS, "stale_offsets", f"offsets computed {meta.recv_time - msg['t']:.3f} s ago")
 
     svc.subscribe(bus.OFFSETS, on_offsets)

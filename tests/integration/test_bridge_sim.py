@@ -236,11 +236,6 @@ def test_unplug_replug_cycle(procs, probe, tmp_path):
     wait_for(lambda: board_var(probe, VAR) == units(1.5), 1, 0.005, "the fresh offset")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bridge bug (src/robovie/stages/bridge.py, not ours): BridgeStage.on_offsets records "
-    "last_offsets_t/last_offsets_deg even when BridgeCore.submit drops the offsets because the "
-    "link is down; after replug the watchdog (offsets older than offset_timeout_s) ramps FROM "
-    "those unplugged values, so the first ramp write is the full offset sent while unplugged"))
 def test_offset_sent_while_unplugged_is_never_written(procs, probe, tmp_path):
     start_rig(procs, probe, tmp_path)
     retry_s = bridge_status(probe)["config"]["bridge"]["reconnect_interval_s"]

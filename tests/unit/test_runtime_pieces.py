@@ -84,4 +84,4 @@ def test_launcher_restarts_a_crashing_child_with_backoff(tmp_path):
     assert c.restarts >= 3 and c.last_exit == 3
     assert "restarting in 0.1 s" in text and "restarting in 0.2 s" in text and "restarting in 0.4 s" in text
     assert ok.pid == steady_pid and ok.restarts == 0
-    assert len(marker.read_text()) >= 4
+    assert len(marker.read_text()) >= 3  # the last restart may not have run its line yet

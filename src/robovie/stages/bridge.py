@@ -37,6 +37,7 @@ class BridgeStage:
         self._decay_from: dict | None = None          # offsets at the start of a watchdog ramp
         self._decay_start: float | None = None
         self.counters = {"offsets_accepted": 0, "offsets_stale": 0, "offsets_unknown_joint": 0,
+                         "offsets_while_disconnected": 0,
                          "watchdog_ramps": 0, "disconnected_cycles": 0, "read_errors": 0}
         self.connected = False
         self.last_error = ""
@@ -44,6 +45,10 @@ class BridgeStage:
     # -- offsets in -----------------------------------------------------------------------
     def on_offsets(self, msg: dict, now: float | None = None) -> bool:
         now = self.clock() if now is None else now
+        if not self.core.link.connected:
+            # never written later, and not the base of the watchdog's ramp either
+            self.counters["offsets_while_disconnected"] += 1
+            return False
         if now - msg["t"] > self.cfg["offset_max_age_s"] or msg["t"] - now > self.cfg["offset_max_age_s"]:
             self.counters["offsets_stale"] += 1
             return False
