@@ -147,7 +147,11 @@ def build_children(args) -> list[Child]:
                     "--body", args.sim, "--scenario", args.scenario]
         for s in args.sim_set or []:
             sim_argv += ["--set", s]
+        if args.walk:
+            sim_argv += ["--walk", args.walk]
         children.append(Child("sim", sim_argv + common, env))
+        if args.vgyro_sim:
+            children.append(Child("vgyro-sim", [sys.executable, "-m", "robovie.cli", "vgyro-sim"] + common, env))
     for name in PIPELINE:
         if name in without:
             continue
@@ -161,6 +165,8 @@ def build_children(args) -> list[Child]:
             argv += ["--config", str(cfg_file)]
         if name == "usb-bridge" and sim:
             argv += ["--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{args.sim_socket}"']
+        if name in ("slope-estimator", "corrector") and args.walk:
+            argv += ["--set", f'walk.name="{args.walk}"']
         if name == "recorder" and args.record_dir:
             argv += ["--set", f'recorder.directory="{args.record_dir}"']
         for s in args.service_set or []:
@@ -175,10 +181,14 @@ def add_arguments(p) -> None:
     p.add_argument("--robot", action="store_true", help="use the real robot over USB (default: simulated)")
     p.add_argument("--sim", choices=("kinematic", "physics"), default="kinematic",
                    help="simulated body (default: kinematic)")
-    p.add_argument("--scenario", default="flat", help="simulated ground scenario name or TOML file")
-    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key")
+    p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], KIND one of fixed, ramp, hand_tilt, "
+                        "flat_then_incline (e.g. fixed:pitch_deg=-10)")
+    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key, e.g. sim.walk_start_s=5")
     p.add_argument("--sim-socket", default=os.environ.get("ROBOVIE_SIM_SOCKET", "/tmp/robovie-sim.sock"),
                    help="Unix socket of the simulated board")
+    p.add_argument("--vgyro-sim", action="store_true",
+                   help="also run a simulated visual gyroscope (robovie/vgyro from the sim truth)")
+    p.add_argument("--walk", help="the walk the robot plays (default: the board's); given to the sim and the stages")
     p.add_argument("--without", action="append", metavar="NAME", help="leave this service out (repeatable)")
     p.add_argument("--replace", action="append", metavar="NAME=COMMAND",
                    help="run COMMAND instead of service NAME (repeatable)")
