@@ -5,6 +5,8 @@ File (TOML)::
     [accel]
     zero_counts = [x, y, z]          # counts at 0 g per axis
     one_g_counts = [x, y, z]         # counts for +1 g after zero removal, per axis
+    mounting_rotvec_deg = [x, y, z]  # optional (default 0): the board's rotation from its
+                                     # nominal mounting, IMU axes: v_measured = R(rv) @ v_nominal
     [gyro]
     offset_counts = [x, y]           # angular-acceleration offset (counts)
     scale_deg_per_count_s2 = [x, y]  # c_p: ω_deg_s = c_p·∫(g − offset)dt
@@ -31,9 +33,10 @@ class Calibration:
     gyro_offset_counts: tuple
     gyro_scale_deg_per_count_s2: tuple
     meta: dict = field(default_factory=dict)
+    acc_mounting_rotvec_deg: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
-        for name, n in (("acc_zero_counts", 3), ("acc_one_g_counts", 3),
+        for name, n in (("acc_zero_counts", 3), ("acc_one_g_counts", 3), ("acc_mounting_rotvec_deg", 3),
                         ("gyro_offset_counts", 2), ("gyro_scale_deg_per_count_s2", 2)):
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != n or not all(math.isfinite(x) for x in v):
@@ -41,6 +44,34 @@ class Calibration:
             object.__setattr__(self, name, v)
         if any(x == 0.0 for x in self.acc_one_g_counts):
             raise ValueError("acc one_g_counts must be non-zero")
+        if float(np.linalg.norm(self.acc_mounting_rotvec_deg)) > 20.0:
+            raise ValueError("accel mounting_rotvec_deg above 20 deg: not a mounting correction")
+
+    def mounting_correction(self) -> np.ndarray:
+        """3x3 ``C`` with ``v_nominal_imu = C @ v_measured_imu`` (= R(rotvec)ᵀ; identity by default)."""
+        return rotvec_matrix(np.radians(self.acc_mounting_rotvec_deg)).T
+
+
+def rotvec_matrix(rotvec_rad) -> np.ndarray:
+    """Rodrigues: rotation matrix of a rotation vector (rad)."""
+    v = np.asarray(rotvec_rad, dtype=float)
+    th = float(np.linalg.norm(v))
+    if th < 1e-15:
+        return np.eye(3)
+    k = v / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
+def matrix_rotvec(R) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix (angles below π)."""
+    R = np.asarray(R, float)
+    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-9:
+        return 0.5 * w
+    return th / (2.0 * math.sin(th)) * w
 
 
 def load_calibration(path) -> Calibration:
@@ -49,7 +80,8 @@ def load_calibration(path) -> Calibration:
     try:
         return Calibration(d["accel"]["zero_counts"], d["accel"]["one_g_counts"],
                            d["gyro"]["offset_counts"], d["gyro"]["scale_deg_per_count_s2"],
-                           dict(d.get("meta", {})))
+                           dict(d.get("meta", {})),
+                           tuple(d["accel"].get("mounting_rotvec_deg", (0.0, 0.0, 0.0))))
     except KeyError as e:
         raise ValueError(f"{path}: missing calibration key {e}") from None
 
@@ -69,6 +101,7 @@ def save_calibration(cal: Calibration, path) -> None:
     lines = ["[accel]",
              f"zero_counts = {_toml_value(cal.acc_zero_counts)}",
              f"one_g_counts = {_toml_value(cal.acc_one_g_counts)}",
+             f"mounting_rotvec_deg = {_toml_value(cal.acc_mounting_rotvec_deg)}",
              "", "[gyro]",
              f"offset_counts = {_toml_value(cal.gyro_offset_counts)}",
              f"scale_deg_per_count_s2 = {_toml_value(cal.gyro_scale_deg_per_count_s2)}", ""]
@@ -102,6 +135,41 @@ def accel_constants(gravity_captures: dict, horizontal_captures: dict | None = N
     return tuple(zero.tolist()), tuple(one_g.tolist())
 
 
+def accel_mounting(gravity_captures: dict, zero_counts, one_g_counts, signs=None) -> tuple:
+    """Mounting rotation vector (deg, IMU axes) from the gravity captures: what the thesis'
+    gravity-along-each-axis captures also show, the off-axis response (§6.1.3).
+
+    ``gravity_captures`` maps a capture name to (N, 3) raw counts; the name is ``"x"``,
+    ``"-x"``, ``"y"``, ... : the IMU axis the specific force (+1 g, "up") was along when the
+    robot body was held that way (``signs`` may override: name → (axis index, ±1)). Each
+    capture, zero-removed and scaled, is the measured direction ``u = R · s·e_axis``;
+    ``R`` is the rotation that best maps the nominal directions onto the measured ones
+    (orthogonal Procrustes / Kabsch, SVD), so any 2 non-parallel captures determine it.
+    """
+    zero = np.asarray(zero_counts, float)
+    one_g = np.abs(np.asarray(one_g_counts, float))
+    H = np.zeros((3, 3))
+    n_dirs = set()
+    for name, cap in gravity_captures.items():
+        if signs and name in signs:
+            i, sgn = signs[name]
+        else:
+            sgn = -1.0 if name.startswith("-") else 1.0
+            i = AXES.index(name.lstrip("+-"))
+        u = (np.mean(np.asarray(cap, float), axis=0) - zero) / one_g
+        u = u / np.linalg.norm(u)
+        e = np.zeros(3)
+        e[i] = sgn
+        H += np.outer(u, e)
+        n_dirs.add(i)
+    if len(n_dirs) < 2:
+        raise ValueError("the mounting needs captures along at least two different axes")
+    U, _s, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return tuple(np.degrees(matrix_rotvec(R)).tolist())
+
+
 # ---- gyro (§6.1.3, fig. 6.4) ------------------------------------------------------------
 
 def cumulative_integral(t_s, y):
@@ -122,11 +190,19 @@ class GyroAxisCalibration:
     angle_counts_s2: np.ndarray     # ∫∫ (g − offset), x(t)
 
 
-def gyro_axis_constants(t_s, counts, t0, t1, t2, t3=None, angle_deg: float = 90.0) -> GyroAxisCalibration:
+def gyro_axis_constants(t_s, counts, t0, t1, t2, t3=None, angle_deg: float = 90.0,
+                        shift_correction: bool = False) -> GyroAxisCalibration:
     """Still [t0,t1], rotate ``angle_deg`` over [t1,t2], still [t2,t3] (§6.1.3).
 
     offset = (v(t1) − v(t0)) / (t1 − t0), v = ∫ g dt; remove it, integrate twice;
-    c_p = angle / x(t2) with x integrated from t0.
+    c_p = angle / x(t2) with x integrated from t0 (the thesis' method).
+
+    ``shift_correction`` (needs ``t3`` > ``t2``): the offset differs after the turn (the
+    gravity direction changed, §6.1.3 fig. 6.4), which makes x(t2) err by the double
+    integral of that shift. The still phase [t2, t3] measures the new offset (slope of v
+    there); the offset is taken to move linearly from the old to the new one over
+    [t1, t2], and that ramp is removed before the second integration. The returned
+    ``offset_counts`` is still the one at rest before the turn.
     """
     t = np.asarray(t_s, float)
     g = np.asarray(counts, float)
@@ -137,6 +213,13 @@ def gyro_axis_constants(t_s, counts, t0, t1, t2, t3=None, angle_deg: float = 90.
     offset = (v_at(v_raw, t1) - v_at(v_raw, t0)) / (t1 - t0)
     v = cumulative_integral(t, g - offset)
     v = v - v_at(v, t0)
+    if shift_correction:
+        if t3 is None or not t3 > t2:
+            raise ValueError("shift_correction needs a still phase t3 > t2")
+        shift = (v_at(v, t3) - v_at(v, t2)) / (t3 - t2)   # new offset − old offset
+        ramp = np.clip((t - t1) / (t2 - t1), 0.0, 1.0)
+        v = cumulative_integral(t, g - offset - shift * ramp)
+        v = v - v_at(v, t0)
     x = cumulative_integral(t, v)
     x = x - v_at(x, t0)
     x_t2 = v_at(x, t2)
@@ -183,6 +266,7 @@ def compare_calibrations(new: Calibration, old: Calibration, rel_tol: float = 0.
     rows = []
     ref_acc = max(abs(x) for x in old.acc_one_g_counts)
     for key, ref in (("acc_zero_counts", ref_acc), ("acc_one_g_counts", None),
+                     ("acc_mounting_rotvec_deg", 10.0),  # rel_tol 0.1 → a 1° change flags
                      ("gyro_offset_counts", None), ("gyro_scale_deg_per_count_s2", None)):
         for i, (o, n) in enumerate(zip(getattr(old, key), getattr(new, key))):
             denom = ref if ref is not None else max(abs(o), 1e-12)

@@ -12,6 +12,8 @@ from robovie.fusion.pipeline import FusionCore, Quality
 CAL = Calibration([14.0, -22.0, 31.0], [968.0, 1034.0, 1000.0], [2.6, -1.8], [4.8, 5.3])
 CFG = load_fusion_config()
 M = np.array(CFG["imu_to_torso"]["matrix"])  # v_torso = M v_imu
+# the thesis-faithful path: offset only when standing, no rest detector, no |ω| bound
+THESIS = {"bias": {"standing_removal": False, "max_rate_deg_s": 0.0}, "rest": {"enabled": False}}
 
 
 def raw_sample(t, up_torso, alpha_torso_deg_s2=(0.0, 0.0, 0.0)):
@@ -49,7 +51,7 @@ def test_tilted_robot_reads_its_roll_and_pitch(roll_deg, pitch_deg):
 
 
 def test_angular_acceleration_is_integrated_to_torso_rate():
-    core = FusionCore(CAL)
+    core = FusionCore(CAL, config=load_fusion_config(overrides=THESIS))
     t = 0.0
     core.process(raw_sample(t, [0, 0, 1]))
     for _ in range(100):                       # 20 deg/s² about torso x for 0.5 s
@@ -102,7 +104,8 @@ def test_walking_mode_removes_a_gyro_offset_that_standing_mode_integrates():
     wrong = Calibration(CAL.acc_zero_counts, CAL.acc_one_g_counts, [2.0, -1.8], CAL.gyro_scale_deg_per_count_s2)
     rates = {}
     for mode in ("standing", "walking"):
-        cfg = load_fusion_config(overrides={"bias": {"mode": mode, "window_samples": 100}})
+        cfg = load_fusion_config(overrides={**THESIS, "bias": {**THESIS["bias"], "mode": mode,
+                                                               "window_samples": 100}})
         core = FusionCore(wrong, config=cfg)    # offset 0.6 counts off on x
         for i in range(600):
             r = core.process(raw_sample(i * 0.005, [0, 0, 1]))

@@ -12,6 +12,11 @@ from collections import deque
 import numpy as np
 
 
+def adc_rail_ok(value_counts: float, adc_min_counts: float, adc_max_counts: float) -> bool:
+    """False at the 12-bit ADC's rails: a clipped conversion is as wrong as a failed read."""
+    return adc_min_counts < value_counts < adc_max_counts
+
+
 def valid_mask(values_counts, threshold_counts: float):
     """True where |value| ≤ threshold (§6.1.3: larger values are failed reads or ≥ 6 g).
 
@@ -50,10 +55,17 @@ class GyroIntegrator:
     velocity for that sample. Δt ≤ 0 or above ``max_gap_s`` adds nothing.
     """
 
-    def __init__(self, offset_counts, scale_deg_per_count_s2, max_gap_s: float = math.inf):
+    def __init__(self, offset_counts, scale_deg_per_count_s2, max_gap_s: float = math.inf,
+                 leak_tau_s: float = 0.0, max_rate_deg_s: float = 0.0):
         self.offset_counts = np.asarray(offset_counts, dtype=float)
         self.scale_deg_per_count_s2 = np.asarray(scale_deg_per_count_s2, dtype=float)
         self.max_gap_s = max_gap_s
+        # robustness (0 = off, the thesis' plain integration): a leak pulls the velocity
+        # back to 0 with this time constant; a |ω| above max_rate is a broken integration
+        # (a spike or a clipped read integrated) and re-zeroes the velocity.
+        self.leak_tau_s = float(leak_tau_s)
+        self.max_rate_deg_s = float(max_rate_deg_s)
+        self.rate_resets = 0
         self.reset()
 
     def reset(self, omega_deg_s=None) -> None:
@@ -69,7 +81,13 @@ class GyroIntegrator:
                 inc = self.scale_deg_per_count_s2 * (counts - self.offset_counts) * dt
                 if valid is not None:
                     inc = np.where(valid, inc, 0.0)
-                self.omega_deg_s = self.omega_deg_s + inc
+                w = self.omega_deg_s
+                if self.leak_tau_s > 0.0:
+                    w = w * math.exp(-dt / self.leak_tau_s)
+                self.omega_deg_s = w + inc
+                if self.max_rate_deg_s > 0.0 and float(np.max(np.abs(self.omega_deg_s))) > self.max_rate_deg_s:
+                    self.omega_deg_s = np.zeros_like(self.omega_deg_s)
+                    self.rate_resets += 1
         if self.t_s is None or t_s > self.t_s:
             self.t_s = t_s
         return self.omega_deg_s.copy()
@@ -110,6 +128,74 @@ class MovingAverageBias:
             self._sum = np.sum(np.array(self._buf), axis=0)
             self._since_resum = 0
         return v - self._sum / len(self._buf)
+
+
+class RestDetector:
+    """Stillness from the last N samples: per-axis standard deviation of the accelerometer
+    (conditioned counts) and of the gyro's angular-acceleration counts below thresholds,
+    and |a| within ``max_norm_dev`` of 1 g. O(1) running sums.
+
+    At rest the true angular velocity is zero, whatever the integrated gyro says.
+    Accelerometer samples with a dropped axis (or an exact-zero dropout, §6.1.3) are left
+    out of the window.
+    """
+
+    def __init__(self, window_samples: int, max_acc_std_counts: float, max_gyro_std_counts: float,
+                 max_norm_dev: float, one_g_counts: float, max_acc_drift_counts: float = math.inf):
+        if int(window_samples) < 4:
+            raise ValueError("rest window_samples must be >= 4")
+        self.n = int(window_samples)
+        self.max_acc_drift_counts = float(max_acc_drift_counts)
+        self.max_acc_std_counts = float(max_acc_std_counts)
+        self.max_gyro_std_counts = float(max_gyro_std_counts)
+        self.max_norm_dev = float(max_norm_dev)
+        self.one_g_counts = float(one_g_counts)
+        self.reset()
+
+    def reset(self) -> None:
+        self._buf = deque()
+        self._half = deque()          # the newest n//2 accelerometer samples
+        self._h1 = np.zeros(3)
+        self._s1 = np.zeros(5)
+        self._s2 = np.zeros(5)
+        self._count = 0
+        self.at_rest = False
+
+    def update(self, acc_counts, gyro_counts) -> bool:
+        v = np.concatenate([np.asarray(acc_counts, float), np.asarray(gyro_counts, float)])
+        self._buf.append(v)
+        self._s1 += v
+        self._s2 += v * v
+        if len(self._buf) > self.n:
+            old = self._buf.popleft()
+            self._s1 -= old
+            self._s2 -= old * old
+        self._half.append(v[:3])
+        self._h1 += v[:3]
+        if len(self._half) > self.n // 2:
+            self._h1 -= self._half.popleft()
+        self._count += 1
+        if self._count >= 10_000:            # float drift of the running sums
+            arr = np.array(self._buf)
+            self._s1, self._s2, self._count = arr.sum(0), (arr * arr).sum(0), 0
+            self._h1 = np.array(self._half).sum(0)
+        if len(self._buf) < self.n:
+            self.at_rest = False
+            return False
+        mean = self._s1 / self.n
+        std = np.sqrt(np.maximum(self._s2 / self.n - mean * mean, 0.0))
+        norm_dev = abs(float(np.linalg.norm(mean[:3])) / self.one_g_counts - 1.0)
+        # a slow rotation hides in the noise of the spread but not in the mean's drift:
+        # newest half vs oldest half of the window
+        nh = len(self._half)
+        new_mean = self._h1 / nh
+        old_mean = (self._s1[:3] - self._h1) / (self.n - nh)
+        drift = float(np.max(np.abs(new_mean - old_mean)))
+        self.at_rest = bool(drift <= self.max_acc_drift_counts
+                            and np.all(std[:3] <= self.max_acc_std_counts)
+                            and np.all(std[3:] <= self.max_gyro_std_counts)
+                            and norm_dev <= self.max_norm_dev)
+        return self.at_rest
 
 
 def map_to_torso(imu_to_torso, v_imu):

@@ -143,7 +143,7 @@ class OrientationFilter:
 
     def __init__(self, mode: str = "projected", beta: float = 0.1, max_gap_s: float = 0.1,
                  gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05,
-                 bias_gain_zeta: float = 0.0):
+                 bias_gain_zeta: float = 0.0, beta_init: float | None = None, init_s: float = 0.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         if not (beta >= 0.0 and math.isfinite(beta)):
@@ -158,14 +158,38 @@ class OrientationFilter:
         # Madgwick 2010 §3.4 gyro bias drift compensation (ζ): b += ζ·(2 q* ⊗ Δq_ε)/Δt.
         # 0 = off, the plain update (the peer-matched one).
         self.bias_gain_zeta = float(bias_gain_zeta)
+        # fast initial / recovery convergence (x-io Fusion's initialisation gain): for
+        # init_s after an (re)initialisation or a boost(), β ramps linearly from beta_init
+        # down to beta. None or init_s = 0: off.
+        self.beta_init = self.beta if beta_init is None else float(beta_init)
+        if not (self.beta_init >= 0.0 and math.isfinite(self.beta_init)) or not init_s >= 0.0:
+            raise ValueError("beta_init must be finite and >= 0, init_s >= 0")
+        self.init_s = float(init_s)
+        self._boost_t0 = None
         self._step = _STEPS[mode]
         self.reset()
+
+    def boost(self) -> None:
+        """Restart the fast-convergence gain ramp (from the next update's time)."""
+        self._boost_t0 = None if self.init_s <= 0.0 else math.nan
+
+    def beta_at(self, t_s: float) -> float:
+        if self._boost_t0 is None:
+            return self.beta
+        if math.isnan(self._boost_t0):
+            self._boost_t0 = t_s
+        x = (t_s - self._boost_t0) / self.init_s
+        if x >= 1.0:
+            self._boost_t0 = None
+            return self.beta
+        return self.beta_init + (self.beta - self.beta_init) * max(0.0, x)
 
     def reset(self) -> None:
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.t_s = None
         self.initialised = False
         self.status = "initialising"
+        self._boost_t0 = None
         self._a_lp = None          # low-passed unit accel (gravity-rate estimate)
         self._da_lp = (0.0, 0.0, 0.0)
         self.gyro_bias_rad_s = [0.0, 0.0, 0.0]
@@ -181,6 +205,7 @@ class OrientationFilter:
         self.status = status
         self._a_lp = a
         self._da_lp = (0.0, 0.0, 0.0)
+        self.boost()
 
     def _gravity_rate_z(self, a, dt, gx, gy):
         """Sensor-z rate that explains the gravity vector's measured motion.
@@ -251,7 +276,7 @@ class OrientationFilter:
             g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
             q_gyro_only = self._step(self.q, g, None, 0.0, dt)
         try:
-            self.q = self._step(self.q, g, a, self.beta, dt)
+            self.q = self._step(self.q, g, a, self.beta_at(t_s), dt)
             if zeta > 0.0 and a is not None:
                 self._learn_bias(q_gyro_only, dt)
         except FloatingPointError:
@@ -269,4 +294,6 @@ def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = 
     f = cfg["filter"]
     return OrientationFilter(mode=mode or f["mode"], beta=f["beta"] if beta is None else beta,
                              max_gap_s=f["max_gap_s"], gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
-                             gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05))
+                             gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05),
+                             bias_gain_zeta=f.get("bias_gain_zeta", 0.0),
+                             beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0))

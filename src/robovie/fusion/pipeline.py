@@ -29,10 +29,10 @@ from enum import Enum
 import numpy as np
 
 from robovie.calibration import Calibration
-from robovie.frames import roll_pitch_from_quat
+from robovie.frames import quat_to_matrix, roll_pitch_from_quat
 from robovie.fusion import load_fusion_config
-from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias,
-                                         check_mapping, condition_accel)
+from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias, RestDetector,
+                                         adc_rail_ok, check_mapping, condition_accel)
 from robovie.fusion.madgwick import filter_from_config
 
 ACC_KEYS = ("acc_x_counts", "acc_y_counts", "acc_z_counts")
@@ -57,11 +57,28 @@ class FusionCore:
         self.calibration = calibration
         M = self.config["imu_to_torso"]["matrix"] if imu_to_torso is None else imu_to_torso
         self.imu_to_torso = check_mapping(M)
-        self.drop_threshold_counts = float(self.config["conditioning"]["drop_threshold_counts"])
+        cond = self.config["conditioning"]
+        self.drop_threshold_counts = float(cond["drop_threshold_counts"])
+        self.adc_rail = ((float(cond.get("adc_min_counts", -2048)), float(cond.get("adc_max_counts", 2047)))
+                         if cond.get("reject_adc_rail", False) else None)
+        # mounting correction (calibration [accel] mounting_rotvec_deg), applied to both
+        # sensors of the board before the IMU → torso mapping
+        self._imu_to_torso_corr = self.imu_to_torso @ calibration.mounting_correction()
         self.filter = filter_from_config(self.config)
+        b = self.config["bias"]
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
-                                   max_gap_s=self.filter.max_gap_s)
-        self.bias = MovingAverageBias(self.config["bias"]["window_samples"], n_axes=2)
+                                   max_gap_s=self.filter.max_gap_s, leak_tau_s=b.get("leak_tau_s", 0.0),
+                                   max_rate_deg_s=b.get("max_rate_deg_s", 0.0))
+        self.bias = MovingAverageBias(b["window_samples"], n_axes=2)
+        self.standing_removal = bool(b.get("standing_removal", False))
+        self.standing_bias = MovingAverageBias(b.get("standing_window_samples", b["window_samples"]), n_axes=2)
+        r = self.config.get("rest", {})
+        self.rest = (RestDetector(r["window_samples"], r["max_acc_std_counts"], r["max_gyro_std_counts"],
+                                  r["max_norm_dev"], abs(calibration.acc_one_g_counts[2]),
+                                  r.get("max_acc_drift_counts", math.inf))
+                     if r.get("enabled", False) else None)
+        self.recover_error_rad = math.radians(float(r.get("recover_error_deg", 0.0)))
+        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0}
         self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
         self._bias_mode = "standing"
         self.set_bias_mode(self.config["bias"]["mode"])
@@ -75,15 +92,22 @@ class FusionCore:
     def set_bias_mode(self, mode: str) -> None:
         if mode not in BIAS_MODES:
             raise ValueError(f"bias mode must be one of {BIAS_MODES}")
-        if mode != self._bias_mode:
-            self.bias.reset()
+        # both moving averages run on every sample, so a switch is seamless (a fresh
+        # window would high-pass the first samples after it to nothing)
         self._bias_mode = mode
 
     def reset(self) -> None:
         self.filter.reset()
         self.gyro.reset()
         self.bias.reset()
+        self.standing_bias.reset()
+        if self.rest is not None:
+            self.rest.reset()
         self._last = None
+
+    @property
+    def at_rest(self) -> bool:
+        return self.rest is not None and self.rest.at_rest
 
     def _result(self, t, quality):
         q = self.filter.quat
@@ -105,22 +129,48 @@ class FusionCore:
         if not math.isfinite(t):
             return self._rejected(sample)
         thr = self.drop_threshold_counts
-        acc_ok = [self.drops.check(k, v, thr) for k, v in zip(ACC_KEYS, acc)]
-        gyr_ok = [self.drops.check(k, v, thr) for k, v in zip(GYRO_KEYS, gyr)]
+        acc_ok = [self._check(k, v, thr) for k, v in zip(ACC_KEYS, acc)]
+        gyr_ok = [self._check(k, v, thr) for k, v in zip(GYRO_KEYS, gyr)]
         dropped = not (all(acc_ok) and all(gyr_ok))
+        a_imu = (condition_accel(acc, self.calibration.acc_zero_counts, self.calibration.acc_one_g_counts)
+                 if all(acc_ok) else None)
 
-        # gyro: offset, one integration (§6.1.3), optional walking bias removal (§8.2.2)
+        # rest detector (accelerometer samples with an exact-zero dropout left out)
+        if self.rest is not None and a_imu is not None and all(gyr_ok) and all(v != 0.0 for v in acc):
+            self.rest.update(a_imu, gyr)
+        at_rest = self.at_rest
+
+        # gyro: offset, one integration (§6.1.3), moving-average bias removal (§8.2.2:
+        # walking; standing too unless standing_removal is off, the thesis' path)
         omega_deg_s = self.gyro.update(t, [v if ok else 0.0 for v, ok in zip(gyr, gyr_ok)], valid=gyr_ok)
+        if at_rest:   # still: the true rate is 0, whatever the integration accumulated
+            self.gyro.reset(np.zeros(2))
+            self.gyro.t_s = t
+            omega_deg_s = np.zeros(2)
+            self.counters["rest_samples"] += 1
+        w_walk = self.bias.update(omega_deg_s)
+        w_stand = self.standing_bias.update(omega_deg_s)
         if self._bias_mode == "walking":
-            omega_deg_s = self.bias.update(omega_deg_s)
+            omega_deg_s = w_walk
+        elif self.standing_removal:
+            omega_deg_s = w_stand
+        if at_rest:
+            omega_deg_s = np.zeros(2)
         omega_imu = np.radians([omega_deg_s[0], omega_deg_s[1], 0.0])
-        self._omega_torso = self.imu_to_torso @ omega_imu
+        self._omega_torso = self._imu_to_torso_corr @ omega_imu
 
-        if all(acc_ok):
-            a_imu = condition_accel(acc, self.calibration.acc_zero_counts, self.calibration.acc_one_g_counts)
-            a_torso = self.imu_to_torso @ a_imu
+        if a_imu is not None:
+            a_torso = self._imu_to_torso_corr @ a_imu
         else:
             a_torso = (0.0, 0.0, 0.0)  # zero norm: the filter skips the correction
+        if at_rest and self.recover_error_rad > 0.0 and self.filter.initialised and a_imu is not None:
+            # recovery: at rest the accelerometer is the truth; far from it → fast gain again
+            g_est = quat_to_matrix(self.filter.quat)[2, :]
+            n = float(np.linalg.norm(a_torso))
+            if n > 0 and math.acos(max(-1.0, min(1.0, float(g_est @ a_torso) / n))) > self.recover_error_rad:
+                if getattr(self.filter, "_boost_t0", None) is None:
+                    self.filter.boost()
+                    self.counters["recoveries"] += 1
         self.filter.update(t, self._omega_torso, a_torso)
         st = self.filter.status
         if st == "rejected":
@@ -131,12 +181,21 @@ class FusionCore:
             quality = Quality.REINITIALISED
             self.gyro.reset()     # the integrated velocity is meaningless across a gap
             self.bias.reset()
+            self.standing_bias.reset()
         elif dropped:
             quality = Quality.DROPPED_SAMPLE
         else:
             quality = Quality.OK
         self._last = self._result(t, quality)
         return self._last
+
+    def _check(self, axis: str, value: float, thr: float) -> bool:
+        ok = self.drops.check(axis, value, thr)
+        if ok and self.adc_rail is not None and not adc_rail_ok(value, *self.adc_rail):
+            self.drops.counts[axis] += 1
+            self.counters["adc_rail"] += 1
+            return False
+        return ok
 
     def _rejected(self, sample):
         t = sample.get("t") if isinstance(sample, dict) else None
