@@ -82,9 +82,15 @@ class KinematicBody:
 
     def __init__(self, sole_fn: SoleFn, scenario, servo_max_speed_rad_s: float,
                  stance_hysteresis_m: float = 0.001, initial_joints_deg: dict | None = None,
-                 contact_softness_m: float = 0.002):
+                 contact_softness_m: float = 0.002, servo_time_constant_s: float = 0.0):
         if servo_max_speed_rad_s <= 0:
             raise ValueError("servo_max_speed_rad_s must be > 0")
+        if not servo_time_constant_s >= 0:
+            raise ValueError("servo_time_constant_s must be >= 0")
+        # (slope/corrector owner, closed-loop issue 6) first-order servo response on top of
+        # the speed limit: 0 = a command step is executed within one body step, which turns
+        # every 50 Hz offset step into an angular-acceleration doublet the 200 Hz reads alias
+        self.servo_tau_s = float(servo_time_constant_s)
         if not contact_softness_m > 0:
             raise ValueError("contact_softness_m must be > 0")
         self.softness_m = contact_softness_m
@@ -174,10 +180,12 @@ class KinematicBody:
         if self.joints_deg is None or self.t_s is None:
             self.joints_deg = {**(self.joints_deg or {}), **cmd}
             return
-        lim = self.max_speed_deg_s * (t_s - self.t_s)
+        dt = t_s - self.t_s
+        lim = self.max_speed_deg_s * dt
+        k = 1.0 - math.exp(-dt / self.servo_tau_s) if self.servo_tau_s > 0 else 1.0
         for name, target in cmd.items():
             cur = self.joints_deg.get(name, target)
-            self.joints_deg[name] = cur + max(-lim, min(lim, target - cur))
+            self.joints_deg[name] = cur + max(-lim, min(lim, k * (target - cur)))
 
     def _choose_stance(self, R_plane: np.ndarray, soles: dict) -> str:
         clearance = {}

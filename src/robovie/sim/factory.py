@@ -21,7 +21,8 @@ def build_sim_board(board="sim_default", walk=None, scenario="fixed", seed=0, cl
     motion = walk if hasattr(walk, "joints_deg_at") else load_walk(walk or cfg["board"]["walk"])
     body = KinematicBody.from_model(model, make_scenario(scenario),
                                     servo_max_speed_rad_s=cfg["board"]["servo_max_speed_rad_s"],
-                                    stance_hysteresis_m=cfg["board"]["stance_hysteresis_m"])
+                                    stance_hysteresis_m=cfg["board"]["stance_hysteresis_m"],
+                                    servo_time_constant_s=cfg["board"].get("servo_time_constant_s", 0.0))
     imu = Vsix001Model(cfg["imu"], np.random.default_rng(seed), quirks)
     return SimBoard(cfg["board"], imu, body, motion, OffsetMap.from_model(model),
                     status_var=model.status_var, clock=clock)

@@ -1,12 +1,18 @@
 """SlopeStage: robovie/orient (+ imu/raw pose status, + offsets in force) → robovie/slope.
 
-What is in force on the robot (§6: the FK needs the commanded joints): the newest
-robovie/offsets received within ``offsets_in_force_s``; after that the bridge's watchdog has
-taken them back to zero, and before any arrive none were applied (the bridge starts from
-zero), so ``{}`` is in force then.
+What is in force on the robot (§6: the FK needs the commanded joints) when an orientation
+was measured at ``t``: the newest robovie/offsets computed at or before
+``t − offsets_delay_s`` (the bus hop, the bridge's 50 Hz writes, the board's motor-tick
+latch and the servos' response lie between an offsets message and the body's motion;
+using a newer message reads a move that has not happened yet as a change of slope). Once
+the newest offsets are older than ``offsets_in_force_s`` the bridge's watchdog has taken
+them back to zero, and before any arrive none were applied (the bridge starts from zero),
+so ``{}`` is in force then.
 """
 from __future__ import annotations
 
+import bisect
+import collections
 import math
 from types import SimpleNamespace
 
@@ -28,6 +34,8 @@ class SlopeStage:
         self.pose = PoseTracker(self.walk, s["pose_max_age_s"])
         self.offsets_deg: dict = {}
         self.offsets_t: float | None = None
+        self.offsets_delay_s = float(s.get("offsets_delay_s", 0.0))
+        self._hist: collections.deque = collections.deque(maxlen=64)   # (t, offsets), t increasing
         self.last = None
         self.was_ready = False
 
@@ -35,12 +43,23 @@ class SlopeStage:
         self.pose.on_status(msg["t"], msg["pose_status"])
 
     def on_offsets(self, msg: dict) -> None:
-        self.offsets_deg, self.offsets_t = dict(msg["offsets_deg"]), msg["t"]
+        t = msg["t"]
+        if self._hist and t < self._hist[-1][0]:
+            self._hist.clear()              # the corrector restarted with another clock
+        self.offsets_deg, self.offsets_t = dict(msg["offsets_deg"]), t
+        self._hist.append((t, self.offsets_deg))
 
-    def offsets_in_force(self, now: float) -> dict:
+    def offsets_in_force(self, now: float, t_s: float | None = None) -> dict:
+        """Offsets acting on the body at ``t_s`` (default ``now``), see the module docstring."""
         if self.offsets_t is None or now - self.offsets_t > self.cfg["offsets_in_force_s"]:
             return {}
-        return self.offsets_deg
+        t = (now if t_s is None else t_s) - self.offsets_delay_s
+        i = bisect.bisect_right([h[0] for h in self._hist], t)
+        if i == 0:
+            # nothing that old kept: the oldest known (or none yet applied if the first
+            # offsets message is newer than the sample)
+            return {} if len(self._hist) < self._hist.maxlen else self._hist[0][1]
+        return self._hist[i - 1][1]
 
     def on_orient(self, msg: dict, now: float) -> dict | None:
         """The robovie/slope message for this orientation (None while fusion initialises)."""
@@ -48,7 +67,7 @@ class SlopeStage:
             return None
         est = self.estimator.update(msg["t"], msg["quat_wxyz"], now_s=now,
                                     pose=self.pose.pose_at(msg["t"]),
-                                    offsets_deg=self.offsets_in_force(now))
+                                    offsets_deg=self.offsets_in_force(now, msg["t"]))
         self.last = est
         init = math.isfinite(est.slope_pitch_deg) and math.isfinite(est.slope_roll_deg)
         return dict(t=est.t_s if math.isfinite(est.t_s) else msg["t"],
