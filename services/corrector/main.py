@@ -5,13 +5,12 @@ and a per-tick rate; stale or not-ready inputs ramp them to zero; a fall stops t
 published on robovie/events/corrector. Commands under robovie/@cmd/corrector/: on, off,
 set (run-time gains within validated bounds).
 """
-import sys
-
 from robovie import bus
 from robovie.config import require
-from robovie.runtime import Service
+from robovie.runtime import Service, exit_now
 from robovie.stages.common import stage_defaults
 from robovie.stages.corrector import CorrectorStage
+
 
 def validate(cfg):
     require(cfg, "stage.rate_hz", 1 <= cfg["stage"]["rate_hz"] <= 200, "must be in [1, 200]")
@@ -44,4 +43,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

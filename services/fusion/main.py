@@ -3,12 +3,11 @@
 Subscribes robovie/imu/raw (and robovie/vgyro), publishes robovie/orient for every
 sample. The algorithm is robovie.fusion.FusionCore; this file only wires it to the bus.
 """
-import sys
-
 from robovie import bus
 from robovie.stages.fusion import FusionStage
-from robovie.runtime import Service
+from robovie.runtime import Service, exit_now
 from robovie.stages.common import stage_defaults
+
 
 def main(argv=None) -> int:
     svc = Service("fusion", stage_defaults("fusion"), __doc__)
@@ -31,4 +30,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -4,10 +4,9 @@ A summary (counts, rates, gaps, lost samples per key) is printed at the end and 
 the file. A full disk or an unwritable path stops recording with a clear error and keeps
 what was written; a SIGKILL loses at most the last second.
 """
-import sys
 from pathlib import Path
 
-from robovie.runtime import Service
+from robovie.runtime import Service, exit_now
 from robovie.stages.recorder import run_recorder
 
 HERE = Path(__file__).resolve().parent
@@ -20,4 +19,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -5,12 +5,11 @@ commanded joints (walk at this instant + offsets in force); a Kalman filter smoo
 Command: robovie slope reset (robovie/@cmd/slope-estimator/reset) re-runs the rest
 initialisation.
 """
-import sys
-
 from robovie import bus
-from robovie.runtime import Service
+from robovie.runtime import Service, exit_now
 from robovie.stages.common import stage_defaults
 from robovie.stages.slope import SlopeStage
+
 
 def main(argv=None) -> int:
     svc = Service("slope-estimator", stage_defaults("slope-estimator"), __doc__)
@@ -38,4 +37,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -4,13 +4,12 @@ Reads the IMU and the status variable at bridge.rate_hz and publishes robovie/im
 writes robovie/offsets between reads (half-duplex). Unplugged: publishes nothing, says so
 in its status, retries every second. On exit every offset goes back to zero.
 """
-import sys
-
 from robovie import bus
 from robovie.config import ConfigError, require
-from robovie.runtime import Service
+from robovie.runtime import Service, exit_now
 from robovie.stages.bridge import BridgeStage
 from robovie.stages.common import stage_defaults
+
 
 def validate(cfg):
     b = cfg["bridge"]
@@ -49,4 +48,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 import zenoh
 
-from . import __version__, bus
+from . import __version__, bus, security
 from .config import ConfigError, common_defaults, layered, load_toml, merge
 
 log = logging.getLogger("robovie")
@@ -48,6 +48,12 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     slots = zcfg["slots"]
     listen, connect = list(zcfg["listen"]), list(zcfg["connect"])
     mode = zcfg["mode"]
+    creds = None
+    if security.secure_enabled(zcfg):  # issue 9: a client of the router, with our own password
+        creds = security.resolve_credentials(zcfg, slot_name)
+        mode, listen = "client", []
+        if not connect:
+            connect = [f"tcp/{host}:{base + zcfg.get('router_slot', 0)}"]
     if mode == "peer":
         if not listen and slot_name in slots:
             listen = [f"tcp/{host}:{base + slots[slot_name]}"]
@@ -58,7 +64,51 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
+    if creds is not None:
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
     return c
+
+
+def router_config(listen: list[str], dictionary_file: str | None, acl_json5: str | None) -> zenoh.Config:
+    """A session in router mode (``robovie router``): usrpwd against ``dictionary_file``
+    and Zenoh's access control from ``acl_json5`` (issue 9; see robovie.security)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"router"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", "[]")
+    if dictionary_file:
+        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary_file)))
+    if acl_json5:
+        c.insert_json5("access_control", acl_json5)
+    return c
+
+
+def run_router_session(args) -> int:
+    """``robovie router``: hold a router-mode session open until SIGINT/SIGTERM."""
+    zcfg = common_defaults()["zenoh"]
+    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
+    listen = args.listen or [f"tcp/{zcfg['host']}:{base + zcfg['router_slot']}"]
+    sdir = args.secrets_dir or zcfg.get("secrets_dir") or security.default_secrets_dir()
+    dic = security.dictionary_path(sdir)
+    if not dic.exists():
+        print(f"robovie router: no {dic}; run `robovie secrets init` first", file=sys.stderr)
+        return 2
+    acl = None if args.no_acl else (Path(args.acl).read_text() if args.acl else security.acl_text())
+    cfg = router_config(listen, str(dic), acl)
+    if args.print_config:
+        print(cfg.to_json5() if hasattr(cfg, "to_json5") else str(cfg))
+        return 0
+    stop = {"flag": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    with zenoh.open(cfg) as s:
+        print(f"robovie router {s.zid()} listening on {', '.join(listen)}; usrpwd {dic}; "
+              f"access control {'OFF' if acl is None else 'on'}", file=sys.stderr, flush=True)
+        while not stop["flag"]:
+            time.sleep(0.1)
+    return 0
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -86,11 +136,14 @@ def open_session(cfg: dict, slot_name: str | None = None) -> zenoh.Session:
     return zenoh.open(zenoh_config(cfg["zenoh"], slot_name))
 
 
-def tool_session(args: argparse.Namespace | None = None) -> zenoh.Session:
-    """A session for CLI tools (echo, hz, status, launcher): a peer that listens nowhere."""
+def tool_session(args: argparse.Namespace | None = None, identity: str | None = None) -> zenoh.Session:
+    """A session for CLI tools (echo, hz, status, launcher): a peer that listens nowhere
+    (in secure mode a client of the router, authenticated as ``identity`` or tools)."""
     cfg = common_defaults()
     if args is not None:
         cfg = apply_zenoh_arguments(cfg, args)
+    if identity:
+        cfg = {**cfg, "zenoh": {**cfg["zenoh"], "user": identity}}
     return open_session(cfg, None)
 
 
@@ -225,6 +278,7 @@ class Service:
         self.status_extra: Callable[[], dict] | None = None
         self._rlog: RateLimitedLog | None = None
         self._on_stop: list[Callable[[], None]] = []
+        self._stop_requested_at: float | None = None
         self._status_q = None
 
     # -- configuration -------------------------------------------------------------------
@@ -337,6 +391,8 @@ class Service:
             self._rlog(logging.ERROR, reason, message)
 
     def stop(self, *_: Any) -> None:
+        if not self._stop:
+            self._stop_requested_at = time.monotonic()
         self._stop = True
 
     # -- status --------------------------------------------------------------------------
@@ -461,11 +517,23 @@ class Service:
             token.undeclare()
             s.close()
             self.session = None
+            if self._stop_requested_at is not None:
+                self.log.info("stopped %.3f s after the request", time.monotonic() - self._stop_requested_at)
         return 0
 
     def on_stop(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread after the last sample, before the session closes."""
         self._on_stop.append(fn)
+
+
+def exit_now(code: int) -> None:
+    """End a service process once its loop has returned (session closed, files closed):
+    flush and leave without the interpreter's slow teardown of numpy/scipy/Zenoh threads,
+    which under load can take longer than the 1 s a stop is allowed."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(int(code or 0))
 
 
 # ----------------------------------------------------------------------------- tool helpers
