@@ -30,6 +30,11 @@ COMMANDS = {
     "plot": ("robovie.recorder.cli", "add_plot_arguments", "run_plot", "thesis-style PNG plots of a recording"),
     "replay-pipeline": ("robovie.recorder.cli", "add_replay_pipeline_arguments", "run_replay_pipeline",
                         "re-run fusion → slope → corrector in-process on a recording"),
+    # issue 9 (secure bus, docs/security.md)
+    "secrets": ("robovie.security", "add_secrets_arguments", "run_secrets",
+                "generate the per-service Zenoh credentials: `secrets init [--dir DIR]`"),
+    "router": ("robovie.security", "add_router_arguments", "run_router",
+               "a local Zenoh router enforcing authentication and the access control (secure mode)"),
 }
 
 

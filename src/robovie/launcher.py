@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 from . import bus
@@ -45,6 +46,7 @@ class Child:
     next_start: float = 0.0
     last_exit: int | None = None
     log: list = field(default_factory=list)
+    ready: Callable[[], bool] | None = None   # start_all waits for it (the secure router's port)
 
     def start(self, now: float) -> None:
         self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
@@ -73,6 +75,10 @@ class Launcher:
         for c in self.children:
             c.start(now)
             self.say(f"started {c.name} (pid {c.pid}){c.shell_note}")
+            if c.ready is not None:
+                deadline = time.monotonic() + 10.0
+                while not c.ready() and time.monotonic() < deadline and c.proc.poll() is None:
+                    time.sleep(0.05)
 
     def poll(self) -> None:
         """Restart children that exited, with exponential back-off on repeated crashes."""
@@ -141,6 +147,11 @@ def build_children(args) -> list[Child]:
     if args.log_level:
         common += ["--log-level", args.log_level]
     children: list[Child] = []
+    if getattr(args, "secure", False):  # issue 9: every process a client of a local router
+        env.update(_secure_env(args, z, base))
+        router_port = base + z["router_slot"]
+        children.append(Child("router", [sys.executable, "-m", "robovie.cli", "router"] + common, env,
+                              ready=lambda: _port_open(z["host"], router_port)))
     sim = not args.robot
     if sim:
         sim_argv = [sys.executable, "-m", "robovie.cli", "sim", "--socket", args.sim_socket,
@@ -177,7 +188,27 @@ def build_children(args) -> list[Child]:
     return children
 
 
+def _secure_env(args, z: dict, base: int) -> dict:
+    from .security import credentials_path, default_secrets_dir, dictionary_path
+    sdir = Path(args.secrets_dir).expanduser() if args.secrets_dir else default_secrets_dir()
+    if not dictionary_path(sdir).exists() or not credentials_path(sdir, "launcher").exists():
+        raise SystemExit(f"--secure: no credentials in {sdir}; run `robovie secrets init` first")
+    return {"ROBOVIE_ZENOH_SECURE": "1", "ROBOVIE_SECRETS_DIR": str(sdir),
+            "ROBOVIE_ZENOH_ENDPOINTS": f"tcp/{z['host']}:{base + z['router_slot']}"}
+
+
+def _port_open(host: str, port: int) -> bool:
+    import socket
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
 def add_arguments(p) -> None:
+    p.add_argument("--secure", action="store_true",
+                   help="start a local `robovie router` (usrpwd + access control); every process is "
+                        "its client with its own credentials (docs/security.md)")
+    p.add_argument("--secrets-dir", help="credentials for --secure (default: ~/.config/robovie/secrets)")
     p.add_argument("--robot", action="store_true", help="use the real robot over USB (default: simulated)")
     p.add_argument("--sim", choices=("kinematic", "physics"), default="kinematic",
                    help="simulated body (default: kinematic)")
@@ -205,6 +236,8 @@ def run(args) -> int:
     from .runtime import alive_services, query_json, tool_session
 
     children = build_children(args)
+    if getattr(args, "secure", False):
+        os.environ.update({k: children[0].env[k] for k in ("ROBOVIE_ZENOH_SECURE", "ROBOVIE_SECRETS_DIR")})
     launcher = Launcher(children)
     stop = {"flag": False}
 
@@ -217,7 +250,7 @@ def run(args) -> int:
     t0 = time.monotonic()
     next_health = t0 + max(args.status_every, 1.0)
     try:
-        with tool_session() as session:
+        with tool_session(identity="launcher" if getattr(args, "secure", False) else None) as session:
             while not stop["flag"]:
                 launcher.poll()
                 now = time.monotonic()
@@ -229,6 +262,9 @@ def run(args) -> int:
                     status = {d.get("service"): d for d in query_json(session, f"{bus.STATUS_PREFIX}/*", timeout_s=0.5)}
                     parts = []
                     for c in children:
+                        if c.name == "router":
+                            parts.append(f"router: {'up' if c.proc and c.proc.poll() is None else 'DOWN'}")
+                            continue
                         st = status.get(c.name)
                         if st is None:
                             parts.append(f"{c.name}: {'alive' if c.name in alive else 'DOWN'}")

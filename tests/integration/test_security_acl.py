@@ -1,0 +1,269 @@
+"""Issue 9: Zenoh's own usrpwd authentication and access control, enforced by a real
+`robovie router` process (a Zenoh session in router mode; the checks run in Zenoh's Rust
+core), with every other process its client under its own credentials.
+
+* only the corrector's credentials get offsets to the bridge (the bridge's status never
+  counts an attacker's, an attacker-only marker never reaches a legitimate subscriber);
+* the same for robovie/imu/raw (only the usb-bridge) and robovie/vgyro (vgyro-sim, camera);
+* wrong, unknown or missing credentials are refused a session at all;
+* `robovie up --secure` runs the whole pipeline through the router.
+"""
+from __future__ import annotations
+
+import json
+import os
+import queue
+import socket
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from conftest import REPO, wait_for
+from robovie import bus, security
+from robovie.config import common_defaults
+from robovie.runtime import open_session, query_json, raw_publisher, subscribe_queue
+
+pytestmark = pytest.mark.integration
+MARKER = "attacker-marker"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+@pytest.fixture
+def secure(tmp_path, port_base, monkeypatch):
+    """Fresh credentials outside the repo, secure mode for every process this test starts."""
+    sdir = tmp_path / "secrets"
+    security.init_secrets(sdir)
+    monkeypatch.setenv("ROBOVIE_ZENOH_SECURE", "1")
+    monkeypatch.setenv("ROBOVIE_SECRETS_DIR", str(sdir))
+    monkeypatch.delenv("ROBOVIE_ZENOH_CREDENTIALS", raising=False)
+    return sdir
+
+
+def _router_port(port_base: int) -> int:
+    return port_base + common_defaults()["zenoh"]["router_slot"]
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def start_router(procs, port_base, sdir):
+    p = procs.robovie("router", "router", "--secrets-dir", str(sdir))
+    wait_for(lambda: _port_open(_router_port(port_base)), 15, 0.05, "the router listening")
+    assert p.poll() is None
+    return p
+
+
+class Client:
+    """A test's own Zenoh client of the router, authenticated as ``identity`` (or with the
+    credentials file ``creds``)."""
+
+    def __init__(self, identity: str | None = None, creds: Path | None = None):
+        cfg = common_defaults()
+        z = dict(cfg["zenoh"])
+        if creds is not None:
+            z["credentials"] = str(creds)
+        else:
+            z["user"] = identity
+        self.session = open_session({**cfg, "zenoh": z}, None)
+        self.queues: dict[str, queue.Queue] = {}
+        self._subs = []
+
+    def listen(self, key: str) -> queue.Queue:
+        sub, q = subscribe_queue(self.session, key)
+        self._subs.append(sub)
+        self.queues[key] = q
+        return q
+
+    def status(self, service: str):
+        r = query_json(self.session, bus.status_key(service), timeout_s=1.0)
+        return r[0] if r else None
+
+    def close(self):
+        self.session.close()
+
+
+@pytest.fixture
+def clients():
+    made: list[Client] = []
+
+    def make(*a, **kw) -> Client:
+        c = Client(*a, **kw)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+def drain(q: queue.Queue) -> list[dict]:
+    out = []
+    while True:
+        try:
+            key, payload, _zts, _recv = q.get_nowait()
+        except queue.Empty:
+            return out
+        out.append(bus.decode(key, payload))
+
+
+def offsets_msg(seq: int, reason: str) -> bytes:
+    return bus.encode(bus.OFFSETS, dict(seq=seq, t=time.time(), offsets_deg={"left_knee": 7.5},
+                                        active=True, reason=reason))
+
+
+def raw_msg(seq: int, source: str) -> bytes:
+    return bus.encode(bus.IMU_RAW, dict(seq=seq, t=time.time(), acc_x_counts=1, acc_y_counts=2,
+                                        acc_z_counts=-1000, gyro_x_counts=0, gyro_y_counts=0,
+                                        pose_status=0, source=source))
+
+
+def vgyro_msg(seq: int, source: str) -> bytes:
+    return bus.encode(bus.VGYRO, dict(seq=seq, t=time.time(), quat_wxyz=[1.0, 0.0, 0.0, 0.0],
+                                      source=source))
+
+
+def put_burst(client: Client, key: str, make, marker: str, n: int = 20) -> None:
+    put = raw_publisher(client.session, key, block=True)
+    for i in range(n):
+        put(make(i, marker))
+        time.sleep(0.005)
+
+
+# ----------------------------------------------------------------------------- tests
+
+def test_wrong_unknown_or_missing_credentials_are_refused_a_session(procs, port_base, secure, tmp_path,
+                                                                    clients):
+    start_router(procs, port_base, secure)
+    ok = clients("tools")  # the control: right credentials, same router, same code path
+    assert len(list(ok.session.info.routers_zid())) == 1
+    user, pw = security.load_credentials(security.credentials_path(secure, "corrector"))
+    cases = {"wrong password": {"user": user, "password": pw[:-2] + "xx"},
+             "unknown user": {"user": "mallory", "password": pw}}
+    for what, creds in cases.items():
+        f = tmp_path / f"{what.replace(' ', '-')}.json"
+        fd = os.open(f, os.O_WRONLY | os.O_CREAT, 0o600)
+        os.write(fd, json.dumps(creds).encode())
+        os.close(fd)
+        with pytest.raises(zenoh.ZError):
+            Client(creds=f).close()
+    # no credentials at all: a plain client of the router, and a plain peer
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{_router_port(port_base)}"]))
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(c).close()
+    c.insert_json5("mode", '"peer"')
+    with zenoh.open(c) as peer:  # a peer opens alone, but the router never takes it in
+        time.sleep(1.0)
+        assert list(peer.info.routers_zid()) == [] and list(peer.info.peers_zid()) == []
+    assert "router" in procs.log_of("router")
+
+
+def test_only_the_corrector_gets_offsets_to_the_bridge(procs, port_base, secure, tmp_path, clients):
+    start_router(procs, port_base, secure)
+    sock = str(tmp_path / "sim.sock")
+    procs.robovie("sim", "sim", "--socket", sock)
+    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    observer = clients("recorder")          # a legitimate subscriber of robovie/offsets
+    got = observer.listen(bus.OFFSETS)
+    wait_for(lambda: (st := observer.status("usb-bridge")) and st["extra"]["connected"], 25, 0.2,
+             "the bridge connected to the simulated board, through the router")
+
+    for who in ("fusion", "tools", "slope-estimator"):  # a compromised service, an operator's tools
+        put_burst(clients(who), bus.OFFSETS, offsets_msg, MARKER)
+    time.sleep(1.0)
+    st = observer.status("usb-bridge")
+    assert st["inputs"].get(bus.OFFSETS, {}).get("received", 0) == 0, st["inputs"]
+    assert st["extra"]["offsets_accepted"] == 0
+    assert [m for m in drain(got) if m["reason"] == MARKER] == []
+
+    # the same puts with the corrector's credentials arrive: the identity is what differs
+    put_burst(clients("corrector"), bus.OFFSETS, offsets_msg, "from-the-corrector-identity", 10)
+    wait_for(lambda: observer.status("usb-bridge")["inputs"].get(bus.OFFSETS, {}).get("received", 0) >= 10,
+             10, 0.1, "the corrector identity's offsets at the bridge")
+    assert sum(m["reason"] == "from-the-corrector-identity" for m in drain(got)) == 10
+    # and the real corrector's offsets flow
+    procs.service("corrector")
+    wait_for(lambda: observer.status("usb-bridge")["inputs"][bus.OFFSETS]["received"] >= 40, 25, 0.2,
+             "the corrector service's offsets at the bridge")
+    later = drain(got)
+    assert len(later) >= 20 and not any(m["reason"] == MARKER for m in later)
+
+
+def test_only_the_bridge_puts_imu_raw(procs, port_base, secure, tmp_path, clients):
+    start_router(procs, port_base, secure)
+    procs.service("fusion")
+    observer = clients("slope-estimator")   # a legitimate subscriber of robovie/imu/raw
+    got = observer.listen(bus.IMU_RAW)
+    wait_for(lambda: observer.status("fusion"), 25, 0.2, "fusion up, through the router")
+    for who in ("corrector", "tools", "sim"):
+        put_burst(clients(who), bus.IMU_RAW, raw_msg, MARKER)
+    time.sleep(1.0)
+    st = observer.status("fusion")
+    assert st["inputs"].get(bus.IMU_RAW, {}).get("received", 0) == 0, st["inputs"]
+    assert st["outputs"].get(bus.ORIENT, {}).get("published", 0) == 0
+    assert drain(got) == []
+    # the real bridge's samples arrive at fusion and at the subscriber
+    sock = str(tmp_path / "sim.sock")
+    procs.robovie("sim", "sim", "--socket", sock)
+    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    wait_for(lambda: observer.status("fusion")["inputs"].get(bus.IMU_RAW, {}).get("received", 0) > 100,
+             25, 0.2, "the bridge's imu/raw at fusion")
+    msgs = drain(got)
+    assert len(msgs) > 100 and {m.get("source") for m in msgs} == {"usb"}
+
+
+def test_vgyro_only_from_trusted_sources_and_every_key_only_from_its_writer(procs, port_base, secure,
+                                                                             clients):
+    """The whole write matrix through the router, without services: each key accepts its
+    writer's identity and no other."""
+    start_router(procs, port_base, secure)
+    observer = clients("tools")
+    keys = {bus.OFFSETS: (offsets_msg, {"corrector"}), bus.IMU_RAW: (raw_msg, {"usb-bridge"}),
+            bus.VGYRO: (vgyro_msg, {"vgyro-sim", "camera"})}
+    qs = {k: observer.listen(k) for k in keys}
+    time.sleep(0.5)
+    writers = ("usb-bridge", "fusion", "corrector", "sim", "vgyro-sim", "camera", "tools", "launcher")
+    sessions = {w: clients(w) for w in writers}
+    for key, (make, _allowed) in keys.items():
+        for w in writers:
+            put_burst(sessions[w], key, make, f"from-{w}", 3)
+    time.sleep(1.0)
+    for key, (_make, allowed) in keys.items():
+        seen = {m["reason"] if key == bus.OFFSETS else m["source"] for m in drain(qs[key])}
+        assert seen == {f"from-{w}" for w in allowed}, (key, seen)
+
+
+def test_robovie_up_secure_runs_the_pipeline_through_the_router(procs, port_base, secure, tmp_path,
+                                                                clients):
+    up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--secure", "--secrets-dir", str(secure),
+                            "--sim-socket", str(tmp_path / "sim.sock"), "--without", "recorder",
+                            "--status-every", "0"])
+    wait_for(lambda: _port_open(_router_port(port_base)), 15, 0.1, "the router")
+    observer = clients("tools")
+    stages = ("usb-bridge", "fusion", "slope-estimator", "corrector")
+    wait_for(lambda: all(observer.status(s) for s in stages), 40, 0.3, "every stage through the router")
+    wait_for(lambda: observer.status("usb-bridge")["inputs"].get(bus.OFFSETS, {}).get("received", 0) > 20,
+             20, 0.3, "offsets from the corrector at the bridge")
+    for s in stages:
+        st = observer.status(s)
+        z = st["config"]["zenoh"]
+        # no peer mesh: nothing listens on a service's peer slot; all traffic via the router
+        assert not _port_open(port_base + z["slots"][s]), f"{s} listens on its peer slot"
+    fusion = observer.status("fusion")
+    assert fusion["inputs"][bus.IMU_RAW]["received"] > 100 and fusion["outputs"][bus.ORIENT]["published"] > 100
+    got = observer.listen(bus.OFFSETS)
+    time.sleep(0.3)
+    put_burst(clients("tools"), bus.OFFSETS, offsets_msg, MARKER)
+    time.sleep(0.5)
+    legit = drain(got)
+    assert len(legit) >= 20 and not any(m["reason"] == MARKER for m in legit)
+    assert up.poll() is None
