@@ -21,15 +21,23 @@ def _main(name):
 
 
 @pytest.mark.parametrize("name", SERVICES)
-def test_help_and_bad_config_are_answered_without_starting(name, tmp_path):
+def test_help_is_answered_without_starting(name):
     h = subprocess.run(_main(name) + ["--help"], capture_output=True, text=True, timeout=60)
     assert h.returncode == 0 and "--config" in h.stdout and "--set" in h.stdout and "--connect" in h.stdout
+
+
+# The layering is the runtime's, shared by every service; these two also add validate hooks.
+@pytest.mark.parametrize("name", ("usb-bridge", "corrector"))
+def test_bad_config_is_refused_at_start_naming_the_key(name, tmp_path):
     bad = subprocess.run(_main(name) + ["--set", "zenoh.no_such_key=1"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "zenoh.no_such_key" in bad.stderr and "unknown key" in bad.stderr
     f = tmp_path / "c.toml"
     f.write_text("[log]\nlevel = 3\n")
     typed = subprocess.run(_main(name) + ["--config", str(f)], capture_output=True, text=True, timeout=60)
     assert typed.returncode == 2 and "log.level" in typed.stderr
+    key = "bridge.rate_hz=500" if name == "usb-bridge" else "stage.rate_hz=0"
+    ranged = subprocess.run(_main(name) + ["--set", key], capture_output=True, text=True, timeout=60)
+    assert ranged.returncode == 2 and key.split("=")[0] in ranged.stderr
     pc = subprocess.run(_main(name) + ["--print-config", "--set", "log.rate_limit_s=9"], capture_output=True,
                         text=True, timeout=60)
     assert pc.returncode == 0 and '"rate_limit_s": 9.0' in pc.stdout
