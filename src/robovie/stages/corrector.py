@@ -3,10 +3,11 @@ on the motor loop's clock (§7.1.3: 50 Hz, independent of the 200 Hz IMU loop; t
 share only the latest orientation and slope)."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from robovie.corrector.corrector import Corrector
 from robovie.robot_model import load_robot_model
 from robovie.stages.pose import PoseTracker
-from robovie.stages.slope import slope_estimate_view
 from robovie.walk import load_walk
 
 # run-time parameters a lab may change (corrector set KEY=VALUE); bounds live in the core
@@ -34,7 +35,7 @@ class CorrectorStage:
             self.orient = (msg["quat_wxyz"], msg["t"])
 
     def on_slope(self, msg: dict) -> None:
-        self.slope = (slope_estimate_view(msg), msg["t"])
+        self.slope = (SimpleNamespace(**msg), msg["t"])  # the attribute view the core reads
 
     def tick(self, now: float) -> tuple[dict, dict | None]:
         """(the robovie/offsets message, a fall event message or None)."""
