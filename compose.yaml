@@ -1,6 +1,8 @@
 # robovie-stab on the lab PC: `docker compose up` (simulated robot, the default profile
 # from .env) or `COMPOSE_PROFILES=robot docker compose up` (the real Robovie-X on USB).
-# A Zenoh router joins the services; every service is a client of it.
+# A Zenoh router joins the services; every service is a client of it, authenticated with
+# its own credentials, and the router enforces the access control (docs/security.md):
+# run `robovie secrets init` once on the host (ROBOVIE_SECRETS_DIR moves the directory).
 name: robovie-stab
 
 x-service: &service
@@ -13,6 +15,8 @@ x-service: &service
   depends_on: [zenoh-router]
   environment:
     ROBOVIE_SERVICES_DIR: /app/services
+    ROBOVIE_ZENOH_SECURE: "1"
+    ROBOVIE_ZENOH_CREDENTIALS: /run/secrets/credentials   # each service mounts its own below
 
 services:
   zenoh-router:
@@ -23,6 +27,7 @@ services:
     command: ["--config", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
+    secrets: [zenoh-dictionary]
     ports:
       - "7447:7447"
 
@@ -31,6 +36,7 @@ services:
     profiles: [sim]
     labels: {robovie.role: simulator}
     command: ["robovie", "sim", "--socket", "/run/robovie/sim.sock", "--connect", "tcp/zenoh-router:7447"]
+    secrets: [{source: sim, target: credentials}]
     volumes:
       - sim-socket:/run/robovie
 
@@ -38,6 +44,7 @@ services:
     <<: *service
     profiles: [sim]
     labels: {robovie.service: usb-bridge}
+    secrets: [{source: usb-bridge, target: credentials}]
     depends_on: [zenoh-router, sim]
     command: ["python", "/app/services/usb-bridge/main.py", "--config", "/etc/robovie/usb-bridge.toml",
               "--connect", "tcp/zenoh-router:7447",
@@ -50,6 +57,7 @@ services:
     <<: *service
     profiles: [robot]
     labels: {robovie.service: usb-bridge}
+    secrets: [{source: usb-bridge, target: credentials}]
     command: ["python", "/app/services/usb-bridge/main.py", "--config", "/etc/robovie/usb-bridge.toml",
               "--connect", "tcp/zenoh-router:7447"]
     volumes:
@@ -60,6 +68,7 @@ services:
   fusion:
     <<: *service
     labels: {robovie.service: fusion}
+    secrets: [{source: fusion, target: credentials}]
     command: ["python", "/app/services/fusion/main.py", "--config", "/etc/robovie/fusion.toml",
               "--connect", "tcp/zenoh-router:7447"]
     volumes:
@@ -68,6 +77,7 @@ services:
   slope-estimator:
     <<: *service
     labels: {robovie.service: slope-estimator}
+    secrets: [{source: slope-estimator, target: credentials}]
     command: ["python", "/app/services/slope-estimator/main.py", "--config", "/etc/robovie/slope-estimator.toml",
               "--connect", "tcp/zenoh-router:7447"]
     volumes:
@@ -76,6 +86,7 @@ services:
   corrector:
     <<: *service
     labels: {robovie.service: corrector}
+    secrets: [{source: corrector, target: credentials}]
     command: ["python", "/app/services/corrector/main.py", "--config", "/etc/robovie/corrector.toml",
               "--connect", "tcp/zenoh-router:7447"]
     volumes:
@@ -84,6 +95,7 @@ services:
   recorder:
     <<: *service
     labels: {robovie.service: recorder}
+    secrets: [{source: recorder, target: credentials}]
     command: ["python", "/app/services/recorder/main.py", "--config", "/etc/robovie/recorder.toml",
               "--connect", "tcp/zenoh-router:7447", "--set", "recorder.directory=\"/recordings\""]
     volumes:
@@ -93,3 +105,13 @@ services:
 volumes:
   recordings:
   sim-socket:
+
+# Credentials from `robovie secrets init` (files 0600 outside the repo), one per identity.
+secrets:
+  zenoh-dictionary: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/router-dictionary.txt"}
+  sim: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/sim.json"}
+  usb-bridge: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/usb-bridge.json"}
+  fusion: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/fusion.json"}
+  slope-estimator: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/slope-estimator.json"}
+  corrector: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/corrector.json"}
+  recorder: {file: "${ROBOVIE_SECRETS_DIR:-${HOME}/.config/robovie/secrets}/recorder.json"}

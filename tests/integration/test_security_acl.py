@@ -267,3 +267,57 @@ def test_robovie_up_secure_runs_the_pipeline_through_the_router(procs, port_base
     legit = drain(got)
     assert len(legit) >= 20 and not any(m["reason"] == MARKER for m in legit)
     assert up.poll() is None
+
+
+# ----------------------------------------------------------------------------- deployment files
+
+def test_compose_router_enforces_the_same_rules_and_every_service_has_its_own_credentials():
+    import yaml
+    a = json.loads(zenoh.Config.from_file(str(REPO / "deploy/zenoh/router.json5")).get_json("access_control"))
+    c = zenoh.Config()
+    c.insert_json5("access_control", security.acl_text())
+    assert a == json.loads(c.get_json("access_control")) and a["enabled"] and a["default_permission"] == "deny"
+    router = zenoh.Config.from_file(str(REPO / "deploy/zenoh/router.json5"))
+    assert json.loads(router.get_json("transport/auth/usrpwd"))["dictionary_file"] == "/run/secrets/zenoh-dictionary"
+    compose = yaml.safe_load((REPO / "compose.yaml").read_text())
+    assert compose["services"]["zenoh-router"]["secrets"] == ["zenoh-dictionary"]
+    for name, svc in compose["services"].items():
+        if name == "zenoh-router":
+            continue
+        ident = (svc.get("labels") or {}).get("robovie.service") or name
+        assert ident in security.IDENTITIES
+        assert svc["secrets"] == [{"source": ident, "target": "credentials"}], name
+        assert svc["environment"]["ROBOVIE_ZENOH_SECURE"] == "1"
+        assert svc["environment"]["ROBOVIE_ZENOH_CREDENTIALS"] == "/run/secrets/credentials"
+        assert compose["secrets"][ident]["file"].endswith(f"/{ident}.json")
+    # every identity the ACL names can be generated, and no other
+    named = {u for s in a["subjects"] for u in s.get("usernames", [])}
+    assert named == set(security.IDENTITIES)
+
+
+def test_secrets_init_makes_private_files_outside_the_repo_and_keeps_existing_ones(tmp_path):
+    d = tmp_path / "s"
+    r1 = security.init_secrets(d)
+    assert sorted(r1["created"]) == sorted(security.IDENTITIES)
+    assert os.stat(d).st_mode & 0o777 == 0o700
+    pws = {}
+    for ident in security.IDENTITIES:
+        f = security.credentials_path(d, ident)
+        assert os.stat(f).st_mode & 0o777 == 0o600
+        user, pws[ident] = security.load_credentials(f)
+        assert user == ident and len(pws[ident]) >= 30
+    assert len(set(pws.values())) == len(pws)  # one random password each
+    dic = security.dictionary_path(d)
+    assert os.stat(dic).st_mode & 0o777 == 0o600
+    assert dict(line.split(":", 1) for line in dic.read_text().split()) == pws
+    r2 = security.init_secrets(d)
+    assert r2["created"] == [] and security.load_credentials(security.credentials_path(d, "corrector"))[1] == pws["corrector"]
+    r3 = security.init_secrets(d, force=True)
+    assert security.load_credentials(security.credentials_path(d, "corrector"))[1] != pws["corrector"]
+    assert sorted(r3["created"]) == sorted(security.IDENTITIES)
+    with pytest.raises(security.SecretsError):
+        security.init_secrets(REPO / "secrets-here")
+    assert not (REPO / "secrets-here").exists()
+    os.chmod(security.credentials_path(d, "fusion"), 0o644)
+    with pytest.raises(security.SecretsError, match="readable by others"):
+        security.load_credentials(security.credentials_path(d, "fusion"))
