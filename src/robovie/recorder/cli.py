@@ -114,6 +114,7 @@ class FlowControl:
 
 def run_play(args) -> int:
     from robovie.recorder import Player, run
+    from robovie.recorder.replay import prefetch
     from robovie.runtime import query_json, raw_publisher, tool_session
 
     player = Player(args.file, rate=args.rate, max_speed=args.max, loop=args.loop, keys=args.keys,
@@ -132,8 +133,12 @@ def run_play(args) -> int:
                 flow.sent_one(key)
 
         t0 = time.monotonic()
+        import gc
+        gc.collect()
+        gc.freeze()   # a full collection over the read-ahead buffer would stall playback;
+        gc.disable()  # replayed messages hold no reference cycles
         try:
-            n = run(player, publish)
+            n = run(prefetch(player), publish)  # read ahead: chunk parsing must not delay what is due
         except KeyboardInterrupt:
             n = -1
         dt = time.monotonic() - t0

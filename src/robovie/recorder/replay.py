@@ -154,6 +154,51 @@ class Player:
         return self.report.cut_short
 
 
+def prefetch(items: Iterable, depth: int = 20000) -> Iterator:
+    """Iterate ``items`` from a background thread, up to ``depth`` ahead of the consumer.
+
+    Reading a recording decompresses and parses a whole MCAP chunk at a time (tens to
+    hundreds of ms for a 256 KiB chunk on a busy machine); without read-ahead that stall
+    would delay every message due meanwhile. An exception in the reader is re-raised in
+    the consumer; stopping early (``close()``/garbage collection) stops the reader."""
+    import queue
+    import threading
+
+    if depth < 1:
+        raise ValueError(f"depth must be ≥ 1, got {depth!r}")
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def reader() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((done, None))
+        except BaseException as e:  # handed to the consumer
+            q.put((done, e))
+
+    t = threading.Thread(target=reader, name="replay-prefetch", daemon=True)
+    t.start()
+    try:
+        while True:
+            item = q.get()
+            if isinstance(item, tuple) and len(item) == 2 and item[0] is done:
+                if item[1] is not None:
+                    raise item[1]
+                return
+            yield item
+    finally:
+        stop.set()
+
+
 def run(player: Iterable[tuple[str, bytes, float]], publish: Callable[[str, bytes], None],
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,

@@ -287,6 +287,18 @@ class McapRecorder:
             L.topic_for(key, role), "msgpack" if role == L.ROLE_RAW else "json", sid, meta)
         return cid
 
+    def add_metadata(self, name: str, value) -> None:
+        """Write one more metadata record now (e.g. the config of a service that came up
+        after recording started) and into every later split file. A name written again
+        is a newer version: readers keep the last one. Raises RecorderError, ValueError
+        for a bad name or value. Thread-safe."""
+        data = _check_metadata({name: value})[name]
+        with self._lock:
+            self._check_usable()
+            with self._guard():
+                self._writer.add_metadata(name, data)
+            self._metadata[name] = data
+
     # ---------------------------------------------------------------- recording
     def record(self, key: str, payload: bytes, log_time_ns: int,
                publish_time_ns: int | None = None) -> bool:
