@@ -3,7 +3,8 @@
 The board (robovie.sim) answers the real USB protocol on a Unix socket, which the bridge
 reaches through a pyusb backend, so the bridge's code path is the one used on the robot.
 This shell adds the bus: ground truth on ``robovie/sim/truth`` and the commands
-``robovie/@cmd/sim/{unplug,replug,scenario,var}`` (tests pull the cable with them; ``var``
+``robovie/@cmd/sim/{unplug,replug,scenario,var,hold}`` (tests pull the cable with them; ``hold``
+turns the held robot to an orientation, :class:`HeldBody`, for the calibration wizard; ``var``
 reads one board variable, ``{"index": N}`` → ``{"index": N, "value": V}``).
 """
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from . import bus
 from .config import ConfigError, require
-from .frames import quat_from_roll_pitch, quat_multiply, quat_normalize
+from .frames import quat_conjugate, quat_from_roll_pitch, quat_multiply, quat_normalize
 from .runtime import Service
 
 DEFAULTS = resources.files("robovie").joinpath("config/sim.toml")
@@ -162,13 +163,71 @@ def build_board(s: dict):
                            quirks=imu_quirks(s))
 
 
+class HeldBody:
+    """The robot held in someone's hands (calibration, §6.1.3): wraps the board's body; once
+    ``hold(t, quat, duration_s)`` is called, the torso turns from where it is to ``quat``
+    (sensor → earth) along the shortest way over ``duration_s`` (smoothstep, so ω starts
+    and ends at 0), then stays there, at a fixed position; the inner body keeps running
+    underneath. ``release()`` hands back to it (an orientation jump: a tool, not a motion)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self._hold = None          # (t_start, q0, axis_body, angle_rad, duration_s)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def _state(self, t_s: float):
+        t0, q0, k, th, T = self._hold
+        x = min(1.0, max(0.0, (t_s - t0) / T)) if T > 0 else 1.0
+        s, ds, dds = x * x * (3 - 2 * x), (6 * x - 6 * x * x) / T if T > 0 else 0.0, \
+            (6 - 12 * x) / T ** 2 if 0 < x < 1 and T > 0 else 0.0
+        a = th * s
+        q = quat_multiply(q0, np.concatenate([[math.cos(a / 2)], math.sin(a / 2) * k]))
+        return quat_normalize(q), k * th * ds, k * th * dds
+
+    def hold(self, quat_wxyz, duration_s: float) -> None:
+        t = self.inner.t_s
+        q0 = quat_normalize(self._state(t)[0] if self._hold else self.inner.truth()["torso_quat"])
+        e = quat_multiply(quat_conjugate(q0), quat_normalize(quat_wxyz))   # body-frame turn
+        e = e if e[0] >= 0 else -e
+        sn = float(np.linalg.norm(e[1:]))
+        k = e[1:] / sn if sn > 1e-12 else np.array([1.0, 0.0, 0.0])
+        self._hold = (t, q0, k, 2.0 * math.atan2(sn, e[0]), float(duration_s))
+
+    def release(self) -> None:
+        self._hold = None
+
+    def step(self, t_s, joints):
+        self.inner.step(t_s, joints)
+
+    def imu_inputs(self):
+        if self._hold is None:
+            return self.inner.imu_inputs()
+        from .frames import GRAVITY_M_S2, quat_to_matrix
+        q, _w, alpha = self._state(self.inner.t_s)
+        return quat_to_matrix(q).T @ np.array([0.0, 0.0, GRAVITY_M_S2]), alpha
+
+    def truth(self):
+        tr = self.inner.truth()
+        if self._hold is None:
+            return tr
+        from .frames import roll_pitch_from_quat
+        q, w, _a = self._state(self.inner.t_s)
+        roll, pitch = roll_pitch_from_quat(q)
+        return {**tr, "torso_quat": q.tolist(), "torso_roll_rad": roll, "torso_pitch_rad": pitch,
+                "angular_velocity_rad_s": w.tolist(), "held": True}
+
+
 def run(args) -> int:
     from .sim.server import SimServer
 
     svc = Service("sim", DEFAULTS, __doc__, validate=_validate)
     cfg = svc.configure(_argv_from(args))
     s = cfg["sim"]
-    server = SimServer(build_board(s), s["socket"]).start()
+    board = build_board(s)
+    board.body = HeldBody(board.body)   # `hold` command (calibration wizard, tests)
+    server = SimServer(board, s["socket"]).start()
     truth_pub = svc.publisher(bus.SIM_TRUTH)
     svc.log.info("simulated Robovie-X (%s body, scenario %s) on %s", s["body"], s["scenario"], s["socket"])
 
@@ -199,6 +258,28 @@ def run(args) -> int:
         with server._lock:
             return {"index": index, "value": server.board.var(index)}
 
+    def hold(req):
+        """{"roll_deg", "pitch_deg", "duration_s"} or {"quat_wxyz": [...], "duration_s"};
+        {"release": true} hands the torso back to the walking body."""
+        if req.get("release"):
+            with server._lock:
+                server.board.body.release()
+            return {"held": False}
+        if "quat_wxyz" in req:
+            q = np.asarray(req["quat_wxyz"], float)
+            if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-6:
+                raise ValueError("quat_wxyz must be 4 finite numbers")
+        else:
+            q = quat_from_roll_pitch(math.radians(float(req.get("roll_deg", 0.0))),
+                                     math.radians(float(req.get("pitch_deg", 0.0))))
+        d = float(req.get("duration_s", 2.0))
+        if not (math.isfinite(d) and 0.0 <= d <= 60.0):
+            raise ValueError("duration_s must be in [0, 60]")
+        with server._lock:
+            server.board.body.hold(q, d)
+        return {"held": True, "quat_wxyz": [float(x) for x in quat_normalize(q)], "duration_s": d}
+
+    svc.command("hold", hold)
     svc.command("var", var)
     svc.command("unplug", unplug)
     svc.command("replug", replug)

@@ -1,0 +1,55 @@
+"""`robovie calibrate accel|gyro --yes --drive-sim` against `robovie sim` + the usb-bridge
+as real processes: the wizard holds the simulated robot in each phase and must recover
+the board's true constants (data/boards/sim_default.toml)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from robovie import bus
+from robovie.calibration import load_calibration
+from robovie.sim.config import load_board_config
+from conftest import REPO, wait_for
+
+pytestmark = pytest.mark.integration
+TRUE = load_board_config("sim_default")["imu"]
+
+
+def rig(procs, probe, tmp_path):
+    sock = str(tmp_path / "sim.sock")
+    procs.robovie("sim", "sim", "--socket", sock, "--walk", "standing")
+    wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
+    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    probe.collect(bus.IMU_RAW, 5, timeout=10)
+
+
+def wizard(tmp_path, *args, timeout=60):
+    out = tmp_path / "robot.toml"
+    r = subprocess.run([sys.executable, "-m", "robovie.cli", "calibrate", *args, "--yes", "--drive-sim",
+                        "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return load_calibration(out), r.stdout
+
+
+def test_accel_wizard_recovers_zeros_scales_and_mounting(procs, probe, tmp_path):
+    rig(procs, probe, tmp_path)
+    cal, log = wizard(tmp_path, "accel", "--move-s", "1.0", "--capture-s", "1.0")
+    np.testing.assert_allclose(cal.acc_zero_counts, TRUE["accel"]["zero_counts"], atol=3.0)
+    np.testing.assert_allclose(cal.acc_one_g_counts, TRUE["accel"]["one_g_counts"], rtol=0.005)
+    np.testing.assert_allclose(cal.acc_mounting_rotvec_deg, TRUE["accel"]["misalignment_deg"], atol=0.2)
+    print("accel", cal.acc_zero_counts, cal.acc_one_g_counts, cal.acc_mounting_rotvec_deg)
+    assert "capturing" in log and "previous" in log
+
+
+def test_gyro_wizard_recovers_offsets_and_scales_and_plots(procs, probe, tmp_path):
+    rig(procs, probe, tmp_path)
+    cal, log = wizard(tmp_path, "gyro", "--move-s", "1.0", "--still-s", "1.5", "--rotate-s", "1.0",
+                      "--after-s", "1.0")
+    np.testing.assert_allclose(cal.gyro_offset_counts, TRUE["gyro"]["offset_counts"], atol=0.3)
+    np.testing.assert_allclose(cal.gyro_scale_deg_per_count_s2, TRUE["gyro"]["scale_deg_per_count_s2"], rtol=0.08)
+    print("gyro", cal.gyro_offset_counts, cal.gyro_scale_deg_per_count_s2)
+    assert (tmp_path / "robot_gyro_x.png").exists() and (tmp_path / "robot_gyro_y.png").exists()

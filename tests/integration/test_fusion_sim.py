@@ -1,0 +1,86 @@
+"""Fusion accuracy on the simulated robot, as real processes on a real Zenoh bus:
+`robovie sim` (every VS-IX001 quirk on) → usb-bridge → the fusion service; the test
+compares robovie/orient with robovie/sim/truth.
+
+Clocks: the bridge stamps samples with its link clock (monotonic), the sim its truth with
+wall time; orient times are mapped to wall time with the smallest (receive − t) seen,
+i.e. clock offset plus the least latency. Truth (50 Hz) is interpolated at each orient time.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+from robovie import bus
+from robovie.frames import quat_conjugate, quat_multiply, quat_normalize, remove_heading
+from conftest import wait_for
+
+pytestmark = pytest.mark.integration
+
+
+def inclination_error_deg(q_est, q_true) -> float:
+    e = remove_heading(quat_multiply(remove_heading(q_est), quat_conjugate(remove_heading(q_true))))
+    return math.degrees(2.0 * math.atan2(math.hypot(e[1], e[2]), abs(e[0])))
+
+
+def drain(probe, pattern):
+    import queue
+    q = probe._subs[pattern][1]
+    out = []
+    while True:
+        try:
+            key, payload, _zts, recv = q.get_nowait()
+        except queue.Empty:
+            return out
+        m = bus.decode(key, payload)
+        m["_recv"] = recv
+        out.append(m)
+
+
+def rmse_against_truth(orient: list[dict], truth: list[dict]) -> tuple[float, int]:
+    offset = min(o["_recv"] - o["t"] for o in orient)
+    tt = np.array([m["t"] for m in truth])
+    tq = np.array([m["torso_quat_wxyz"] for m in truth])
+    errs = []
+    for o in orient:
+        tw = o["t"] + offset
+        if not tt[0] <= tw <= tt[-1]:
+            continue
+        i = int(np.searchsorted(tt, tw))
+        i = max(1, min(i, len(tt) - 1))
+        a = (tw - tt[i - 1]) / (tt[i] - tt[i - 1])
+        q0, q1 = tq[i - 1], tq[i] if np.dot(tq[i - 1], tq[i]) >= 0 else -tq[i]
+        errs.append(inclination_error_deg(np.asarray(o["quat_wxyz"]), quat_normalize((1 - a) * q0 + a * q1)))
+    return float(np.sqrt(np.mean(np.square(errs)))), len(errs)
+
+
+@pytest.mark.parametrize("scenario", ["fixed:roll_deg=10"])
+def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, tmp_path, scenario):
+    sock = str(tmp_path / "sim.sock")
+    probe.listen(bus.ORIENT)
+    probe.listen(bus.SIM_TRUTH)
+    procs.service("fusion", "--set", "fusion.use_vgyro=false")
+    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    # the robot stands still 4 s on the tilted plane, then walks on it
+    procs.robovie("sim", "sim", "--socket", sock, "--scenario", scenario, "--set", "sim.walk_start_s=4.0")
+    wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
+    try:
+        probe.collect(bus.ORIENT, 5, timeout=15)
+    except AssertionError:
+        raise AssertionError("no orient; fusion log:\n" + procs.log_of("fusion")[-2000:]
+                             + "\nbridge log:\n" + procs.log_of("usb-bridge")[-2000:]) from None
+    time.sleep(11.0)   # standing on the tilting plane, then ~8 s of walking on it
+    orient = [o for o in drain(probe, bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
+    truth = drain(probe, bus.SIM_TRUTH)
+    assert len(orient) > 1000 and len(truth) > 300, (len(orient), len(truth))
+    walking = [m for m in truth if m["pose_index"] not in (0, -1)]
+    assert walking, "the walk never started"
+    rmse, n = rmse_against_truth(orient, truth)
+    assert n > 1000
+    assert max(abs(m["torso_roll_deg"]) for m in truth) > 8.0   # the plane did tilt the robot
+    print(f"inclination RMSE {rmse:.2f} deg over {n} samples")
+    assert rmse <= 1.5, f"inclination RMSE {rmse:.2f} deg over {n} samples"
