@@ -133,8 +133,9 @@ def main(argv=None) -> int:
     conv = []
     for name, sets in (("β ramp (default: beta_init 1.0 over 1 s)", []),
                        ("no ramp (β = 0.05 throughout)", ["filter.init_s=0.0"])):
-        _, _, ts, errs = run("flat", sets + a.set, 15.0, start_error_deg=30.0)
-        conv.append((name, convergence_time_s(ts, errs)))
+        _, _, ts, errs = run("flat", sets + a.set, 4.0, start_error_deg=30.0)
+        m = ts < 3.0   # at rest, before the walk starts
+        conv.append((name, convergence_time_s(ts[m], errs[m], 1.0)))
     lines = ["# Fusion on the simulated robot: torso inclination RMSE vs truth (deg)", "",
              f"`bench/fusion_robot.py`, {a.seconds:g} s per run at 200 Hz, lockstep, board `sim_default` with every "
              "VS-IX001 quirk on (misalignment, zeros, scales, noise, gyro offset and its shift under tilt, "
@@ -147,8 +148,8 @@ def main(argv=None) -> int:
     lines += ["", "Variants: *default* = defaults.toml (moving-average removal in both modes, rest detector, "
               "ADC-rail rejection, |ω| bound, fast initial gain, mounting correction), `fusion.bias_mode=auto`. "
               "*vgyro*: the simulated visual gyroscope (15 Hz, 50 ms latency, 0.5° noise) as `robovie vgyro-sim`.",
-              "", "## Convergence from a 30° roll error (flat, at rest then walking)", "",
-              "| gain | time until the error stays < 1.5° (s) |", "|---|---|"]
+              "", "## Convergence from a 30° roll error (flat, at rest; ≥ 3.0 = not within 3 s)", "",
+              "| gain | time until the error stays < 1° (s) |", "|---|---|"]
     lines += [f"| {n} | {c:.2f} |" for n, c in conv]
     lines += ["", f"Run time {time.monotonic() - t0:.0f} s.", ""]
     out = ROOT / "bench/results/fusion_robot.md"
