@@ -177,6 +177,14 @@ class HeldBody:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
+    def __setattr__(self, name, value):
+        # (slope/corrector owner) attributes other than our own go to the inner body, so
+        # the `scenario` command (server.set_scenario sets body.scenario) still tilts it
+        if name in ("inner", "_hold"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.inner, name, value)
+
     def _state(self, t_s: float):
         t0, q0, k, th, T = self._hold
         x = min(1.0, max(0.0, (t_s - t0) / T)) if T > 0 else 1.0
