@@ -1,0 +1,89 @@
+"""The in-process closed loop (robovie.stages.loop): board packets → fusion → slope →
+corrector → OffsetWriter → board variables, on a manual clock.
+
+With the simulator's true torso orientation fed to the slope and corrector stages (a
+diagnostic switch; fusion still runs), the loop checks the slope/corrector cores' signs,
+gains and timing on the kinematic body: what is left to the closed loop with fusion is
+fusion's own accuracy.
+"""
+from __future__ import annotations
+
+import statistics
+
+import pytest
+
+from robovie.stages.loop import ClosedLoop
+from robovie.stages.slope import SlopeStage
+from robovie.stages.common import stage_config
+
+
+def _settle(rows, t0, limit=1.0):
+    for i, r in enumerate(rows):
+        if r.t >= t0 and all(x.torso_incl_deg < limit for x in rows[i:]):
+            return r.t - t0
+    return None
+
+
+@pytest.mark.parametrize("pitch,roll", [(10, 0), (-10, 0), (0, 10), (0, -10), (10, 10), (0, 20), (0, -20)])
+def test_true_orientation_loop_settles_standing_within_3_s(pitch, roll):
+    loop = ClosedLoop(scenario=f"fixed:pitch_deg={pitch},roll_deg={roll}", walk="standing",
+                      truth_orientation=True)
+    rows = loop.run(6.0)
+    t_on = next(r.t for r in rows if r.offsets_active)
+    assert rows[0].torso_incl_deg > 9.0
+    st = _settle(rows, t_on)
+    assert st is not None and st <= 3.0, st
+    last = rows[-1]
+    assert abs(last.slope_pitch_deg - pitch) < 0.5 and abs(last.slope_roll_deg - roll) < 0.5
+    # the offsets are in the board's variables, and the bridge's clamp never acted
+    board = loop.board_offsets_deg()
+    sent = loop.last_offsets["offsets_deg"]
+    assert max(abs(board[n] - sent[n]) for n in sent) <= 0.051
+    assert loop.writer.clamped_counts == {}
+
+
+def test_true_orientation_loop_walking_on_10_deg_keeps_torso_upright():
+    loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", truth_orientation=True)
+    rows = loop.run(9.0)
+    walk = [r for r in rows if r.t > 6.0]
+    assert len({r.pose_index for r in walk}) > 4              # the walk plays
+    assert abs(statistics.mean(r.torso_pitch_deg for r in walk)) < 1.0
+    assert abs(statistics.mean(r.torso_roll_deg for r in walk)) < 1.0
+    assert loop.writer.clamped_counts == {}
+
+
+def test_without_corrections_the_torso_stays_on_the_plane_and_the_slope_is_read():
+    loop = ClosedLoop(scenario="fixed:roll_deg=10", walk="standing", corrections=False)
+    rows = loop.run(3.0)
+    assert not any(r.offsets_active for r in rows)
+    assert abs(rows[-1].torso_roll_deg - 10.0) < 1e-6
+    assert abs(rows[-1].slope_roll_deg - 10.0) < 0.5     # fusion in the loop, still robot
+
+
+def _slope_stage(delay_s):
+    cfg = stage_config("slope-estimator", [f"stage.offsets_delay_s={delay_s}", 'walk.name="standing"'])
+    return SlopeStage(cfg)
+
+
+def test_offsets_in_force_are_those_acting_at_the_samples_time():
+    """E fix: an orientation measured at t reflects the offsets computed before t − delay
+    (bus, 50 Hz writes, motor-tick latch, servo response), not the newest message."""
+    s = _slope_stage(0.04)
+    assert s.offsets_in_force(100.0, 100.0) == {}                  # none received: none applied
+    for k in range(10):
+        s.on_offsets({"t": 100.0 + 0.02 * k, "offsets_deg": {"left_knee": float(k)}})
+    now = 100.18
+    assert s.offsets_in_force(now, 100.18)["left_knee"] == 7.0     # 100.14 ≤ 100.18 − 0.04
+    assert s.offsets_in_force(now, 100.05)["left_knee"] == 0.0     # 100.00 ≤ 100.01
+    assert s.offsets_in_force(now, 100.03) == {}                   # before the first message
+    assert s.offsets_in_force(100.18 + 1.5, 100.18 + 1.5) == {}    # watchdog took them to zero
+    s0 = _slope_stage(0.0)
+    s0.on_offsets({"t": 5.0, "offsets_deg": {"left_knee": 2.0}})
+    assert s0.offsets_in_force(5.0, 5.0)["left_knee"] == 2.0       # delay 0: the newest
+
+
+def test_offsets_history_restarts_when_the_corrector_clock_goes_back():
+    s = _slope_stage(0.04)
+    s.on_offsets({"t": 200.0, "offsets_deg": {"left_knee": 1.0}})
+    s.on_offsets({"t": 50.0, "offsets_deg": {"left_knee": 3.0}})
+    assert s.offsets_in_force(50.1, 50.1)["left_knee"] == 3.0
