@@ -1,0 +1,75 @@
+"""Issues 5 and 6 acceptance, walking on a 10° slope, every service its own process:
+the slope estimate while walking (corrector off), and the offsets ramping to zero within
+0.6 s when the fusion service is killed mid-walk (corrector on)."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from conftest import BusProbe, Procs, _ports_free, wait_for
+from robovie import bus
+from test_closed_loop import Loop
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def walk_loop(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("walk_loop")
+    mp = pytest.MonkeyPatch()
+    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
+    procs = Procs(tmp)
+    probe = BusProbe()
+    try:
+        lp = Loop(procs, probe, tmp, "default", "fixed:pitch_deg=10")
+        lp.corrector(False)
+        lp.wait_ready()
+        yield lp
+    finally:
+        probe.close()
+        procs.stop_all()
+        mp.undo()
+
+
+def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
+    lp = walk_loop
+    wait_for(lambda: (m := lp.drain(bus.SLOPE)) and m[-1]["mode"] == "walking", 15, 0.2, "walking mode")
+    rec = lp.record(6.0)
+    truth = rec[bus.SIM_TRUTH]
+    assert len({m["pose_index"] for m in truth}) >= 6             # the walk plays
+    s = [m for m in rec[bus.SLOPE] if m["ready"]]
+    assert len(s) > 800
+    p = np.array([m["slope_pitch_deg"] for m in s])
+    r = np.array([m["slope_roll_deg"] for m in s])
+    assert abs(p.mean() - 10.0) < 1.0 and abs(r.mean()) < 1.0, (p.mean(), r.mean())
+    assert p.std() < 1.0 and r.std() < 1.0, (p.std(), r.std())
+
+
+def test_killing_fusion_mid_walk_ramps_offsets_to_zero_within_0_6_s(walk_loop):
+    lp = walk_loop
+    lp.corrector(True)
+    wait_for(lambda: any(m["active"] and max(abs(v) for v in m["offsets_deg"].values()) > 1.0
+                         for m in lp.drain(bus.OFFSETS)), 10, 0.1, "active offsets")
+    pid = lp.probe.status("fusion")["pid"]
+    lp.drain(bus.OFFSETS)
+    lp.drain(bus.ORIENT)
+    os.kill(pid, signal.SIGKILL)
+    t_kill = time.time()
+    time.sleep(1.5)
+    orient = lp.drain(bus.ORIENT)
+    last_orient_t = max((m["t"] for m in orient), default=t_kill)
+    off = lp.drain(bus.OFFSETS)
+    zero = next((m for m in off if max(abs(v) for v in m["offsets_deg"].values()) < 1e-9), None)
+    assert zero is not None, [round(max(abs(v) for v in m["offsets_deg"].values()), 2) for m in off]
+    assert zero["t"] - last_orient_t <= 0.6, zero["t"] - last_orient_t
+    assert not zero["active"] and "stale" in zero["reason"]
+    assert all(max(abs(v) for v in m["offsets_deg"].values()) < 1e-9 for m in off if m["t"] >= zero["t"])
+    # and they are zero on the board too
+    wait_for(lambda: max(abs(v) for v in lp.board_offsets_deg().values()) < 1e-9, 2, 0.1, "board offsets zero")
+    assert lp.probe.status("usb-bridge")["extra"]["clamped_by_joint"] == {}
