@@ -1,12 +1,18 @@
-"""Recorder throughput, in-process: how many 200 Hz-like robovie/imu/raw samples per
-second McapRecorder writes (decode + JSON + msgpack channels + chunking/compression),
-per compression, and how fast the files read back. Writes
-bench/results/recorder_throughput.md.
+"""Recorder throughput. Writes bench/results/recorder_throughput.md.
 
-    .venv/bin/python bench/recorder_throughput.py [N]
+1. In-process: how many robovie/imu/raw samples per second McapRecorder writes (decode +
+   JSON + msgpack channels + chunking/compression), per compression, and read-back speed.
+2. Through the real service: a publisher *process* puts robovie/imu/raw on a private
+   Zenoh bus at increasing rates (as the services do: congestion control DROP) and the
+   recorder *service* records it; loss = samples published − samples in the file.
+3. The offline pipeline (`replay_pipeline` with the service stages) on a recording of the
+   simulated pipeline (`robovie up --duration`), as a multiple of real time.
+
+    .venv/bin/python bench/recorder_throughput.py [N] [--quick]
 """
 from __future__ import annotations
 
+import json
 import platform
 import sys
 import tempfile
@@ -17,7 +23,13 @@ from robovie import bus
 from robovie.recorder import McapRecorder, rec_info, read_messages
 from robovie.recorder.synth import sample_message
 
-N = int(sys.argv[1]) if len(sys.argv) > 1 else 20_000
+_ARGS = [a for a in sys.argv[1:] if not a.startswith("--")]
+N = int(_ARGS[0]) if _ARGS and _ARGS[0].isdigit() else 20_000
+QUICK = "--quick" in sys.argv
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+RATES = (200, 1000, 2000, 4000, 8000, 16000, 32000)
+STEP_S = 3.0
 
 
 def payloads(n):
@@ -41,7 +53,135 @@ def bench_write(path, data, compression):
     return time.perf_counter() - t0
 
 
+# ------------------------------------------------------------------ through the service
+
+def publisher_main(rate: float, seconds: float) -> None:
+    """Child process: publish imu/raw at ``rate`` for ``seconds``; print JSON stats."""
+    from robovie.runtime import raw_publisher, tool_session
+    data = payloads(2000)
+    n_total = int(rate * seconds)
+    with tool_session() as s:
+        put = raw_publisher(s, bus.IMU_RAW)  # DROP, like every service's publisher
+        time.sleep(1.5)  # connect to the recorder
+        import msgpack
+        t0 = time.perf_counter()
+        for i in range(n_total):
+            m = msgpack.unpackb(data[i % len(data)])
+            m["seq"] = i
+            put(msgpack.packb(m))
+            ahead = t0 + (i + 1) / rate - time.perf_counter()
+            if ahead > 0.002:
+                time.sleep(ahead)
+        wall = time.perf_counter() - t0
+        time.sleep(0.5)
+    print(json.dumps({"published": n_total, "wall_s": wall, "rate_hz": n_total / wall}), flush=True)
+
+
+def _free_base() -> int:
+    import random
+    import socket
+    for _ in range(200):
+        base = random.randrange(20000, 60000, 16)
+        ok = True
+        for p in range(base + 1, base + 12):
+            with socket.socket() as so:
+                try:
+                    so.bind(("127.0.0.1", p))
+                except OSError:
+                    ok = False
+                    break
+        if ok:
+            return base
+    raise RuntimeError("no free port range")
+
+
+def _status(session, name):
+    from robovie.runtime import query_json
+    r = query_json(session, bus.status_key(name), timeout_s=1.0)
+    return r[0] if r else None
+
+
+def bench_service(tmp: Path) -> list[dict]:
+    import os
+    import signal
+    import subprocess
+    from robovie.runtime import tool_session
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(_free_base()))
+    os.environ["ROBOVIE_ZENOH_PORT_BASE"] = env["ROBOVIE_ZENOH_PORT_BASE"]
+    rows = []
+    for rate in RATES[:3] if QUICK else RATES:
+        d = tmp / f"svc-{rate}"
+        rec = subprocess.Popen([sys.executable, str(REPO / "services" / "recorder" / "main.py"),
+                                "--set", f'recorder.directory="{d}"', "--set", "recorder.status_wait_s=0.1",
+                                "--set", "recorder.config_poll_s=0", "--log-level", "warning"],
+                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               start_new_session=True)
+        try:
+            with tool_session() as s:
+                t_end = time.monotonic() + 20
+                while time.monotonic() < t_end and not ((st := _status(s, "recorder")) and st["state"] == "recording"):
+                    time.sleep(0.1)
+                pub = subprocess.run([sys.executable, __file__, "--publisher", str(rate), str(STEP_S)], env=env,
+                                     capture_output=True, text=True, timeout=STEP_S * 20 + 30)
+                ps = json.loads(pub.stdout.strip().splitlines()[-1])
+                # let the recorder drain its queue
+                last, t_end = -1, time.monotonic() + 30
+                while time.monotonic() < t_end:
+                    st = _status(s, "recorder")
+                    c = st["extra"]["keys"].get(bus.IMU_RAW, {}).get("count", 0) if st else -1
+                    if c == last or c >= ps["published"]:
+                        break
+                    last = c
+                    time.sleep(0.5)
+                cpu = None
+                try:
+                    with open(f"/proc/{rec.pid}/stat") as fh:
+                        f = fh.read().split(")")[-1].split()
+                    cpu = (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+                except OSError:
+                    pass
+                dropped = st["counters"]["dropped"] if st else None
+        finally:
+            os.killpg(rec.pid, signal.SIGTERM)
+            rec.wait(30)
+        files = sorted(d.glob("*.mcap"))
+        info = rec_info(files[0])
+        k = info["keys"].get(bus.IMU_RAW, {"count": 0, "lost": 0})
+        rows.append(dict(target=rate, achieved=ps["rate_hz"], published=ps["published"], recorded=k["count"],
+                         missing=ps["published"] - k["count"], gaps_lost=k["lost"], queue_dropped=dropped,
+                         cpu_s=cpu, complete=not info["cut_short"]))
+        print(rows[-1], flush=True)
+        if rows[-1]["missing"] > 0 and rate >= 4000:
+            break
+    return rows
+
+
+# ------------------------------------------------------------------ offline pipeline
+
+def bench_offline(tmp: Path) -> dict:
+    import os
+    import subprocess
+    from robovie.recorder import replay_pipeline
+    from robovie.stages.offline import make_offline_stages
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(_free_base()))
+    seconds = 12 if QUICK else 25
+    subprocess.run([sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
+                    "--record-dir", str(tmp / "up"), "--status-every", "0", "--duration", str(seconds),
+                    "--log-level", "warning"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   timeout=seconds + 60)
+    src = sorted((tmp / "up").glob("*.mcap"))[0]
+    best = None
+    for i in range(3):
+        r = replay_pipeline(src, tmp / f"offline-{i}.mcap", make_offline_stages)
+        if best is None or r["speed_x_realtime"] > best["speed_x_realtime"]:
+            best = r
+    return best
+
+
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == "--publisher":
+        publisher_main(float(sys.argv[2]), float(sys.argv[3]))
+        return
     data = payloads(N)
     rows = []
     with tempfile.TemporaryDirectory() as d:
@@ -83,6 +223,27 @@ def main():
     lines += ["", "Max is the write column; a live 200 Hz IMU stream (plus orient at 200 Hz "
               "and 50 Hz slope/offsets, ≈ 500 samples/s in all) needs a small fraction of "
               "one core."]
+    with tempfile.TemporaryDirectory() as d:
+        svc = bench_service(Path(d))
+        off = bench_offline(Path(d))
+    lines += ["", "## Through the recorder service (real processes, Zenoh on loopback)", "",
+              f"A publisher process puts robovie/imu/raw for {STEP_S:.0f} s per rate (Zenoh congestion control "
+              "DROP, as the services do); the recorder service (default config: zstd, 256 KiB chunks) records "
+              "it. *missing* = published − in the file (the publisher waits 1.5 s for the connection first, so "
+              "nothing is lost to start-up).", "",
+              "| target Hz | achieved Hz | published | in file | missing | recorder queue drops | recorder CPU s |",
+              "|---|---|---|---|---|---|---|"]
+    for r in svc:
+        cpu = "" if r["cpu_s"] is None else f"{r['cpu_s']:.1f}"
+        lines.append(f"| {r['target']:,} | {r['achieved']:,.0f} | {r['published']:,} | {r['recorded']:,} "
+                     f"| {r['missing']:,} | {r['queue_dropped']} | {cpu} |")
+    ok = [r["achieved"] for r in svc if r["missing"] == 0]
+    lines += ["", f"Highest rate recorded without loss: **{max(ok):,.0f} samples/s**" if ok else "",
+              "", "## Offline pipeline (`robovie replay-pipeline`)", "",
+              f"fusion → slope-estimator → corrector in-process on a {off['duration_s']:.1f} s recording of "
+              f"`robovie up` ({off['inputs'].get(bus.IMU_RAW, 0):,} raw IMU samples; output "
+              f"{sum(off['outputs'].values()):,} messages written to MCAP): **{off['speed_x_realtime']:.1f}× real "
+              f"time** ({off['wall_s']:.2f} s wall, best of 3)."]
     out = Path(__file__).parent / "results" / "recorder_throughput.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

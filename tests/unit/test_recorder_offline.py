@@ -78,9 +78,32 @@ def test_a_stage_emitting_an_invalid_message_is_named_and_output_stays_readable(
 
     out = tmp_path / "out.mcap"
     with pytest.raises(PipelineError, match=r"stage 0 \(broken\).*seq=100"):
-        replay_pipeline(rec_path, out, lambda: [broken])
+        replay_pipeline(rec_path, out, lambda: [broken], strict=True)
     res = read_messages(out, roles=["raw"])
     assert not res.cut_short and len([m for m in res.messages if m.key == bus.IMU_RAW]) == 101
+
+
+def test_by_default_a_message_the_bus_refuses_is_dropped_and_counted_like_a_live_publisher(
+        rec_path, tmp_path):
+    seen = []
+
+    def broken(key, msg):
+        if key == bus.IMU_RAW and msg["seq"] in (100, 101):
+            return [(bus.SLOPE, dict(slope_pitch_deg=1e9))]
+        return []
+
+    def downstream(key, msg):
+        seen.append(key)
+        return []
+
+    out = tmp_path / "out.mcap"
+    rep = replay_pipeline(rec_path, out, lambda: [broken, downstream])
+    assert rep["refused"]["broken robovie/slope"]["count"] == 2
+    assert "seq=100" in rep["refused"]["broken robovie/slope"]["first"]
+    assert bus.SLOPE not in seen and bus.SLOPE not in rep["outputs"]
+    res = read_messages(out, roles=["raw"])
+    assert not res.cut_short and not [m for m in res.messages if m.key == bus.SLOPE]
+    assert len([m for m in res.messages if m.key == bus.IMU_RAW]) == rep["inputs"][bus.IMU_RAW]
 
 
 def test_a_recording_without_raw_imu_is_a_clear_error(tmp_path):

@@ -119,3 +119,37 @@ def test_run_sleeps_until_due_and_never_drops_late_messages():
     assert [k for k, _ in sent] == ["a", "b", "slow", "c", "d"]
     assert [t for _, t in sent] == pytest.approx([10.0, 10.1, 10.2, 10.7, 11.0])
     assert all(s > 0 for s in sleeps) and len(sleeps) == 3
+
+
+def test_run_starts_the_clock_at_the_first_message_not_at_the_call():
+    """Reading up to a --start window takes time: the first message must not be late
+    (and then the following ones burst out to catch up)."""
+    now = [10.0]
+    sent = []
+
+    def slow_player():
+        now[0] += 2.0              # parsing the part of the file before the window
+        yield "a", b"", 0.0
+        yield "b", b"", 0.1
+
+    def sleep(s):
+        now[0] += s
+
+    run(slow_player(), lambda k, d: sent.append((k, now[0])), clock=lambda: now[0], sleep=sleep)
+    assert [t for _, t in sent] == pytest.approx([12.0, 12.1])
+
+
+def test_prefetch_keeps_order_and_hands_on_the_readers_error():
+    from robovie.recorder.replay import prefetch
+    assert list(prefetch(range(1000), depth=7)) == list(range(1000))
+
+    def broken():
+        yield 1
+        raise ValueError("chunk CRC mismatch")
+
+    it = prefetch(broken())
+    assert next(it) == 1
+    with pytest.raises(ValueError, match="CRC"):
+        next(it)
+    with pytest.raises(ValueError):
+        prefetch([], depth=0).__next__()

@@ -83,12 +83,24 @@ def add_play_arguments(p) -> None:
 
 class FlowControl:
     """--max without loss: keep at most ``window`` samples per key ahead of the slowest
-    subscriber, measured from the ``received`` counters in their status."""
+    subscriber, measured from the ``received`` counters in their status.
 
-    def __init__(self, session, window: int, query):
-        self.session, self.window, self.query = session, window, query
+    A background thread keeps querying the subscribers' status, so the publishing loop
+    never waits for a round trip; it only pauses while a key is more than ``window``
+    samples ahead of the newest counters seen."""
+
+    def __init__(self, session, window: int, query, period_s: float = 0.03):
+        import threading
+        if window < 1:
+            raise ValueError(f"--window must be ≥ 1, got {window}")
+        self.session, self.window, self.query, self.period_s = session, window, query, period_s
         self.baseline = self._received()
+        self.latest = dict(self.baseline)
         self.sent: dict[str, int] = {}
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._monitor, name="flow-control", daemon=True)
+        self._thread.start()
 
     def _received(self) -> dict:
         from robovie import bus
@@ -98,18 +110,35 @@ class FlowControl:
                 out[(st["service"], key)] = v["received"]
         return out
 
+    def _monitor(self) -> None:
+        while not self._stop.is_set():
+            try:
+                now = self._received()
+            except Exception:  # a bus hiccup: keep the last counters, try again
+                now = None
+            if now is not None:
+                with self._cond:
+                    self.latest = now
+                    self._cond.notify_all()
+            self._stop.wait(self.period_s)
+
     def lag(self, key: str) -> int:
-        now = self._received()
         lags = [self.sent.get(key, 0) - (n - self.baseline.get((svc, k), 0))
-                for (svc, k), n in now.items() if k == key]
+                for (svc, k), n in self.latest.items() if k == key]
         return max(lags, default=0)
 
     def sent_one(self, key: str) -> None:
         self.sent[key] = self.sent.get(key, 0) + 1
-        n = self.sent[key]
-        if n % max(1, self.window // 4) == 0:
-            while self.lag(key) > self.window:
-                time.sleep(0.005)
+        if self.sent[key] % max(1, self.window // 4) == 0:
+            with self._cond:
+                while self.lag(key) > self.window and not self._stop.is_set():
+                    self._cond.wait(0.5)
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        self._thread.join(timeout=3.0)
 
 
 def run_play(args) -> int:
@@ -142,6 +171,8 @@ def run_play(args) -> int:
         except KeyboardInterrupt:
             n = -1
         dt = time.monotonic() - t0
+        if flow is not None:
+            flow.close()
         time.sleep(0.2)
     print(f"replayed {n} samples in {dt:.2f} s" + (" (cut-short recording)" if player.report.cut_short else ""),
           file=sys.stderr)
@@ -170,12 +201,17 @@ def add_replay_pipeline_arguments(p) -> None:
     p.add_argument("--walk", default="default", help="the walk the robot played")
     p.add_argument("--set", action="append", default=[], metavar="STAGE:KEY=VALUE",
                    help="override a stage's config key, e.g. fusion:filter.beta=0.2")
+    p.add_argument("--strict", action="store_true",
+                   help="stop at the first message the bus would refuse (default: drop and count it, as live)")
 
 
 def run_replay_pipeline(args) -> int:
     from robovie.recorder import replay_pipeline
     from robovie.stages.offline import make_offline_stages
 
-    report = replay_pipeline(args.file, args.output, lambda: make_offline_stages(args.walk, args.set))
+    report = replay_pipeline(args.file, args.output, lambda: make_offline_stages(args.walk, args.set),
+                             strict=args.strict)
     print(json.dumps(report, indent=2, default=str))
+    for what, r in report["refused"].items():
+        print(f"refused {r['count']} message(s) from {what} (first: {r['first']})", file=sys.stderr)
     return 0

@@ -111,7 +111,7 @@ def plot_recording(path, out_dir, *, dpi: int = 110) -> list[Path]:
     if data[bus.OFFSETS]:
         off = data[bus.OFFSETS]
         joints = sorted({j for m in off for j, v in m["offsets_deg"].items() if v != 0.0})
-        fig, ax = plt.subplots(figsize=(9, 4.5))
+        fig, ax = plt.subplots(figsize=(11, 4.8))
         x = rel(off)
         styles = ("-", "--", "-.", ":")  # coincident joints stay distinguishable
         for n, j in enumerate(joints):
@@ -125,7 +125,9 @@ def plot_recording(path, out_dir, *, dpi: int = 110) -> list[Path]:
         ax.set_ylabel("offset [deg] (motor sign)")
         ax.set_title(f"Joint offsets added to the walk — {name}{note}")
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7, ncol=2)
+        # up to 17 joints: the legend goes beside the axes, never over the curves
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, ncol=1,
+                  borderaxespad=0.0)
         out.append(_save(fig, out_dir / "offsets.png", dpi))
     return out
 

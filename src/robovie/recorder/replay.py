@@ -204,12 +204,16 @@ def run(player: Iterable[tuple[str, bytes, float]], publish: Callable[[str, byte
         sleep: Callable[[float], None] = time.sleep,
         should_stop: Callable[[], bool] = lambda: False) -> int:
     """Publish each message when it is due; returns how many were published. A late
-    message (the publisher fell behind) goes out at once, never dropped."""
-    start = clock()
+    message (the publisher fell behind) goes out at once, never dropped. The clock starts
+    when the first message is available (reading up to a ``start_s`` window takes time),
+    not when ``run`` is called."""
+    start = None
     n = 0
     for key, data, due in player:
         if should_stop():
             break
+        if start is None:
+            start = clock() - due
         wait = start + due - clock()
         if wait > 0:
             sleep(wait)

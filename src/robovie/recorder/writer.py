@@ -301,15 +301,16 @@ class McapRecorder:
 
     # ---------------------------------------------------------------- recording
     def record(self, key: str, payload: bytes, log_time_ns: int,
-               publish_time_ns: int | None = None) -> bool:
+               publish_time_ns: int | None = None, decoded: dict | None = None) -> bool:
         """Store one received sample. Returns True if it decoded (stored as JSON and
         msgpack), False if it did not (stored on ``<key>/@invalid`` and counted).
-        ``publish_time_ns`` defaults to the sample's ``t``. Raises RecorderError.
-        Thread-safe."""
+        ``publish_time_ns`` defaults to the sample's ``t``. ``decoded``: the caller's own
+        ``bus.decode``/``bus.encode``-validated form of ``payload``, to skip decoding it
+        again (offline pipelines). Raises RecorderError. Thread-safe."""
         with self._lock:
-            return self._record(key, payload, log_time_ns, publish_time_ns)
+            return self._record(key, payload, log_time_ns, publish_time_ns, decoded)
 
-    def _record(self, key, payload, log_time_ns, publish_time_ns) -> bool:
+    def _record(self, key, payload, log_time_ns, publish_time_ns, decoded=None) -> bool:
         self._check_usable()
         if not isinstance(key, str) or not key:
             raise ValueError(f"key must be a non-empty str, got {key!r}")
@@ -318,10 +319,13 @@ class McapRecorder:
         if log_time_ns < 0:
             raise ValueError(f"log_time_ns must be ≥ 0, got {log_time_ns}")
         self._maybe_split(log_time_ns)
-        try:
-            msg = bus.decode(key, payload)
-        except bus.DecodeError as e:
-            msg, reason = None, e.reason
+        if decoded is not None:
+            msg = decoded
+        else:
+            try:
+                msg = bus.decode(key, payload)
+            except bus.DecodeError as e:
+                msg, reason = None, e.reason
         with self._guard():
             w = self._writer
             if msg is None:
