@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -76,9 +76,15 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                  stand_s: float | None = None, blend_s: float | None = None, walk="default",
                  fusion_config: dict | None = None, slope_config: dict | None = None,
                  corrector_config: dict | None = None, calibration="sim_default",
-                 quirks=None, trace: bool = False, stop_on_fall: bool = True) -> RunSummary:
+                 quirks=None, oracle: tuple = (), trace: bool = False,
+                 stop_on_fall: bool = True) -> RunSummary:
     """One deterministic run; see the module docstring.  ``trace=True`` keeps a 50 Hz
-    trace (truth, estimate, offsets) in ``summary.extra["trace"]``."""
+    trace (truth, estimate, offsets) in ``summary.extra["trace"]``.
+
+    ``oracle`` (diagnosis only, to tell estimation limits from control limits):
+    ``"orientation"`` feeds the true torso orientation (at the sample time) instead of
+    FusionCore's; ``"slope"`` feeds the true plane tilt as a ready estimate instead of
+    SlopeEstimator's."""
     import time as _time
 
     from robovie.bridge import OffsetWriter
@@ -136,6 +142,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     max_off = 0.0
     trace_rows = []
     fell_t = None
+    fall_pose = None
 
     while events:
         t, _, kind, payload = heapq.heappop(events)
@@ -157,22 +164,31 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
             sample = {"t": t, **dict(zip(("acc_x_counts", "acc_y_counts", "acc_z_counts",
                                           "gyro_x_counts", "gyro_y_counts"), counts)),
                       "status": status, "since": t - status_since}
+            if "orientation" in oracle:
+                sample["_truth_quat"] = list(body.truth()["torso_quat"])
+            if "slope" in oracle:
+                pp, pr = body.plane_tilt()
+                sample["_truth_slope"] = (math.degrees(pp), math.degrees(pr))
             push(t + d, "fusion", sample)
             push(t + imu_dt, "bridge")
         elif kind == "fusion":
             if payload["status"] != STANDING_STATUS and not walking_seen:
                 walking_seen = True
                 fusion.set_bias_mode("walking")
-            out = fusion.process(payload)
+            out = fusion.process({k: v for k, v in payload.items() if not k.startswith("_")})
             if str(out["quality"]) in ("initialising", "rejected"):
                 continue
-            push(t + d, "orient", (out["quat_wxyz"], payload["t"], payload["status"], payload["since"]))
+            q = payload.get("_truth_quat", out["quat_wxyz"])
+            push(t + d, "orient", (q, payload["t"], payload["status"], payload["since"], payload.get("_truth_slope")))
         elif kind == "orient":
-            q, ts, status, since = payload
+            q, ts, status, since, truth_slope = payload
             orient_at_corr = (q, ts)
             pose_at_corr = (status, since, ts)
             est = slope.update(ts, q, now_s=t, pose=_pose_of(w, status, since),
                                offsets_deg=dict(offsets_at_slope))
+            if truth_slope is not None:
+                est = replace(est, slope_pitch_deg=truth_slope[0], slope_roll_deg=truth_slope[1],
+                              ready=True, t_s=ts)
             push(t + d, "slope", est)
         elif kind == "slope":
             slope_at_corr = (payload, payload.t_s)
@@ -206,7 +222,9 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                     err_r.append(abs(est.slope_roll_deg - math.degrees(tr["plane_roll_rad"])))
             if trace:
                 est = slope_at_corr[0] if slope_at_corr else None
+                fr, fp = (roll_pitch_from_quat(orient_at_corr[0]) if orient_at_corr else (math.nan, math.nan))
                 trace_rows.append({
+                    "fusion_roll_deg": math.degrees(fr), "fusion_pitch_deg": math.degrees(fp),
                     "t": t, "walk_t": wt, "torso_pitch_deg": math.degrees(tr["torso_pitch_rad"]),
                     "torso_roll_deg": math.degrees(tr["torso_roll_rad"]),
                     "plane_pitch_deg": math.degrees(tr["plane_pitch_rad"]),
@@ -218,6 +236,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                     "offsets": dict(offsets_at_slope)})
             if body.fallen and fell_t is None:
                 fell_t = body.fall_t_s
+                fall_pose = (math.degrees(tr["torso_pitch_rad"]), math.degrees(tr["torso_roll_rad"]))
                 if stop_on_fall:
                     break
 
@@ -240,6 +259,8 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         double_lift_share=lifted / walk_ticks if walk_ticks else 0.0,
         max_offset_deg=max_off)
     summary.wall_s = _time.perf_counter() - wall0
+    if fall_pose is not None:       # torso attitude when the fall was declared: which way it went
+        summary.extra["fall_pitch_deg"], summary.extra["fall_roll_deg"] = fall_pose
     if trace:
         summary.extra["trace"] = trace_rows
     return summary

@@ -1,0 +1,285 @@
+"""Slope benchmark (issue 8): the thesis' three walking tests (§8.6) in the physics.
+
+For each scenario family (incline uphill / downhill / sideways, plane tilted by hand
+during the walk, flat ground onto an incline) and each mode (corrections off, on, and
+optionally "oracle" = corrections fed the true orientation and slope, a diagnosis of
+estimation vs control limits), the largest slope passed by every seed and by at least
+half of them, found by bisection over 0.5° levels (monotone success assumed; every level
+evaluated is kept and plotted).  Success = no fall and >= min_progress_m in duration_s.
+
+    .venv/bin/python bench/slopes/run.py [--modes off,on] [--families ...] [--seeds 0,1,2,3]
+        [--out bench/results/slopes] [--config bench/slopes/config.toml]
+
+Writes <out>.md, <out>.json, <out>.png.  Runs on ``workers`` processes (both cores).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from collections import defaultdict
+from multiprocessing import Pool
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+FAMILIES = ("incline_uphill", "incline_downhill", "incline_sideways", "hand_tilt", "flat_then_incline")
+MODES = {"off": (False, ()), "on": (True, ()), "oracle": (True, ("slope", "orientation"))}
+THESIS_KEY = {"incline_uphill": "incline", "incline_downhill": "incline", "incline_sideways": "incline",
+              "hand_tilt": "hand_tilt", "flat_then_incline": "flat_then_incline"}
+
+
+def _job(args):
+    family, mode, slope, seed, run_cfg = args
+    from robovie.physics.lockstep import run_lockstep
+    corr, oracle = MODES[mode]
+    t0 = time.perf_counter()
+    s = run_lockstep("flat" if slope == 0 else family, seed, slope_deg=None if slope == 0 else slope,
+                     corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"],
+                     stand_s=run_cfg["stand_s"], blend_s=run_cfg["blend_s"], bus_delay_s=run_cfg["bus_delay_s"])
+    d = s.as_dict()
+    d.pop("extra")
+    d.update({k: v for k, v in s.extra.items() if k != "trace"})
+    d.update(family=family, mode=mode, slope_deg=slope, success=s.success(run_cfg["min_progress_m"]),
+             wall_s=time.perf_counter() - t0)
+    return d
+
+
+class Search:
+    """Bisection over integer levels for the 'half' then the 'all' threshold."""
+
+    def __init__(self, family, mode, max_level):
+        self.family, self.mode, self.max_level = family, mode, max_level
+        self.rate: dict[int, float] = {}
+        self.done = {"half": None, "all": None}
+        self.finished = {"half": False, "all": False}
+
+    def _next(self, need):
+        if 0 not in self.rate:
+            return 0, None                         # flat ground first (shared by all families)
+        ok = [k for k, r in self.rate.items() if r >= need - 1e-9]
+        lo = max(ok) if ok else None
+        if lo is None:
+            return None, None                      # not even flat ground: threshold none
+        bad = [k for k, r in self.rate.items() if r < need - 1e-9 and k > lo]
+        hi = min(bad) if bad else None
+        if hi is None:
+            if lo >= self.max_level:
+                return None, lo
+            return min(self.max_level, max(2 * lo, 4)), None
+        if hi - lo <= 1:
+            return None, lo
+        return (lo + hi) // 2, None
+
+    def propose(self):
+        for target, need in (("half", 0.5), ("all", 1.0)):
+            if self.finished[target]:
+                continue
+            level, result = self._next(need)
+            if level is None:
+                self.finished[target] = True
+                self.done[target] = result
+                continue
+            return level
+        return None
+
+
+def fmt(x, step):
+    return "—" if x is None else f"{x * step:.1f}°"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default=str(HERE / "config.toml"))
+    ap.add_argument("--modes", default="off,on")
+    ap.add_argument("--families", default=",".join(FAMILIES))
+    ap.add_argument("--seeds", default=None)
+    ap.add_argument("--out", default=str(REPO / "bench/results/slopes"))
+    ap.add_argument("--max-deg", type=float, default=None)
+    args = ap.parse_args(argv)
+    cfg = tomllib.loads(Path(args.config).read_text())
+    run_cfg = dict(cfg["run"])
+    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else list(run_cfg["seeds"])
+    step = float(run_cfg["step_deg"])
+    max_level = int(round((args.max_deg or run_cfg["max_deg"]) / step))
+    modes = [m for m in args.modes.split(",") if m]
+    families = [f for f in args.families.split(",") if f]
+    for m in modes:
+        if m not in MODES:
+            ap.error(f"unknown mode {m!r}")
+    searches = [Search(f, m, max_level) for m in modes for f in families]
+    runs: list[dict] = []
+    cache: dict[tuple, list] = {}                   # (family or 'flat', mode, level) -> results
+    t_start = time.perf_counter()
+    done_jobs = 0
+    with Pool(int(run_cfg["workers"])) as pool:
+        rnd = 0
+        while True:
+            want = {}
+            for s in searches:
+                level = s.propose()
+                if level is None:
+                    continue
+                key = ("flat" if level == 0 else s.family, s.mode, level)
+                want.setdefault(key, []).append(s)
+            pending = {k: v for k, v in want.items() if k not in cache}
+            if not want:
+                break
+            rnd += 1
+            jobs = [(k[0] if k[0] != "flat" else "incline_uphill", k[1], k[2] * step, seed, run_cfg)
+                    for k in pending for seed in seeds]
+            print(f"round {rnd}: {len(pending)} levels, {len(jobs)} runs", file=sys.stderr, flush=True)
+            results = defaultdict(list)
+            for d in pool.imap_unordered(_job, jobs):
+                done_jobs += 1
+                lvl = int(round(d["slope_deg"] / step))
+                key = ("flat" if lvl == 0 else d["family"], d["mode"], lvl)
+                results[key].append(d)
+                runs.append(d)
+                el = time.perf_counter() - t_start
+                print(f"  [{done_jobs:4d} runs, {el:6.0f} s] {key[0]:>18} {d['mode']:>6} {d['slope_deg']:5.1f}° "
+                      f"seed {d['seed']}: {'ok  ' if d['success'] else 'FAIL'} fell={d['fall_t_s'] is not None} "
+                      f"progress={d['progress_m']:.2f} m ({d['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+            cache.update(results)
+            for key, ss in want.items():
+                rate = sum(r["success"] for r in cache[key]) / len(cache[key])
+                for s in ss:
+                    s.rate[key[2]] = rate
+    wall = time.perf_counter() - t_start
+    write_outputs(args, cfg, searches, runs, cache, step, seeds, wall)
+    return 0
+
+
+def _limits(family, mode, runs, level_half, step):
+    """What failed just above the threshold: fall direction, spin, slow progress."""
+    if level_half is None:
+        above = [r for r in runs if r["family"] == family and r["mode"] == mode]
+    else:
+        above = [r for r in runs if r["family"] == family and r["mode"] == mode
+                 and level_half * step < r["slope_deg"] <= (level_half + 4) * step]
+    fails = [r for r in above if not r["success"]]
+    if not fails:
+        return ""
+    c = defaultdict(int)
+    for r in fails:
+        if r["fall_t_s"] is None:
+            c["no fall, too slow"] += 1
+            continue
+        p, rl = r.get("fall_pitch_deg", 0.0), r.get("fall_roll_deg", 0.0)
+        if abs(p) >= abs(rl):
+            c["fell forward" if p > 0 else "fell backward"] += 1
+        else:
+            c["fell to the left" if rl > 0 else "fell to the right"] += 1
+        if r["fall_t_s"] < 3.0:
+            c["at the walk start (< 3 s)"] += 1
+    spin = sum(1 for r in fails if r["heading_max_deg"] > 30.0)
+    if spin:
+        c["yaw spin > 30°"] = spin
+    est = [r["slope_err_pitch_deg"] for r in fails if r["slope_err_pitch_deg"] == r["slope_err_pitch_deg"]]
+    est_r = [r["slope_err_roll_deg"] for r in fails if r["slope_err_roll_deg"] == r["slope_err_roll_deg"]]
+    parts = [f"{k} {v}/{len(fails)}" for k, v in sorted(c.items(), key=lambda kv: -kv[1])]
+    if est and mode != "off":
+        parts.append(f"mean |slope error| pitch {sum(est) / len(est):.1f}°, roll {sum(est_r) / len(est_r):.1f}°")
+    prog = [r["progress_m"] for r in fails]
+    parts.append(f"progress {min(prog):.2f}..{max(prog):.2f} m")
+    return "; ".join(parts)
+
+
+def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    thesis = cfg["thesis"]
+    table = {}
+    for s in searches:
+        curve = {}
+        for (fam, mode, lvl), rs in cache.items():
+            if mode == s.mode and (fam == s.family or fam == "flat"):
+                curve[lvl * step] = sum(r["success"] for r in rs) / len(rs)
+        table.setdefault(s.family, {})[s.mode] = {
+            "all_deg": None if s.done["all"] is None else s.done["all"] * step,
+            "half_deg": None if s.done["half"] is None else s.done["half"] * step,
+            "ceiling": s.done["half"] is not None and s.done["half"] >= s.max_level,
+            "curve": dict(sorted(curve.items())),
+            "limits": _limits(s.family, s.mode, runs, s.done["half"], step)}
+    data = {"config": cfg, "seeds": seeds, "wall_s": wall, "command": " ".join(sys.argv),
+            "table": table, "runs": runs}
+    Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
+
+    modes = [m for m in ("off", "on", "oracle") if any(m in v for v in table.values())]
+    lines = ["# Slope benchmark (physics, issue 8)", "",
+             f"Command: `{' '.join(['.venv/bin/python', 'bench/slopes/run.py'] + (sys.argv[1:]))}` "
+             f"— {len(runs)} runs, {wall / 60:.1f} min on {cfg['run']['workers']} processes.", "",
+             f"MuJoCo model `robovie.physics` (defaults.toml), lockstep cores (FusionCore → SlopeEstimator → "
+             f"Corrector, shipped defaults), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
+             f"±5 %, IMU noise/quirks). Success: no fall and ≥ {cfg['run']['min_progress_m']} m in "
+             f"{cfg['run']['duration_s']:.0f} s of walking (after {cfg['run']['stand_s']} s erect). Largest slope "
+             f"passed by **every** seed / by **half** of them, bisection at {step}° (monotone success assumed).",
+             "", "| scenario | " + " | ".join(f"{m} all | {m} half" for m in modes)
+             + " | thesis predefined | thesis corrected | on/off (half) |",
+             "|---|" + "---|---|" * len(modes) + "---|---|---|"]
+    for fam in table:
+        row = [fam]
+        for m in modes:
+            e = table[fam].get(m)
+            if e is None:
+                row += ["", ""]
+                continue
+            half = "—" if e["half_deg"] is None else f"{e['half_deg']:.1f}°" + ("+" if e["ceiling"] else "")
+            row += ["—" if e["all_deg"] is None else f"{e['all_deg']:.1f}°", half]
+        th = thesis[THESIS_KEY[fam]]
+        row += ["—" if th[0] < 0 else f"{th[0]}°", "—" if th[1] < 0 else f"{th[1]}°"]
+        on, off = table[fam].get("on", {}).get("half_deg"), table[fam].get("off", {}).get("half_deg")
+        row.append("—" if not on or not off else f"{on / off:.2f}×")
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Targets: corrected (half) ≥ 2.5 × uncorrected and ≥ the thesis' corrected figure.", "",
+              "## What fails just above the thresholds (measured on the failing runs)", ""]
+    for fam in table:
+        for m in modes:
+            e = table[fam].get(m)
+            if e and e["limits"]:
+                lines.append(f"- **{fam}, {m}**: {e['limits']}")
+    lines += ["", "## Success rate per slope evaluated", "",
+              "| scenario | mode | " + " ".join("") + "slope: rate |", "|---|---|---|"]
+    for fam in table:
+        for m in modes:
+            e = table[fam].get(m)
+            if e:
+                lines.append(f"| {fam} | {m} | " + ", ".join(f"{k:.1f}°: {v:.2f}" for k, v in e["curve"].items()) + " |")
+    lines += ["", "Plot: `slopes.png`. Raw runs: `slopes.json`."]
+    Path(f"{out}.md").write_text("\n".join(lines) + "\n")
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fams = list(table)
+    fig, axes = plt.subplots(1, len(fams), figsize=(3.3 * len(fams), 3.2), sharey=True, squeeze=False)
+    style = {"off": ("tab:red", "o"), "on": ("tab:blue", "s"), "oracle": ("tab:green", "^")}
+    for ax, fam in zip(axes[0], fams):
+        for m in modes:
+            e = table[fam].get(m)
+            if not e:
+                continue
+            xs, ys = list(e["curve"]), list(e["curve"].values())
+            ax.plot(xs, ys, marker=style[m][1], color=style[m][0], label=m, lw=1)
+        th = thesis[THESIS_KEY[fam]]
+        for v, ls in ((th[0], ":"), (th[1], "--")):
+            if v > 0:
+                ax.axvline(v, color="grey", ls=ls, lw=0.8)
+        ax.set_title(fam, fontsize=9)
+        ax.set_xlabel("slope (deg)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("success vs slope (grey: thesis predefined ':' / corrected '--')", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(f"{out}.png", dpi=110)
+    print(f"wrote {out}.md, {out}.json, {out}.png ({wall / 60:.1f} min)", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    raise SystemExit(main())
