@@ -146,8 +146,8 @@ def test_board_plays_stand_then_walk_and_the_offsets_reach_the_motors():
     board.update()
     cmd = board.truth()["commanded_joints_deg"]["left_ankle_pitch"]
     assert cmd == pytest.approx(ERECT["left_ankle_pitch"] + 3.0)
+    acc = proto.parse_imu_reply(board.handle(proto.read_imu_packet())[0])
+    assert -1100 < acc[2] < -850                           # standing: IMU z (to the feet) reads about -1 g
     clock.advance(0.4)
     board.update()
     assert status() != STANDING_STATUS
-    acc = proto.parse_imu_reply(board.handle(proto.read_imu_packet())[0])
-    assert -1100 < acc[2] < -850                           # IMU z towards the feet reads about -1 g
