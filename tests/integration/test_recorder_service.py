@@ -153,3 +153,21 @@ def test_full_disk_stops_the_recorder_service_cleanly_with_a_clear_error_and_kee
           + next(line for line in log.splitlines() if "ENOSPC" in line)[:200])
     if failed:  # caught the status between the error and the exit
         assert "ENOSPC" in failed[0][1] and failed[0][2]
+
+
+def test_sigterm_closes_the_file_complete_with_every_sample_and_the_summary(procs, probe, tmp_path):
+    rec = _recorder(procs, probe, tmp_path / "rec")
+    with Feeder(probe, 200.0) as feed:
+        time.sleep(2.0)
+    n_sent = len(feed.sent)
+    wait_for(lambda: probe.status("recorder")["extra"]["keys"].get(bus.IMU_RAW, {}).get("count", 0) >= n_sent,
+             10, 0.1, "every sample received")
+    os.killpg(rec.pid, signal.SIGTERM)
+    assert rec.wait(10) == 0, procs.log_of("recorder")[-2000:]
+    out = procs.log_of("recorder")
+    assert "nothing lost" in out  # the summary printed at the end
+    from robovie.recorder import rec_info
+    info = rec_info(sorted((tmp_path / "rec").glob("*.mcap"))[0])
+    k = info["keys"][bus.IMU_RAW]
+    assert not info["cut_short"] and info["stored_summary"] is not None
+    assert k["count"] == n_sent and k["first_seq"] == 0 and k["lost"] == 0

@@ -83,7 +83,8 @@ class ConfigCapture:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=3.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=3.0)
 
 
 def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None = None) -> int:
@@ -145,7 +146,12 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
                 fail(e)
 
     def finish():
-        capture.stop()
+        try:
+            capture.stop()
+        finally:
+            _close()
+
+    def _close():
         try:
             summary = rec.close()
             print(format_summary(summary), flush=True)
