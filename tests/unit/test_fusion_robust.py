@@ -218,3 +218,52 @@ def test_rail_rejection_off_by_config_passes_the_value():
     core.process({"t": 0.0, **LEVEL})
     r = core.process({"t": 0.005, **LEVEL, "acc_x_counts": -2048.0})
     assert r["quality"] == Quality.OK and core.counters["adc_rail"] == 0
+
+
+# ---- filter-level rest detection with gyro-bias learning, |a| gate ------------------
+
+def test_rest_learns_the_gyro_bias_and_stops_the_drift():
+    rng = np.random.default_rng(20)
+    bias = np.array([0.006, -0.004, 0.008])            # rad/s, BROAD-like
+    kw = dict(beta=0.0, max_gap_s=1.0)                  # gyro only: any drift stays
+    learn = OrientationFilter("full", rest_gyro_rad_s=0.035, **kw)
+    plain = OrientationFilter("full", **kw)
+    dt = 1 / 286.0
+    q10 = {}
+    for k in range(int(20 / dt)):
+        g = bias + rng.normal(0, 0.003, 3)
+        a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, 3)
+        learn.update(k * dt, g, a)
+        plain.update(k * dt, g, a)
+        if k == int(10 / dt):
+            q10 = {"learn": learn.quat, "plain": plain.quat}
+    assert learn.at_rest and not plain.at_rest
+    assert np.allclose(learn.rest_bias_rad_s, bias, atol=5e-4)
+    # drift over the last 10 s (bias learnt by then)
+    drift = {n: math.degrees(2 * math.acos(min(1.0, abs(float(np.dot(q10[n], f.quat))))))
+             for n, f in (("learn", learn), ("plain", plain))}
+    assert drift["plain"] > 4.0 and drift["learn"] < 0.1 * drift["plain"]
+
+
+def test_rest_is_not_declared_while_rotating():
+    f = OrientationFilter("full", beta=0.05, max_gap_s=1.0, rest_gyro_rad_s=0.035)
+    dt = 0.005
+    for k in range(2000):
+        t = k * dt
+        f.update(t, [0.3 * math.sin(2 * math.pi * 0.5 * t), 0.0, 0.0], [0.0, 0.0, 9.81])
+        assert not f.at_rest
+    assert f.rest_bias_rad_s == [0.0, 0.0, 0.0]
+
+
+def test_acc_norm_gate_skips_the_correction_off_1g():
+    q_tilt = remove_heading(quat_from_roll_pitch(math.radians(20.0), 0.0))
+    for scale, moves in ((1.0, True), (1.5, False)):
+        f = OrientationFilter("projected", beta=0.5, max_gap_s=1.0, acc_norm_tol=0.2, gravity_norm=9.81)
+        f.update(0.0, [0, 0, 0], [0, 0, 9.81])
+        for k in range(1, 200):
+            f.update(k * 0.005, [0, 0, 0], scale * 9.81 * quat_to_matrix(q_tilt)[2, :])
+        assert (inclination_deg(f.quat) > 5.0) is moves
+
+
+def inclination_deg(q):
+    return math.degrees(math.acos(min(1.0, quat_to_matrix(q)[2, 2])))

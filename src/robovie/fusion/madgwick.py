@@ -143,7 +143,10 @@ class OrientationFilter:
 
     def __init__(self, mode: str = "projected", beta: float = 0.1, max_gap_s: float = 0.1,
                  gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05,
-                 bias_gain_zeta: float = 0.0, beta_init: float | None = None, init_s: float = 0.0):
+                 bias_gain_zeta: float = 0.0, beta_init: float | None = None, init_s: float = 0.0,
+                 acc_norm_tol: float = 0.0, gravity_norm: float | None = None,
+                 rest_gyro_rad_s: float = 0.0, rest_acc_dev: float = 0.05, rest_min_s: float = 1.5,
+                 rest_tau_s: float = 0.5, rest_bias_tau_s: float = 3.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         if not (beta >= 0.0 and math.isfinite(beta)):
@@ -166,6 +169,25 @@ class OrientationFilter:
             raise ValueError("beta_init must be finite and >= 0, init_s >= 0")
         self.init_s = float(init_s)
         self._boost_t0 = None
+        # accelerometer-magnitude gate (0 = off): the correction gain is scaled by
+        # max(0, 1 − dev / acc_norm_tol), dev = | |a| / g − 1 |: a translation's linear
+        # acceleration changes |a|, gravity does not. g = gravity_norm (units of acc), or
+        # |a| at initialisation (the filter starts at rest), refined at rest.
+        self.acc_norm_tol = float(acc_norm_tol)
+        self.gravity_norm = None if gravity_norm is None else float(gravity_norm)
+        self._g_fixed = gravity_norm is not None
+        # rest detection with gyro-bias learning (rest_gyro_rad_s = 0: off): rest when, for
+        # rest_min_s, the low-passed (rest_tau_s) gyro minus the bias stays below
+        # rest_gyro_rad_s and |a − low-passed a| below rest_acc_dev·g; at rest the bias
+        # follows the gyro with time constant rest_bias_tau_s (the true rate is 0).
+        self.rest_gyro_rad_s = float(rest_gyro_rad_s)
+        self.rest_acc_dev = float(rest_acc_dev)
+        self.rest_min_s = float(rest_min_s)
+        self.rest_tau_s = float(rest_tau_s)
+        self.rest_bias_tau_s = float(rest_bias_tau_s)
+        if self.acc_norm_tol < 0 or self.rest_gyro_rad_s < 0 or not self.rest_tau_s > 0 \
+                or not self.rest_bias_tau_s > 0:
+            raise ValueError("acc_norm_tol, rest_gyro_rad_s >= 0; rest_tau_s, rest_bias_tau_s > 0")
         self._step = _STEPS[mode]
         self.reset()
 
@@ -193,13 +215,60 @@ class OrientationFilter:
         self._a_lp = None          # low-passed unit accel (gravity-rate estimate)
         self._da_lp = (0.0, 0.0, 0.0)
         self.gyro_bias_rad_s = [0.0, 0.0, 0.0]
+        self.rest_bias_rad_s = [0.0, 0.0, 0.0]
+        self.at_rest = False
+        self._rest_s = 0.0
+        self._rg_lp = None
+        self._ra_lp = None
+        if not self._g_fixed:
+            self.gravity_norm = None
 
     @property
     def quat(self) -> np.ndarray:
         return np.array(self.q)
 
-    def _init_from(self, a, t_s, status):
+    def _update_rest(self, g, acc, dt):
+        """Rest detector and gyro-bias learning (physical units, low-passed signals)."""
+        ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or (ax == ay == az == 0.0):
+            self._rest_s = 0.0
+            self.at_rest = False
+            return
+        k = dt / (self.rest_tau_s + dt)
+        if self._rg_lp is None:
+            self._rg_lp, self._ra_lp = list(g), [ax, ay, az]
+        gl, al = self._rg_lp, self._ra_lp
+        for i, v in enumerate(g):
+            gl[i] += k * (v - gl[i])
+        for i, v in enumerate((ax, ay, az)):
+            al[i] += k * (v - al[i])
+        b = self.rest_bias_rad_s
+        dg = math.sqrt(sum((gl[i] - b[i]) ** 2 for i in range(3)))
+        da = math.sqrt((ax - al[0]) ** 2 + (ay - al[1]) ** 2 + (az - al[2]) ** 2)
+        gn = self.gravity_norm or math.sqrt(ax * ax + ay * ay + az * az)
+        if dg <= self.rest_gyro_rad_s and da <= self.rest_acc_dev * gn:
+            self._rest_s += dt
+        else:
+            self._rest_s = 0.0
+        self.at_rest = self._rest_s >= self.rest_min_s
+        if self.at_rest:
+            kb = dt / (self.rest_bias_tau_s + dt)
+            self.rest_bias_rad_s = [b[i] + kb * (gl[i] - b[i]) for i in range(3)]
+            if not self._g_fixed:
+                self.gravity_norm += kb * (math.sqrt(al[0] ** 2 + al[1] ** 2 + al[2] ** 2) - self.gravity_norm)
+
+    def _acc_weight(self, acc) -> float:
+        n = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
+        if not self.gravity_norm:
+            return 1.0
+        dev = abs(n / self.gravity_norm - 1.0)
+        return max(0.0, 1.0 - dev / self.acc_norm_tol)
+
+    def _init_from(self, a, t_s, status, acc=None):
         self.q = quat_from_accel(a)
+        if acc is not None and self.gravity_norm is None:
+            n = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
+            self.gravity_norm = n if math.isfinite(n) and n > 0 else None
         self.t_s = t_s
         self.initialised = True
         self.status = status
@@ -257,7 +326,7 @@ class OrientationFilter:
                 self.status = "initialising"
                 self.t_s = t_s
                 return self.quat
-            self._init_from(a, t_s, "initialised")
+            self._init_from(a, t_s, "initialised", acc)
             return self.quat
         dt = t_s - self.t_s if self.t_s is not None else 0.0
         if dt <= 0.0 or dt > self.max_gap_s:
@@ -270,13 +339,20 @@ class OrientationFilter:
             return self.quat
         if self.mode == "projected" and self.gravity_rate_gain > 0.0:
             g = (g[0], g[1], g[2] + self._gravity_rate_z(a, dt, g[0], g[1]))
+        if self.rest_gyro_rad_s > 0.0:
+            self._update_rest(g, acc, dt)
+            b = self.rest_bias_rad_s
+            g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
+        beta = self.beta_at(t_s)
+        if self.acc_norm_tol > 0.0 and a is not None:
+            beta *= self._acc_weight(acc)
         zeta = self.bias_gain_zeta
         if zeta > 0.0:
             b = self.gyro_bias_rad_s
             g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
             q_gyro_only = self._step(self.q, g, None, 0.0, dt)
         try:
-            self.q = self._step(self.q, g, a, self.beta_at(t_s), dt)
+            self.q = self._step(self.q, g, a, beta, dt)
             if zeta > 0.0 and a is not None:
                 self._learn_bias(q_gyro_only, dt)
         except FloatingPointError:
@@ -296,4 +372,8 @@ def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = 
                              max_gap_s=f["max_gap_s"], gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
                              gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05),
                              bias_gain_zeta=f.get("bias_gain_zeta", 0.0),
-                             beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0))
+                             beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0),
+                             acc_norm_tol=f.get("acc_norm_tol", 0.0), gravity_norm=f.get("gravity_norm"),
+                             rest_gyro_rad_s=f.get("rest_gyro_rad_s", 0.0), rest_acc_dev=f.get("rest_acc_dev", 0.05),
+                             rest_min_s=f.get("rest_min_s", 1.5), rest_tau_s=f.get("rest_tau_s", 0.5),
+                             rest_bias_tau_s=f.get("rest_bias_tau_s", 3.0))
