@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from robovie import kinematics
-from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, quat_to_matrix, roll_pitch_from_quat
+from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
 from robovie.sim.body import plane_matrix
 

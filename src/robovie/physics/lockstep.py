@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from robovie import protocol as proto
-from robovie.frames import inclination_rad, quat_conjugate, quat_multiply, roll_pitch_from_quat
+from robovie.frames import inclination_rad, roll_pitch_from_quat
 from robovie.physics.motion import STANDING_STATUS
 from robovie.sim.clock import ManualClock
 
@@ -77,14 +77,15 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                  fusion_config: dict | None = None, slope_config: dict | None = None,
                  corrector_config: dict | None = None, calibration="sim_default",
                  quirks=None, oracle: tuple = (), trace: bool = False,
-                 stop_on_fall: bool = True) -> RunSummary:
+                 stop_on_fall: bool = True, on_tick=None, walking_bias: bool = True) -> RunSummary:
     """One deterministic run; see the module docstring.  ``trace=True`` keeps a 50 Hz
     trace (truth, estimate, offsets) in ``summary.extra["trace"]``.
 
     ``oracle`` (diagnosis only, to tell estimation limits from control limits):
     ``"orientation"`` feeds the true torso orientation (at the sample time) instead of
     FusionCore's; ``"slope"`` feeds the true plane tilt as a ready estimate instead of
-    SlopeEstimator's."""
+    SlopeEstimator's.  ``walking_bias``: switch FusionCore to its walking bias removal
+    (§8.2.2) once the walk starts, as the fusion service does.  ``on_tick(t_s, body)`` is called at every motor tick (rendering)."""
     import time as _time
 
     from robovie.bridge import OffsetWriter
@@ -174,7 +175,8 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         elif kind == "fusion":
             if payload["status"] != STANDING_STATUS and not walking_seen:
                 walking_seen = True
-                fusion.set_bias_mode("walking")
+                if walking_bias:
+                    fusion.set_bias_mode("walking")
             out = fusion.process({k: v for k, v in payload.items() if not k.startswith("_")})
             if str(out["quality"]) in ("initialising", "rejected"):
                 continue
@@ -207,6 +209,8 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                 max_off = max(max_off, max(abs(v) for v in offs.values()))
                 push(t + d, "offsets", offs)
             board.update()
+            if on_tick is not None:
+                on_tick(t, body)
             tr = body.truth()
             wt = motion.walk_time(t)
             if wt is not None:
