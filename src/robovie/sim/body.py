@@ -91,6 +91,7 @@ class KinematicBody:
         # the speed limit: 0 = a command step is executed within one body step, which turns
         # every 50 Hz offset step into an angular-acceleration doublet the 200 Hz reads alias
         self.servo_tau_s = float(servo_time_constant_s)
+        self._joint_vel: dict[str, float] = {}
         if not contact_softness_m > 0:
             raise ValueError("contact_softness_m must be > 0")
         self.softness_m = contact_softness_m
@@ -181,11 +182,25 @@ class KinematicBody:
             self.joints_deg = {**(self.joints_deg or {}), **cmd}
             return
         dt = t_s - self.t_s
-        lim = self.max_speed_deg_s * dt
-        k = 1.0 - math.exp(-dt / self.servo_tau_s) if self.servo_tau_s > 0 else 1.0
+        vmax = self.max_speed_deg_s
+        if self.servo_tau_s <= 0 or dt <= 0:
+            lim = vmax * max(dt, 0.0)
+            for name, target in cmd.items():
+                cur = self.joints_deg.get(name, target)
+                self.joints_deg[name] = cur + max(-lim, min(lim, target - cur))
+            return
+        # A servo with inertia: critically damped second order (ωn = 1/τ) under the speed
+        # limit, integrated semi-implicitly. Velocity stays continuous, so a 50 Hz command
+        # staircase gives a bounded, piecewise-smooth angular acceleration that the
+        # 200 Hz IMU reads can integrate, as the real body's mass and servo dynamics do.
+        wn = 1.0 / self.servo_tau_s
         for name, target in cmd.items():
             cur = self.joints_deg.get(name, target)
-            self.joints_deg[name] = cur + max(-lim, min(lim, k * (target - cur)))
+            vel = self._joint_vel.get(name, 0.0)
+            acc = wn * wn * (target - cur) - 2.0 * wn * vel
+            vel = max(-vmax, min(vmax, vel + acc * dt))
+            self._joint_vel[name] = vel
+            self.joints_deg[name] = cur + vel * dt
 
     def _choose_stance(self, R_plane: np.ndarray, soles: dict) -> str:
         clearance = {}
