@@ -321,3 +321,72 @@ def test_secrets_init_makes_private_files_outside_the_repo_and_keeps_existing_on
     os.chmod(security.credentials_path(d, "fusion"), 0o644)
     with pytest.raises(security.SecretsError, match="readable by others"):
         security.load_credentials(security.credentials_path(d, "fusion"))
+
+
+# ----------------------------------------------------------------------------- TLS (loopback)
+
+_CERTS = """set -e
+openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout ca.key -out ca.pem -days 1 \
+  -subj /CN=robovie-test-ca 2>/dev/null
+printf "subjectAltName=IP:127.0.0.1,DNS:localhost\\nbasicConstraints=CA:FALSE\\nkeyUsage=digitalSignature\\nextendedKeyUsage=serverAuth,clientAuth\\n" > ext.cnf
+for cn in router corrector tools; do
+  openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout $cn.key -out $cn.csr -subj /CN=$cn 2>/dev/null
+  openssl x509 -req -in $cn.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out $cn.pem -days 1 -extfile ext.cnf 2>/dev/null
+done
+"""
+
+
+def test_tls_with_mutual_certificates_and_acl_subjects_by_common_name(tmp_path, port_base):
+    """docs/security.md's multi-host recipe on loopback: the tls transport with mTLS, and
+    the corrector's subject requiring username *and* certificate CN. (The router here is a
+    router-mode session in the test process: a config check of Zenoh's TLS + ACL.)"""
+    import shutil
+    import subprocess
+    from robovie.runtime import router_config
+    if not shutil.which("openssl"):
+        pytest.skip("no openssl to make test certificates")
+    d = tmp_path / "pki"
+    d.mkdir()
+    subprocess.run(["bash", "-c", _CERTS], cwd=d, check=True, timeout=60)
+    sdir = tmp_path / "secrets"
+    security.init_secrets(sdir)
+    c = zenoh.Config()
+    c.insert_json5("access_control", security.acl_text())
+    acl = json.loads(c.get_json("access_control"))
+    for s in acl["subjects"]:
+        if s["id"] == "corrector":
+            s["cert_common_names"] = ["corrector"]
+    ep = f"tls/127.0.0.1:{port_base + 11}"
+    rc = router_config([ep], str(security.dictionary_path(sdir)), json.dumps(acl))
+    for k, v in dict(root_ca_certificate=str(d / "ca.pem"), listen_private_key=str(d / "router.key"),
+                     listen_certificate=str(d / "router.pem"), enable_mtls=True).items():
+        rc.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+
+    def client(user: str, cn: str | None):
+        cc = zenoh.Config()
+        cc.insert_json5("mode", '"client"')
+        cc.insert_json5("scouting/multicast/enabled", "false")
+        cc.insert_json5("connect/endpoints", json.dumps([ep]))
+        u, pw = security.load_credentials(security.credentials_path(sdir, user))
+        cc.insert_json5("transport/auth/usrpwd/user", json.dumps(u))
+        cc.insert_json5("transport/auth/usrpwd/password", json.dumps(pw))
+        cc.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(d / "ca.pem")))
+        if cn:
+            cc.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(d / f"{cn}.key")))
+            cc.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(d / f"{cn}.pem")))
+            cc.insert_json5("transport/link/tls/enable_mtls", "true")
+        return zenoh.open(cc)
+
+    with zenoh.open(rc):
+        got: list[bytes] = []
+        with client("tools", "tools") as obs:
+            sub = obs.declare_subscriber(bus.OFFSETS, lambda s: got.append(s.payload.to_bytes()))
+            time.sleep(0.5)
+            with client("corrector", "corrector") as good, client("corrector", "tools") as wrong_cert:
+                good.put(bus.OFFSETS, b"username and CN both corrector")
+                wrong_cert.put(bus.OFFSETS, b"corrector's password, tools' certificate")
+                time.sleep(0.8)
+            sub.undeclare()
+        assert got == [b"username and CN both corrector"]
+        with pytest.raises(zenoh.ZError):   # no client certificate: no TLS session
+            client("tools", None).close()
