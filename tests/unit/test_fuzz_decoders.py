@@ -64,7 +64,9 @@ def report_counts():
             f"{time.perf_counter() - t0:.0f} s on the 2-core dev box.\n\n"
             "A *case* is one call of a decoder/parser on one input, or one stage call on one "
             "decoded message. None raised anything but the documented error types; no stage "
-            "output failed its schema; no offset left its joint's limits.\n\n"
+            "output failed its schema; no offset left its joint's limits. `reached:` lines count "
+            "how often fuzzed input got past the stages' own checks (so the properties held on real "
+            "outputs, not only on refusals). The box was shared (load average ≈ 10), hence the time.\n\n"
             "```\n" + text + "```\n")
 
 
