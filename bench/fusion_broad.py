@@ -74,7 +74,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer β values")
     ap.add_argument("--betas", default=None, help="comma-separated β sweep")
-    ap.add_argument("--gravity-rate-gains", default="0.5,1.0", help="projected+gravity-rate variant gains")
+    ap.add_argument("--gravity-rate-gains", default="0.5", help="projected+gravity-rate variant gains")
     args = ap.parse_args()
     betas = [float(b) for b in args.betas.split(",")] if args.betas else (
         [0.03, 0.1, 0.3] if args.quick else [0.02, 0.05, 0.1, 0.2, 0.4])
@@ -87,6 +87,9 @@ def main():
         "full / gz dropped": ("full", True, {}),
         "thesis / gz dropped": ("thesis", True, {}),
         "projected / gz dropped": ("projected", True, {}),
+        # filter-level rest detection + gyro-bias learning (defaults.toml filter.rest_*)
+        "full+rest / 3-axis gyro": ("full", False, {"rest_gyro_rad_s": 0.035}),
+        "projected+rest / gz dropped": ("projected", True, {"rest_gyro_rad_s": 0.035}),
     }
     for k in gr_gains:
         configs[f"projected+gravity-rate k={k:g} / gz dropped"] = (
@@ -137,7 +140,7 @@ def main():
         lines.append(f"| {c} | " + " | ".join(f"{best[c]['sweep_mean'][b]:.2f}" for b in betas) + " |")
     from robovie.fusion import load_fusion_config
     dcfg = load_fusion_config()["filter"]
-    dname = f"{dcfg['mode']} / gz dropped"
+    dname = f"{dcfg['mode']}{'+rest' if dcfg.get('rest_gyro_rad_s', 0.0) > 0 else ''} / gz dropped"
     if dname in configs and dcfg["beta"] in betas and dcfg.get("gravity_rate_gain", 0.0) == 0.0:
         lines += ["", f"## Default config (mode `{dcfg['mode']}`, β = {dcfg['beta']:g}, defaults.toml) vs VQF, gz dropped", "",
                   "| trial | default | VQF gz dropped | default better |", "|---|---|---|---|"]
