@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -166,16 +167,88 @@ def bench_offline(tmp: Path) -> dict:
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(_free_base()))
     seconds = 12 if QUICK else 25
     subprocess.run([sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
-                    "--record-dir", str(tmp / "up"), "--status-every", "0", "--duration", str(seconds),
-                    "--log-level", "warning"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                    "--record-dir", str(tmp / "up"), "--status-every", "0", "--duration", str(seconds)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                    timeout=seconds + 60)
     src = sorted((tmp / "up").glob("*.mcap"))[0]
+    if rec_info(src)["keys"].get(bus.IMU_RAW, {}).get("count", 0) < 100:
+        raise RuntimeError(f"{src}: `robovie up` recorded no raw IMU stream")
     best = None
     for i in range(3):
         r = replay_pipeline(src, tmp / f"offline-{i}.mcap", make_offline_stages)
         if best is None or r["speed_x_realtime"] > best["speed_x_realtime"]:
             best = r
     return best
+
+
+def bench_replay(src: Path) -> dict:
+    """`robovie play` on the pipeline recording: --rate 1 timing into a listening peer, and
+    --max through a fusion service (no loss; speed as a multiple of real time)."""
+    import os
+    import re
+    import signal
+    import subprocess
+
+    import numpy as np
+
+    from robovie.config import common_defaults
+    from robovie.recorder import iter_decoded
+    from robovie.runtime import open_session, subscribe_queue, tool_session
+    base = _free_base()
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
+    os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(base)
+    out: dict = {}
+    # --rate 1, a 10 s window
+    rec = {}
+    t_first = None
+    for k, t, m in iter_decoded(src):
+        t_first = t if t_first is None else t_first
+        if 5e9 <= t - t_first < 15e9:
+            rec[(k, m["seq"])] = t / 1e9
+    with open_session(common_defaults(), "user-2") as s:
+        _sub, q = subscribe_queue(s, "robovie/**")
+        subprocess.run([sys.executable, "-m", "robovie.cli", "play", str(src), "--start", "5", "--end", "15"],
+                       env=env, capture_output=True, timeout=60)
+        time.sleep(0.3)
+        got = {}
+        while not q.empty():
+            k, payload, _z, recv = q.get_nowait()
+            got[(k, bus.decode(k, payload)["seq"])] = recv
+    pairs = sorted((rec[x], got[x]) for x in rec if x in got)
+    log = np.array([p[0] for p in pairs])
+    arr = np.array([p[1] for p in pairs])
+    err = (arr - arr[0]) - (log - log[0])
+    err -= np.median(err)
+    raw = sorted((rec[x], got[x]) for x in rec if x[0] == bus.IMU_RAW and x in got)
+    iv = np.diff([a for _l, a in raw]) - np.diff([l for l, _a in raw])
+    out.update(rate1_sent=len(rec), rate1_got=len(got), p50_due_ms=float(np.percentile(np.abs(err), 50) * 1e3),
+               p99_due_ms=float(np.percentile(np.abs(err), 99) * 1e3),
+               p99_interval_ms=float(np.percentile(np.abs(iv), 99) * 1e3))
+    # --max through fusion
+    fusion = subprocess.Popen([sys.executable, str(REPO / "services" / "fusion" / "main.py"), "--log-level", "warning"],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        with tool_session() as s:
+            t_end = time.monotonic() + 20
+            while time.monotonic() < t_end and not _status(s, "fusion"):
+                time.sleep(0.1)
+            p = subprocess.run([sys.executable, "-m", "robovie.cli", "play", str(src), "--max", "--keys", bus.IMU_RAW],
+                               env=env, capture_output=True, text=True, timeout=120)
+            m = re.search(r"replayed (\d+) samples in ([\d.]+) s", p.stderr)
+            n, wall = int(m.group(1)), float(m.group(2))
+            t_end = time.monotonic() + 30
+            while time.monotonic() < t_end:
+                st = _status(s, "fusion")
+                if st and st["outputs"].get(bus.ORIENT, {}).get("published", 0) >= n:
+                    break
+                time.sleep(0.2)
+    finally:
+        os.killpg(fusion.pid, signal.SIGTERM)
+        fusion.wait(10)
+    info = rec_info(src)
+    out.update(max_n=n, max_wall_s=wall, max_published=st["outputs"].get(bus.ORIENT, {}).get("published", 0),
+               max_dropped=st["counters"]["dropped"],
+               max_speed=info["keys"][bus.IMU_RAW]["duration_s"] / wall)
+    return out
 
 
 def main():
@@ -226,6 +299,7 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         svc = bench_service(Path(d))
         off = bench_offline(Path(d))
+        rp = bench_replay(Path(off["input"]))
     lines += ["", "## Through the recorder service (real processes, Zenoh on loopback)", "",
               f"A publisher process puts robovie/imu/raw for {STEP_S:.0f} s per rate (Zenoh congestion control "
               "DROP, as the services do); the recorder service (default config: zstd, 256 KiB chunks) records "
@@ -238,12 +312,24 @@ def main():
         lines.append(f"| {r['target']:,} | {r['achieved']:,.0f} | {r['published']:,} | {r['recorded']:,} "
                      f"| {r['missing']:,} | {r['queue_dropped']} | {cpu} |")
     ok = [r["achieved"] for r in svc if r["missing"] == 0]
-    lines += ["", f"Highest rate recorded without loss: **{max(ok):,.0f} samples/s**" if ok else "",
+    lines += ["", (f"Highest rate recorded without loss: **{max(ok):,.0f} samples/s** for {STEP_S:.0f} s. The "
+                   "service's queue (`runtime.queue_max` = 20000 samples) absorbs a burst, so for a sustained "
+                   "stream the limit is the in-process write rate above; loss shows as queue drops in the "
+                   "recorder's status and as gaps in the file.") if ok else "",
               "", "## Offline pipeline (`robovie replay-pipeline`)", "",
               f"fusion → slope-estimator → corrector in-process on a {off['duration_s']:.1f} s recording of "
               f"`robovie up` ({off['inputs'].get(bus.IMU_RAW, 0):,} raw IMU samples; output "
               f"{sum(off['outputs'].values()):,} messages written to MCAP): **{off['speed_x_realtime']:.1f}× real "
-              f"time** ({off['wall_s']:.2f} s wall, best of 3)."]
+              f"time** ({off['wall_s']:.2f} s wall, best of 3).",
+              "", "## Replay (`robovie play`) of the same recording", "",
+              f"* `--rate 1 --start 5 --end 15` into a listening peer: {rp['rate1_got']:,} of {rp['rate1_sent']:,} "
+              f"samples; |due − arrival| p50 {rp['p50_due_ms']:.2f} ms, **p99 {rp['p99_due_ms']:.1f} ms**; "
+              f"imu/raw inter-sample interval error p99 {rp['p99_interval_ms']:.1f} ms.",
+              f"* `--max --keys robovie/imu/raw` through the fusion service: {rp['max_n']:,} samples in "
+              f"{rp['max_wall_s']:.2f} s = **{rp['max_speed']:.1f}× real time**; fusion published "
+              f"{rp['max_published']:,} orientations, dropped {rp['max_dropped']}.",
+              "", f"Load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other "
+              "engineers' jobs); every number above scales with it."]
     out = Path(__file__).parent / "results" / "recorder_throughput.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
