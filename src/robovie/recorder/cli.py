@@ -1,9 +1,28 @@
 """`robovie record | rec info | rec export | play | plot | replay-pipeline`."""
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
+
+
+def _clear_errors(command: str):
+    """Bad input (a missing or non-MCAP file, a bad option value, a recording the offline
+    pipeline cannot use, a disk error) ends the command with one clear line on stderr and
+    exit code 2, not a traceback."""
+    def wrap(fn):
+        @functools.wraps(fn)
+        def run(args) -> int:
+            from robovie.recorder import PipelineError, RecorderError
+            try:
+                return fn(args)
+            except (FileNotFoundError, ValueError, PipelineError, RecorderError, OSError) as e:
+                msg = str(e) or type(e).__name__
+                print(f"robovie {command}: error: {msg}", file=sys.stderr)
+                return 2
+        return run
+    return wrap
 
 
 # ----------------------------------------------------------------------------- record
@@ -50,6 +69,7 @@ def add_rec_arguments(p) -> None:
     e.add_argument("--parquet", action="store_true", help="also write Parquet (needs pyarrow)")
 
 
+@_clear_errors("rec")
 def run_rec(args) -> int:
     from robovie.recorder import export_csv, format_info, rec_info
 
@@ -141,6 +161,7 @@ class FlowControl:
         self._thread.join(timeout=3.0)
 
 
+@_clear_errors("play")
 def run_play(args) -> int:
     from robovie.recorder import Player, run
     from robovie.recorder.replay import prefetch
@@ -186,6 +207,7 @@ def add_plot_arguments(p) -> None:
     p.add_argument("-o", "--output", required=True, metavar="DIR")
 
 
+@_clear_errors("plot")
 def run_plot(args) -> int:
     from robovie.recorder.plots import plot_recording
     for f in plot_recording(args.file, args.output):
@@ -205,6 +227,7 @@ def add_replay_pipeline_arguments(p) -> None:
                    help="stop at the first message the bus would refuse (default: drop and count it, as live)")
 
 
+@_clear_errors("replay-pipeline")
 def run_replay_pipeline(args) -> int:
     from robovie.recorder import replay_pipeline
     from robovie.stages.offline import make_offline_stages
