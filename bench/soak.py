@@ -201,7 +201,8 @@ def write_report(args, run_s, base, info, files, rss, restarts, lat, final, load
     L.append("## Lost samples per key (from the recording)\n")
     L.append(f"{len(files)} file(s), {info['messages']} messages over {info['duration_s']:.0f} s, "
              f"cut short: {info['cut_short']}; total lost **{info['lost']}**, gaps {info['gaps']}, "
-             f"publisher restarts {info['restarts']}.\n")
+             f"publisher restarts {info['restarts']}; {info['size_bytes'] / 2**20:.1f} MiB on disk "
+             f"({info['size_bytes'] / 1024 / max(1.0, info['duration_s']):.0f} KiB/s).\n")
     L.append("| key | count | rate Hz | lost | gaps | restarts |\n|---|---:|---:|---:|---:|---:|")
     for k, v in sorted(info["keys"].items()):
         L.append(f"| `{k}` | {v['count']} | {v['rate_hz']:.1f} | {v['lost']} | {v['gaps']} | {v['restarts']} |")
