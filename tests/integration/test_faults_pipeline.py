@@ -71,7 +71,7 @@ def pipeline(tmp_path_factory):
     rec_dir.mkdir()
     mounted = False
     if os.geteuid() == 0:
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(rec_dir)],
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512m", "tmpfs", str(rec_dir)],
                            capture_output=True, text=True)
         mounted = r.returncode == 0
     mp = pytest.MonkeyPatch()
@@ -122,12 +122,16 @@ def _outage(tape: Tape, key: str, t_fault: float) -> float:
     """Seconds of source time between the last sample before the fault and the first the
     new publisher sent. A restarted peer reaches our probe (which listens nowhere) only
     when the probe reconnects, so its first samples may be missed here; they are dated back
-    from ``seq`` (which restarts at 0) at the nominal rate."""
+    from ``seq`` (which restarts at 0) at the new publisher's own measured rate."""
     last = tape.of(key, 0, t_fault)[-1][1]
-    for _r, m in tape.of(key, t_fault):
-        if m["seq"] < last["seq"]:   # a new process: seq restarted
-            return m["t"] - m["seq"] / RATES[key] - last["t"]
-    raise AssertionError(f"{key}: no sample from a new publisher after the fault")
+    new = [m for _r, m in tape.of(key, t_fault) if m["seq"] < last["seq"]]
+    if not new:
+        raise AssertionError(f"{key}: no sample from a new publisher after the fault")
+    a, b = new[0], new[-1]
+    if a["seq"] == 0 or b["seq"] == a["seq"] or b["t"] <= a["t"]:
+        return a["t"] - a["seq"] / RATES[key] - last["t"]
+    rate = (b["seq"] - a["seq"]) / (b["t"] - a["t"])
+    return a["t"] - a["seq"] / rate - last["t"]
 
 
 def _ramp_and_resume(tape: Tape, t_fault: float) -> tuple[float, float]:
@@ -158,6 +162,7 @@ def test_kill_each_service_mid_walk_the_launcher_restarts_it(pipeline, service):
         last_seq = tape.of(key, 0, t_kill)[-1][1]["seq"]
         wait_for(lambda: any(m["seq"] < last_seq for _r, m in tape.of(key, t_kill)), 20, 0.1,
                  f"{service} publishing again")
+        time.sleep(1.0)  # a second of the new publisher's samples, to date its first one
         outage = _outage(tape, key, t_kill)
         lost = f"{outage:.2f} s without {key} (≈ {max(0, round(outage * RATES[key]) - 1)} samples not published)"
     else:  # the recorder: it records again, into a new file
@@ -251,6 +256,8 @@ def test_the_recorders_disk_fills_up_and_the_pipeline_does_not_care(pipeline):
     filler = rec_dir / "filler.bin"
     log = lambda: pipeline["procs"].log_of("up")  # noqa: E731
     exits0 = log().count("recorder exited with code 4")
+    time.sleep(3.0)
+    before = {k: tape.rate(k, time.time() - 3.0, time.time()) for k in RATES}
     t0 = time.time()
     with filler.open("wb") as f:
         try:
@@ -270,12 +277,12 @@ def test_the_recorders_disk_fills_up_and_the_pipeline_does_not_care(pipeline):
     wait_for(lambda: (st := probe.status("recorder", 0.5)) and st["pid"] != old["pid"]
              and st["state"] == "recording", 30, 0.2, "the recorder recording again after space was freed")
     t_back = time.time() - t_free
-    for k in RATES:
-        assert during[k] >= 0.85 * RATES[k], (k, during[k])
+    for k in RATES:  # against the rate just before (the shared box sets the absolute pace)
+        assert during[k] >= 0.85 * before[k], (k, before[k], during[k])
     assert "ENOSPC" in pipeline["procs"].log_of("up") or "No space left" in pipeline["procs"].log_of("up")
     assert up.poll() is None and tape.rate(bus.OFFSETS, time.time() - 2.0, time.time()) > 40
     record("recorder's disk filled (tmpfs)",
            f"the recorder stopped {t_stop:.2f} s after the test started filling the disk ({t_full - t0:.2f} s to fill it; ENOSPC, exit 4, the launcher "
-           f"kept restarting it with back-off); rates meanwhile " +
-           ", ".join(f"{k.split('robovie/')[1]} {during[k]:.0f} Hz" for k in RATES) +
+           f"kept restarting it with back-off); rates before → meanwhile " +
+           ", ".join(f"{k.split('robovie/')[1]} {before[k]:.0f} → {during[k]:.0f} Hz" for k in RATES) +
            f"; recording again {t_back:.2f} s after space was freed")
