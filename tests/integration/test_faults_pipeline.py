@@ -282,7 +282,7 @@ def test_the_recorders_disk_fills_up_and_the_pipeline_does_not_care(pipeline):
     assert "ENOSPC" in pipeline["procs"].log_of("up") or "No space left" in pipeline["procs"].log_of("up")
     assert up.poll() is None and tape.rate(bus.OFFSETS, time.time() - 2.0, time.time()) > 40
     record("recorder's disk filled (tmpfs)",
-           f"the recorder stopped {t_stop:.2f} s after the test started filling the disk ({t_full - t0:.2f} s to fill it; ENOSPC, exit 4, the launcher "
-           f"kept restarting it with back-off); rates before → meanwhile " +
+           f"the recorder stopped {t_stop:.2f} s after the test started filling the disk ({t_full - t0:.2f} s to fill it; ENOSPC, exit 4; the launcher "
+           f"restarts it with back-off); rates before → meanwhile " +
            ", ".join(f"{k.split('robovie/')[1]} {before[k]:.0f} → {during[k]:.0f} Hz" for k in RATES) +
            f"; recording again {t_back:.2f} s after space was freed")
