@@ -3,7 +3,8 @@
 The board (robovie.sim) answers the real USB protocol on a Unix socket, which the bridge
 reaches through a pyusb backend, so the bridge's code path is the one used on the robot.
 This shell adds the bus: ground truth on ``robovie/sim/truth`` and the commands
-``robovie/@cmd/sim/{unplug,replug,scenario,var,hold}`` (tests pull the cable with them; ``hold``
+``robovie/@cmd/sim/{unplug,replug,scenario,var,hold}`` (tests pull the cable with them;
+``scenario`` takes ``{"scenario": SPEC, "ramp_s": S}``, S > 0 tilting the plane there smoothly; ``hold``
 turns the held robot to an orientation, :class:`HeldBody`, for the calibration wizard; ``var``
 reads one board variable, ``{"index": N}`` → ``{"index": N, "value": V}``).
 """
@@ -163,6 +164,25 @@ def build_board(s: dict):
                            quirks=imu_quirks(s))
 
 
+class BlendedScenario:
+    """(slope/corrector owner, closed-loop tests) the `scenario` command's ``ramp_s``: the
+    plane goes from the old scenario's tilt to the new one's over ``ramp_s`` (smoothstep,
+    from body time ``t0_s``), as a plane tilted by hand does. A step of the plane instead
+    turns the kinematic torso within one body step: an angular-acceleration doublet far
+    past the IMU's range (the ADC clips it), which a real plane never produces."""
+
+    def __init__(self, old, new, t0_s: float, ramp_s: float):
+        self.old, self.new, self.t0_s, self.ramp_s = old, new, t0_s, ramp_s
+
+    def tilt_at(self, t_s: float) -> tuple[float, float]:
+        x = min(1.0, max(0.0, (t_s - self.t0_s) / self.ramp_s))
+        if x >= 1.0:
+            return self.new.tilt_at(t_s)
+        k = x * x * (3.0 - 2.0 * x)
+        (p0, r0), (p1, r1) = self.old.tilt_at(t_s), self.new.tilt_at(t_s)
+        return p0 + k * (p1 - p0), r0 + k * (r1 - r0)
+
+
 class HeldBody:
     """The robot held in someone's hands (calibration, §6.1.3): wraps the board's body; once
     ``hold(t, quat, duration_s)`` is called, the torso turns from where it is to ``quat``
@@ -256,8 +276,18 @@ def run(args) -> int:
         spec = req.get("scenario")
         if not isinstance(spec, str):
             raise ValueError("payload must be {\"scenario\": \"KIND[:key=value,...]\"}")
-        server.set_scenario(parse_scenario(spec))
-        return {"scenario": spec}
+        ramp_s = req.get("ramp_s", 0.0)
+        if isinstance(ramp_s, bool) or not isinstance(ramp_s, (int, float)) or not 0.0 <= ramp_s <= 60.0:
+            raise ValueError("ramp_s must be a number of seconds in [0, 60]")
+        if ramp_s > 0:
+            from .sim.scenarios import make_scenario
+            new = make_scenario(parse_scenario(spec))      # validate before touching the board
+            with server._lock:
+                body = server.board.body
+                body.scenario = BlendedScenario(body.scenario, new, body.t_s or 0.0, float(ramp_s))
+        else:
+            server.set_scenario(parse_scenario(spec))
+        return {"scenario": spec, "ramp_s": ramp_s}
 
     def var(req):
         index = req.get("index")

@@ -21,6 +21,8 @@ class CorrectorStage:
         self.model = model or load_robot_model()
         self.walk = walk or load_walk(cfg["walk"]["name"], model=self.model)
         self.core = Corrector(self.model, self.walk, cfg)
+        if not cfg["stage"].get("enabled", True):   # started switched off (stage.enabled = false)
+            self.core.set_enabled(False)
         self.pose = PoseTracker(self.walk, cfg["stage"]["pose_max_age_s"])
         self.orient = None      # (quat, t, roll_deg, pitch_deg)
         self.slope = None       # (view, t)
