@@ -71,7 +71,7 @@ def pipeline(tmp_path_factory):
     rec_dir.mkdir()
     mounted = False
     if os.geteuid() == 0:
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512m", "tmpfs", str(rec_dir)],
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=128m", "tmpfs", str(rec_dir)],
                            capture_output=True, text=True)
         mounted = r.returncode == 0
     mp = pytest.MonkeyPatch()
@@ -271,7 +271,7 @@ def test_the_recorders_disk_fills_up_and_the_pipeline_does_not_care(pipeline):
              "the recorder stopping on the full disk (exit code 4)")
     t_stop = time.time() - t0
     time.sleep(2.0)
-    during = {k: tape.rate(k, t0, time.time()) for k in RATES}
+    during = {k: tape.rate(k, t_full, time.time()) for k in RATES}  # the disk full (not the filling)
     filler.unlink()
     t_free = time.time()
     wait_for(lambda: (st := probe.status("recorder", 0.5)) and st["pid"] != old["pid"]
