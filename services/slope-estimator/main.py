@@ -26,7 +26,11 @@ def main(argv=None) -> int:
         if stage.ready_changed(out):
             events.put(dict(t=out["t"], kind="ready" if out["ready"] else "not_ready",
                             detail=stage.status()["reason"] or "estimate initialised"))
-        svc.set_state("running" if out["ready"] else "not_ready", stage.status()["reason"])
+        # the state's detail without the init count (status has it): one log line per change,
+        # not one per sample while the 200 samples are collected
+        reason = stage.status()["reason"]
+        svc.set_state("running" if out["ready"] else "not_ready",
+                      "initialising" if reason.startswith("initialising") else reason)
 
     svc.subscribe(bus.ORIENT, on_orient)
     svc.subscribe(bus.IMU_RAW, lambda msg, meta: stage.on_raw(msg))

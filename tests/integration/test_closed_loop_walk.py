@@ -1,6 +1,14 @@
 """Issues 5 and 6 acceptance, walking on a 10° slope, every service its own process:
-the slope estimate while walking (corrector off), and the offsets ramping to zero within
-0.6 s when the fusion service is killed mid-walk (corrector on)."""
+the slope estimate while walking (corrector off), the torso's mean attitude with the
+corrections on, and the offsets ramping to zero within 0.6 s when the fusion service is
+killed mid-walk (corrector on).
+
+The corrector starts switched off (``stage.enabled=false``): the first version switched it
+off by command once every service answered, and on a loaded machine the slope estimate
+was ready before that, so the corrector was briefly active during the estimate's rest
+initialisation; the walking Kalman filter (τ ≈ 2 s) then carried that start (≈ 20° on
+the 10° plane, mean 12.7° over the record).
+"""
 from __future__ import annotations
 
 import os
@@ -27,8 +35,8 @@ def walk_loop(tmp_path_factory):
     procs = Procs(tmp)
     probe = BusProbe()
     try:
-        lp = Loop(procs, probe, tmp, "default", "fixed:pitch_deg=10")
-        lp.corrector(False)
+        lp = Loop(procs, probe, tmp, "default", "fixed:pitch_deg=10", corr_sets=("stage.enabled=false",),
+                  listen=(bus.SIM_TRUTH, bus.SLOPE, bus.OFFSETS, bus.ORIENT))
         lp.wait_ready()
         yield lp
     finally:
@@ -40,6 +48,7 @@ def walk_loop(tmp_path_factory):
 def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
     lp = walk_loop
     wait_for(lambda: (m := lp.drain(bus.SLOPE)) and m[-1]["mode"] == "walking", 15, 0.2, "walking mode")
+    time.sleep(1.0)     # warm-up: the walk's first second is blended in from the erect pose
     rec = lp.record(6.0)
     truth = rec[bus.SIM_TRUTH]
     assert len({m["pose_index"] for m in truth}) >= 6             # the walk plays
@@ -47,8 +56,28 @@ def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
     assert len(s) > 800
     p = np.array([m["slope_pitch_deg"] for m in s])
     r = np.array([m["slope_roll_deg"] for m in s])
+    print(f"walking slope: pitch mean {p.mean():.2f} std {p.std():.2f}, roll mean {r.mean():.2f} std {r.std():.2f}")
     assert abs(p.mean() - 10.0) < 1.0 and abs(r.mean()) < 1.0, (p.mean(), r.mean())
     assert p.std() < 1.0 and r.std() < 1.0, (p.std(), r.std())
+
+
+def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
+    """Issue 6: walking on the 10° slope with the corrections on, the torso's mean
+    inclination (pitch and roll, over several steps) stays within 1° of vertical."""
+    lp = walk_loop
+    lp.corrector(True)
+    wait_for(lambda: any(m["active"] for m in lp.drain(bus.OFFSETS)), 10, 0.1, "active offsets")
+    time.sleep(3.0)     # the corrections ramp in (0.5 s) and the smoothing settles (τ ≈ 0.4 s)
+    rec = lp.record(5.0, keys=(bus.SIM_TRUTH, bus.OFFSETS))
+    tr = rec[bus.SIM_TRUTH]
+    assert len({m["pose_index"] for m in tr}) >= 6
+    pitch = np.array([m["torso_pitch_deg"] for m in tr])
+    roll = np.array([m["torso_roll_deg"] for m in tr])
+    active = np.mean([m["active"] for m in rec[bus.OFFSETS]])
+    print(f"walking torso: pitch mean {pitch.mean():.2f} (std {pitch.std():.2f}), roll mean {roll.mean():.2f} "
+          f"(std {roll.std():.2f}); offsets active {active:.0%} of the ticks")
+    assert abs(pitch.mean()) < 1.0 and abs(roll.mean()) < 1.0, (pitch.mean(), roll.mean())
+    assert lp.probe.status("usb-bridge")["extra"]["clamped_by_joint"] == {}
 
 
 def test_killing_fusion_mid_walk_ramps_offsets_to_zero_within_0_6_s(walk_loop):

@@ -24,11 +24,13 @@ def _settle(rows, t0, limit=1.0):
     return None
 
 
-@pytest.mark.parametrize("pitch,roll", [(10, 0), (-10, 0), (0, 10), (0, -10), (10, 10), (0, 20), (0, -20)])
+# both signs of pitch; roll both ways (the uphill leg raised on either side) at 10° and the
+# 20° limit; pitch and roll together. (0, -10) is left out: its side is the one (0, -20) covers.
+@pytest.mark.parametrize("pitch,roll", [(10, 0), (-10, 0), (0, 10), (10, 10), (0, 20), (0, -20)])
 def test_true_orientation_loop_settles_standing_within_3_s(pitch, roll):
     loop = ClosedLoop(scenario=f"fixed:pitch_deg={pitch},roll_deg={roll}", walk="standing",
                       truth_orientation=True)
-    rows = loop.run(6.0)
+    rows = loop.run(4.6)     # corrections start at ≈ 1 s (200 samples at rest): 3 s + margin
     t_on = next(r.t for r in rows if r.offsets_active)
     assert rows[0].torso_incl_deg > 9.0
     st = _settle(rows, t_on)
@@ -44,8 +46,8 @@ def test_true_orientation_loop_settles_standing_within_3_s(pitch, roll):
 
 def test_true_orientation_loop_walking_on_10_deg_keeps_torso_upright():
     loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", truth_orientation=True)
-    rows = loop.run(9.0)
-    walk = [r for r in rows if r.t > 6.0]
+    rows = loop.run(7.6)
+    walk = [r for r in rows if r.t > 5.0]     # the walk starts at 3 s, blended in over 1 s
     assert len({r.pose_index for r in walk}) > 4              # the walk plays
     assert abs(statistics.mean(r.torso_pitch_deg for r in walk)) < 1.0
     assert abs(statistics.mean(r.torso_roll_deg for r in walk)) < 1.0
