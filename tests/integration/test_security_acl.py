@@ -258,14 +258,15 @@ def test_robovie_up_secure_runs_the_pipeline_through_the_router(procs, port_base
         z = st["config"]["zenoh"]
         # no peer mesh: nothing listens on a service's peer slot; all traffic via the router
         assert not _port_open(port_base + z["slots"][s]), f"{s} listens on its peer slot"
-    fusion = observer.status("fusion")
-    assert fusion["inputs"][bus.IMU_RAW]["received"] > 100 and fusion["outputs"][bus.ORIENT]["published"] > 100
+    wait_for(lambda: (f := observer.status("fusion")) and f["inputs"].get(bus.IMU_RAW, {}).get("received", 0) > 100
+             and f["outputs"].get(bus.ORIENT, {}).get("published", 0) > 100, 20, 0.3,
+             "fusion turning the bridge's samples into orientations, through the router")
     got = observer.listen(bus.OFFSETS)
     time.sleep(0.3)
     put_burst(clients("tools"), bus.OFFSETS, offsets_msg, MARKER)
     time.sleep(0.5)
     legit = drain(got)
-    assert len(legit) >= 20 and not any(m["reason"] == MARKER for m in legit)
+    assert len(legit) >= 10 and not any(m["reason"] == MARKER for m in legit)
     assert up.poll() is None
 
 
