@@ -104,21 +104,28 @@ class Launcher:
             c.proc = None
             self.say(f"{c.name} exited with code {rc}; restarting in {delay:.1f} s")
 
+    # The robot (or its simulator) and the router go last: the bridge writes every offset
+    # back to zero on exit, which needs the board and the bus still there.
+    INFRASTRUCTURE = ("sim", "router")
+
     def stop_all(self, grace_s: float = 3.0) -> None:
         self._stopping = True
-        for c in self.children:
-            if c.proc and c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for c in self.children:
-            if c.proc is None:
-                continue
-            try:
-                c.proc.wait(timeout=max(0.05, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                self.say(f"{c.name} did not stop in {grace_s} s; killing it")
-                os.killpg(c.proc.pid, signal.SIGKILL)
-                c.proc.wait()
+        first = [c for c in self.children if c.name not in self.INFRASTRUCTURE]
+        last = [c for c in self.children if c.name in self.INFRASTRUCTURE]
+        for group in (first, last):
+            for c in group:
+                if c.proc and c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            for c in group:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(timeout=max(0.05, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.say(f"{c.name} did not stop in {grace_s} s; killing it")
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                    c.proc.wait()
         self.say("all stopped")
 
 

@@ -374,7 +374,7 @@ class Service:
         self._ticks.append([period_s, time.monotonic() + period_s, fn])
 
     def set_state(self, state: str, detail: str = "") -> None:
-        if (state, detail) != (self.state, self.state_detail):
+        if state != self.state:  # a detail that changes every tick (ages) is status, not news
             self.log.info("state: %s%s", state, f" ({detail})" if detail else "")
         self.state, self.state_detail = state, detail
 

@@ -89,6 +89,7 @@ def imu_quirks(s: dict):
 
 
 def add_arguments(p) -> None:
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     p.add_argument("--socket", help="Unix socket path (default: config sim.socket)")
     p.add_argument("--body", choices=("kinematic", "physics"))
     p.add_argument("--scenario", help="flat | KIND[:key=value,...] (kinds: fixed, ramp, hand_tilt, flat_then_incline)")
@@ -116,6 +117,8 @@ def _argv_from(args) -> list[str]:
             argv += [f"--{k}", e]
     if getattr(args, "mode", None):
         argv += ["--mode", args.mode]
+    if getattr(args, "log_level", None):
+        argv += ["--log-level", args.log_level]
     return argv
 
 
@@ -361,6 +364,7 @@ class VisualGyroSim:
 
 
 def add_vgyro_arguments(p) -> None:
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     p.add_argument("--config")
     p.add_argument("--set", action="append", default=[])
     from .runtime import add_zenoh_arguments
@@ -370,6 +374,8 @@ def add_vgyro_arguments(p) -> None:
 def run_vgyro(args) -> int:
     svc = Service("vgyro-sim", DEFAULTS, "simulated visual gyroscope (robovie/sim/truth → robovie/vgyro)")
     argv = [x for s in args.set for x in ("--set", s)] + (["--config", args.config] if args.config else [])
+    if args.log_level:
+        argv += ["--log-level", args.log_level]
     cfg = svc.configure(argv)
     v = cfg["vgyro"]
     cam = VisualGyroSim(v["rate_hz"], v["latency_s"], v["noise_deg"], v["seed"])
