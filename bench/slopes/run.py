@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -237,10 +236,16 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Targets: corrected (half) ≥ 2.5 × uncorrected and ≥ the thesis' corrected figure.", "",
               "## What fails just above the thresholds (measured on the failing runs)", ""]
+    flat_done = set()
     for fam in table:
         for m in modes:
             e = table[fam].get(m)
             if e and e["limits"]:
+                if e["half_deg"] is None:          # flat ground already fails: shared by every family
+                    if m not in flat_done:
+                        flat_done.add(m)
+                        lines.append(f"- **flat ground (0°), {m}** (every family stops here): {e['limits']}")
+                    continue
                 lines.append(f"- **{fam}, {m}**: {e['limits']}")
     lines += ["", "## Success rate per slope evaluated", "",
               "| scenario | mode | " + " ".join("") + "slope: rate |", "|---|---|---|"]
