@@ -44,8 +44,10 @@ def test_tilted_robot_reads_its_roll_and_pitch(roll_deg, pitch_deg):
     core = FusionCore(CAL)
     for i in range(400):
         r = core.process(raw_sample(i * 0.005, up_for(roll_deg, pitch_deg)))
-    # the normalised gradient step leaves a limit cycle of about 2·β·Δt
-    tol_deg = math.degrees(2 * CFG["filter"]["beta"] * 0.005) * 1.1
+    # the normalised gradient step leaves a limit cycle of about 2·β·Δt (β in force:
+    # standing uses filter.beta_standing)
+    assert core.bias_mode == "standing" and core.filter.beta == CFG["filter"]["beta_standing"]
+    tol_deg = math.degrees(2 * core.filter.beta * 0.005) * 1.1
     assert r["roll_deg"] == pytest.approx(roll_deg, abs=tol_deg)
     assert r["pitch_deg"] == pytest.approx(pitch_deg, abs=tol_deg)
 

@@ -95,6 +95,13 @@ class FusionCore:
         # both moving averages run on every sample, so a switch is seamless (a fresh
         # window would high-pass the first samples after it to nothing)
         self._bias_mode = mode
+        # §6.2.5: the thesis raised β for the irregular VS-IX001 gyro. Standing there is no
+        # moving-average removal to bound the integrated rate, so USB stalls leave a rate
+        # error that only a stronger accelerometer pull holds (filter.beta_standing);
+        # walking keeps the low β, which rejects the step accelerations.
+        walking_beta = self.config["filter"]["beta"]
+        self.filter.beta = (walking_beta if mode == "walking"
+                            else self.config["filter"].get("beta_standing", walking_beta))
 
     def reset(self) -> None:
         self.filter.reset()

@@ -13,7 +13,7 @@ from filterpy.kalman import KalmanFilter
 class RestInitializer:
     """Collects ``samples`` measurements at rest; §8.3 state = mean, P0 = diag(variances).
 
-    A batch whose peak-to-peak range on either axis exceeds ``max_range_deg`` is rejected
+    A batch whose central 95 % range on either axis exceeds ``max_range_deg`` is rejected
     (the robot moved) and collection starts again; ``rejections`` counts those.
     """
 
@@ -42,7 +42,10 @@ class RestInitializer:
         a = np.asarray(self._buf)
         self._buf.clear()
         limit = self.max_range_deg if max_range_deg is None else float(max_range_deg)
-        if np.any(np.ptp(a, axis=0) > limit):
+        # The central 95 % of the batch, not its extremes: a USB stall makes the orientation
+        # filter jump for a sample or two, which is not the robot moving.
+        lo, hi = np.percentile(a, [2.5, 97.5], axis=0)
+        if np.any(hi - lo > limit):
             self.rejections += 1  # moved during the capture: restart (§8.3 "a robot immobile")
             return None
         return a.mean(axis=0), a.var(axis=0, ddof=self.ddof)

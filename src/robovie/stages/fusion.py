@@ -7,6 +7,7 @@ the visual gyroscope (SPEC §1) when one publishes.
 """
 from __future__ import annotations
 
+import collections
 import math
 from importlib import resources
 
@@ -23,10 +24,13 @@ class _VisualFilterAdapter:
     """Presents the OrientationFilter interface FusionCore uses over a VisualGyroFilter."""
 
     def __init__(self, vg: VisualGyroFilter):
-        self.vg = vg
+        object.__setattr__(self, "vg", vg)
 
     def __getattr__(self, name):
         return getattr(self.vg.filter, name)
+
+    def __setattr__(self, name, value):  # e.g. the core switching β with the bias mode
+        setattr(self.vg.filter, name, value)
 
     def update(self, t_s, gyro_rad_s, acc):
         return self.vg.update(t_s, gyro_rad_s, acc)
@@ -42,20 +46,23 @@ class FusionStage:
         if self.vgyro is not None:
             self.core.filter = _VisualFilterAdapter(self.vgyro)
         self._last_status = None
-        self._last_pose_change_t = -math.inf
+        self._pose_changes: collections.deque = collections.deque()
         self._last_vgyro_recv = None
         self.counters = {"vgyro_used": 0, "vgyro_unusable": 0, "rejected": 0, "initialising": 0}
         if f["bias_mode"] != "auto":
             self.core.set_bias_mode(f["bias_mode"])
 
     def _choose_bias_mode(self, t: float, pose_status: int) -> None:
+        """Walking = the pose status changed at least twice within walking_hold_s: one
+        change alone is a held pose (the standing "walk") starting, not a gait."""
         if self.cfg["bias_mode"] != "auto":
             return
         if self._last_status is not None and pose_status != self._last_status:
-            self._last_pose_change_t = t
+            self._pose_changes.append(t)
         self._last_status = pose_status
-        walking = t - self._last_pose_change_t <= self.cfg["walking_hold_s"]
-        self.core.set_bias_mode("walking" if walking else "standing")
+        while self._pose_changes and t - self._pose_changes[0] > self.cfg["walking_hold_s"]:
+            self._pose_changes.popleft()
+        self.core.set_bias_mode("walking" if len(self._pose_changes) >= 2 else "standing")
 
     def on_raw(self, msg: dict) -> dict | None:
         """A robovie/imu/raw message → a robovie/orient message (None: nothing usable)."""

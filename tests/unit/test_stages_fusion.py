@@ -1,0 +1,39 @@
+"""FusionStage: the bias mode (and with it β) follows the gait seen in the pose status."""
+from robovie.stages.common import stage_config
+from robovie.stages.fusion import FusionStage
+
+
+def _raw(t, status):
+    return dict(t=t, acc_x_counts=14, acc_y_counts=-22, acc_z_counts=31 - 1000, gyro_x_counts=3,
+                gyro_y_counts=-2, pose_status=status)
+
+
+def _run(statuses, dt=0.005):
+    st = FusionStage(stage_config("fusion"))
+    modes = []
+    for i, s in enumerate(statuses):
+        st.on_raw(_raw(1000.0 + i * dt, s))
+        modes.append((st.core.bias_mode, st.core.filter.vg.filter.beta if st.vgyro else st.core.filter.beta))
+    return st, modes
+
+
+def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
+    cfg = stage_config("fusion")["filter"]
+    # 0 (not started) then status 1 held: one change only → standing, β_standing
+    _st, modes = _run([0] * 100 + [1] * 500)
+    assert {m for m, _b in modes} == {"standing"}
+    assert modes[-1][1] == cfg["beta_standing"]
+    # a gait: the status changes every 25 samples (125 ms) → walking with the walking β
+    gait = [1 + (i // 25) % 8 for i in range(600)]
+    _st, modes = _run([0] * 100 + gait)
+    assert modes[-1] == ("walking", cfg["beta"])
+    # the gait stops: back to standing once walking_hold_s has passed without changes
+    hold = stage_config("fusion")["fusion"]["walking_hold_s"]
+    _st, modes = _run(gait + [gait[-1]] * int(hold / 0.005 + 50))
+    assert modes[-1] == ("standing", cfg["beta_standing"])
+
+
+def test_beta_reaches_the_filter_through_the_visual_gyro_wrapper():
+    st = FusionStage(stage_config("fusion", ["fusion.use_vgyro=true"]))
+    st.core.filter.beta = 0.123
+    assert st.vgyro.filter.beta == 0.123
