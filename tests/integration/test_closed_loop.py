@@ -212,17 +212,7 @@ def test_slope_settles_within_half_a_degree_standing_without_corrections(sweep):
     assert all(max(mp, mr) < 0.5 for _a, _d, mp, mr in worst), worst
 
 
-FUSION_DRIFT = pytest.mark.xfail(strict=False, reason=(
-    "fusion's estimate drifts while the corrector turns the torso (process runs on the shared 2-core "
-    "machine, plane reached smoothly with the corrector off): plane pitch 10°, corrector active the "
-    "whole time, no stale input: slope estimate − plane (= fusion's error, the FK of the offsets in "
-    "force being exact) grew ≈ 3°/s from 1.3 s after the corrector went on, torso driven to −8°; in the "
-    "same run 6 of 8 issue-5 planes settled within 0.2° and the torso within 1° in < 1 s; under load "
-    "average 12, 0.6 s stalls ('orientation stale') preceded the same runaway. In-process (fresh "
-    "start on the plane) the same loop settles: pitch 10° → 0.35° at 1 s"))
 
-
-@FUSION_DRIFT
 def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
     """Issue 5: the same planes with the corrector straightening the torso: the FK of the
     offsets in force must keep the estimate on the plane, not collapse it towards 0."""
@@ -238,7 +228,6 @@ def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
     assert all(i < abs(d) / 2 for _a, d, _p, _r, i in worst), worst     # the torso was straightened
 
 
-@FUSION_DRIFT
 @pytest.mark.parametrize("pitch,roll", TILTS)
 def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     """Issue 6: standing erect on a plane tilted in pitch, roll, both, and the 20° roll the

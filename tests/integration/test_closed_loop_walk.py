@@ -61,10 +61,6 @@ def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
     assert p.std() < 1.0 and r.std() < 1.0, (p.std(), r.std())
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "fusion drift under the corrections, as in test_closed_loop's FUSION_DRIFT: measured in two "
-    "consecutive process runs, torso mean pitch −0.53°/roll −0.86° (pass), then pitch −4.94° (fail), "
-    "offsets active 100 % of the ticks both times; in-process with fusion: within 0.4°"))
 def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     """Issue 6: walking on the 10° slope with the corrections on, the torso's mean
     inclination (pitch and roll, over several steps) stays within 1° of vertical."""

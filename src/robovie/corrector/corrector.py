@@ -39,7 +39,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, raise_height_m)
 
 SIDES = ("left", "right")
-_NUMERIC = ("c_b", "c_r", "c", "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg",
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg",
             "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s")
 
@@ -314,7 +314,11 @@ class Corrector:
                 theta, phi = sp, -sr
             sp = max(-p["max_slope_pitch_deg"], min(p["max_slope_pitch_deg"], sp))
             sr = max(-p["max_slope_roll_deg"], min(p["max_slope_roll_deg"], sr))
-            sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))  # eq. 7.6
+            # eq. 7.6; slower while the gait plays (§8.6: fast settings oscillate and lift
+            # the feet; and the walking gyro bias removal cannot follow a fast torso turn)
+            gait = pose is not None and self.walk is not None and len(self.walk.poses) > 1
+            self._smooth.c = p["c_walking"] if gait else p["c"]
+            sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
             try:
                 raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi)
                 if not all(math.isfinite(v) for v in raw.values()):
