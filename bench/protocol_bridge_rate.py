@@ -28,6 +28,7 @@ from robovie import bus
 from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
 from robovie.robot_model import load_robot_model
 from robovie.sim.config import load_usb_config
+from robovie.stages.common import stage_defaults
 from robovie.sim.factory import build_sim_board
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
@@ -38,8 +39,9 @@ def run(rate_hz, seconds, path, usb, model):
     server = SimServer(board, path).start()
     try:
         link = UsbLink(usb["usb"], backend=get_backend(path, usb["usb"]))
-        core = BridgeCore(link, OffsetWriter(model, usb["bridge"]["offset_rate_hz"]), model.status_var,
-                          usb["bridge"]["reconnect_interval_s"])
+        bridge = stage_defaults("usb-bridge")["bridge"]   # the service's own settings
+        core = BridgeCore(link, OffsetWriter(model, bridge["offset_rate_hz"]), model.status_var,
+                          bridge["reconnect_interval_s"])
         period = 1.0 / rate_hz
         t_next = time.monotonic()
         stamps, cycle_us, errors = [], [], 0
