@@ -129,3 +129,25 @@ def get(cfg: dict, dotted: str) -> Any:
     for p in dotted.split("."):
         node = node[p]
     return node
+
+
+def deep_merge(base: dict, extra: dict | None) -> dict:
+    """``base`` with ``extra`` laid over it, table by table; new keys are added. For
+    composing shipped defaults (a core's file, a site file); user input goes through
+    :func:`merge`, which refuses unknown keys."""
+    out = copy.deepcopy(base)
+    for k, v in (extra or {}).items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_core_defaults(defaults_path: str | Path, path: str | Path | None = None,
+                       overrides: dict | None = None) -> dict:
+    """A core's ``defaults.toml``, then an optional TOML file, then a dict (by section)."""
+    cfg = load_toml(defaults_path)
+    if path is not None:
+        cfg = deep_merge(cfg, load_toml(path))
+    return deep_merge(cfg, overrides)

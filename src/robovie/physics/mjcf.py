@@ -26,14 +26,13 @@ Tilts use the slope convention of :mod:`robovie.frames` (plane frame → earth =
 """
 from __future__ import annotations
 
-import copy
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from robovie.config import load_core_defaults
 from robovie.frames import matrix_to_quat
 from robovie.sim.body import plane_matrix
 
@@ -42,24 +41,9 @@ SIDES = ("left", "right")
 LEG = ("hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in (extra or {}).items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def load_physics_config(path=None, overrides: dict | None = None) -> dict:
     """``defaults.toml``, merged with an optional TOML file and a dict (by section)."""
-    with open(DEFAULTS_PATH, "rb") as fh:
-        cfg = tomllib.load(fh)
-    if path is not None:
-        with open(path, "rb") as fh:
-            cfg = _merge(cfg, tomllib.load(fh))
-    return _merge(cfg, overrides or {})
+    return load_core_defaults(DEFAULTS_PATH, path, overrides)
 
 
 @dataclass(frozen=True)

@@ -10,33 +10,16 @@ Pure core (no bus, no I/O). Defaults live in ``defaults.toml`` beside this file.
 """
 from __future__ import annotations
 
-import copy
-import tomllib
 from pathlib import Path
+
+from robovie.config import load_core_defaults
 
 DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def load_slope_config(path=None, overrides: dict | None = None) -> dict:
     """The defaults, merged with an optional TOML file and an optional dict (by section)."""
-    with open(DEFAULTS_PATH, "rb") as fh:
-        cfg = tomllib.load(fh)
-    if path is not None:
-        with open(path, "rb") as fh:
-            cfg = _merge(cfg, tomllib.load(fh))
-    if overrides:
-        cfg = _merge(cfg, overrides)
-    return cfg
+    return load_core_defaults(DEFAULTS_PATH, path, overrides)
 
 
 from robovie.slope.kalman import RestInitializer, SlopeKalman  # noqa: E402

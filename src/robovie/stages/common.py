@@ -1,10 +1,9 @@
 """Small helpers the service shells share."""
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
-from robovie.config import load_toml
+from robovie.config import deep_merge, load_toml
 
 
 def service_defaults(*layers) -> dict:
@@ -13,17 +12,7 @@ def service_defaults(*layers) -> dict:
     out: dict = {}
     for layer in layers:
         d = load_toml(layer) if isinstance(layer, (str, Path)) else layer
-        out = _add(out, d)
-    return out
-
-
-def _add(base: dict, extra: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _add(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
+        out = deep_merge(out, d)
     return out
 
 
