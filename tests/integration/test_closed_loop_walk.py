@@ -67,7 +67,11 @@ def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     lp = walk_loop
     lp.corrector(True)
     wait_for(lambda: any(m["active"] for m in lp.drain(bus.OFFSETS)), 10, 0.1, "active offsets")
-    time.sleep(3.0)     # the corrections ramp in (0.5 s) and the smoothing settles (τ ≈ 0.4 s)
+    # the corrections ramp in, then the walking smoothing (eq. 7.6 with gains.c_walking per
+    # 50 Hz tick, τ = tick / c) settles: wait four time constants
+    gains = lp.probe.status("corrector")["config"]["gains"]
+    tau_s = lp.probe.status("corrector")["config"]["safety"]["tick_s"] / gains["c_walking"]
+    time.sleep(0.5 + 4 * tau_s)
     rec = lp.record(5.0, keys=(bus.SIM_TRUTH, bus.OFFSETS))
     tr = rec[bus.SIM_TRUTH]
     assert len({m["pose_index"] for m in tr}) >= 6
