@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robovie.frames import matrix_to_rotvec as matrix_rotvec, rotvec_to_matrix as rotvec_matrix  # noqa: F401 (re-exported)
+
 AXES = ("x", "y", "z")
 
 
@@ -50,28 +52,6 @@ class Calibration:
     def mounting_correction(self) -> np.ndarray:
         """3x3 ``C`` with ``v_nominal_imu = C @ v_measured_imu`` (= R(rotvec)ᵀ; identity by default)."""
         return rotvec_matrix(np.radians(self.acc_mounting_rotvec_deg)).T
-
-
-def rotvec_matrix(rotvec_rad) -> np.ndarray:
-    """Rodrigues: rotation matrix of a rotation vector (rad)."""
-    v = np.asarray(rotvec_rad, dtype=float)
-    th = float(np.linalg.norm(v))
-    if th < 1e-15:
-        return np.eye(3)
-    k = v / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
-
-
-def matrix_rotvec(R) -> np.ndarray:
-    """Rotation vector (rad) of a rotation matrix (angles below π)."""
-    R = np.asarray(R, float)
-    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
-    th = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-9:
-        return 0.5 * w
-    return th / (2.0 * math.sin(th)) * w
 
 
 def load_calibration(path) -> Calibration:

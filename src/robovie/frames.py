@@ -139,3 +139,24 @@ def inclination_rad(q):
     """Angle between the torso's z axis and the earth's vertical."""
     R = quat_to_matrix(q)
     return math.acos(max(-1.0, min(1.0, R[2, 2])))
+
+
+def rotvec_to_matrix(rotvec_rad) -> np.ndarray:
+    """Rotation matrix of a rotation vector (rad), Rodrigues; first order near zero."""
+    w = np.asarray(rotvec_rad, dtype=float)
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
+def matrix_to_rotvec(R) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix, for angles below π."""
+    R = np.asarray(R, dtype=float)
+    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
+    th = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-9:
+        return 0.5 * w
+    return th / (2.0 * math.sin(th)) * w

@@ -33,8 +33,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from robovie.frames import (GRAVITY_M_S2, matrix_to_quat, quat_from_roll_pitch, quat_to_matrix,
-                            roll_pitch_from_quat)
+from robovie.frames import (GRAVITY_M_S2, matrix_to_quat, matrix_to_rotvec, quat_from_roll_pitch,
+                            quat_to_matrix, roll_pitch_from_quat, rotvec_to_matrix)
 
 SIDES = ("left", "right")
 
@@ -44,25 +44,6 @@ class Body(Protocol):
     def imu_inputs(self) -> tuple[np.ndarray, np.ndarray]:
         """(specific force m/s², angular acceleration rad/s²), both torso frame."""
     def truth(self) -> dict: ...
-
-
-def _log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of R (small and moderate angles)."""
-    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
-    th = math.acos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-9:
-        return 0.5 * w
-    return th / (2.0 * math.sin(th)) * w
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues; inverse of _log_so3)."""
-    th = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if th < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
 
 
 def plane_matrix(pitch_rad: float, roll_rad: float) -> np.ndarray:
@@ -163,7 +144,7 @@ class KinematicBody:
         x = (H["left"] - H["right"]) / self.softness_m
         w_left = 1.0 / (1.0 + math.exp(-x)) if x > -700 else 0.0   # the lower sole carries it
         load = {"left": w_left, "right": 1.0 - w_left}
-        Q = Qs["right"] @ _exp_so3(w_left * _log_so3(Qs["right"].T @ Qs["left"]))
+        Q = Qs["right"] @ rotvec_to_matrix(w_left * matrix_to_rotvec(Qs["right"].T @ Qs["left"]))
         rel = {s: Q @ soles[s][1] for s in SIDES}                   # sole − torso, plane frame
         height = -sum(load[s] * rel[s][2] for s in SIDES)
         if self._plane_pose is None:                                # loaded soles at the origin
@@ -223,12 +204,12 @@ class KinematicBody:
             self._f, self._alpha, self._omega = R_now.T @ g, np.zeros(3), np.zeros(3)
             return
         dt1 = h[-1][0] - h[-2][0]
-        w1 = _log_so3(h[-2][1].T @ R_now) / dt1          # torso-frame rate over the last step
+        w1 = matrix_to_rotvec(h[-2][1].T @ R_now) / dt1          # torso-frame rate over the last step
         if len(h) < 3:
             self._f, self._alpha, self._omega = R_now.T @ g, np.zeros(3), w1
             return
         dt0 = h[-2][0] - h[-3][0]
-        w0 = _log_so3(h[-3][1].T @ h[-2][1]) / dt0
+        w0 = matrix_to_rotvec(h[-3][1].T @ h[-2][1]) / dt0
         w0_now = (h[-2][1].T @ R_now).T @ w0             # previous rate in the current frame
         dt_mid = 0.5 * (dt0 + dt1)
         self._omega = w1

@@ -20,18 +20,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from robovie.frames import GRAVITY_M_S2
-
-
-def _rotvec_matrix(rotvec_rad) -> np.ndarray:
-    """Rodrigues: rotation matrix of a rotation vector."""
-    v = np.asarray(rotvec_rad, dtype=float)
-    th = float(np.linalg.norm(v))
-    if th < 1e-15:
-        return np.eye(3)
-    k = v / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+from robovie.frames import GRAVITY_M_S2, rotvec_to_matrix
 
 
 @dataclass(frozen=True)
@@ -80,7 +69,7 @@ class Vsix001Model:
         axes = np.asarray(imu_cfg["axes_in_torso"], dtype=float)
         if axes.shape != (3, 3) or not np.allclose(axes @ axes.T, np.eye(3)) or np.linalg.det(axes) < 0:
             raise ValueError("axes_in_torso must be a proper rotation (rows = IMU axes in torso frame)")
-        mis = _rotvec_matrix(np.radians(_vec(acc, "misalignment_deg", 3))) if q.misalignment else np.eye(3)
+        mis = rotvec_to_matrix(np.radians(_vec(acc, "misalignment_deg", 3))) if q.misalignment else np.eye(3)
         self.imu_from_torso = mis @ axes          # v_imu = imu_from_torso @ v_torso
         self.nominal_imu_from_torso = axes
         self.adc_min_counts = int(imu_cfg["adc_min_counts"])
