@@ -78,9 +78,11 @@ class Loop:
     def wait_ready(self, timeout=20.0):
         wait_for(lambda: any(m["ready"] for m in self.drain(bus.SLOPE)), timeout, 0.1, "slope ready")
 
-    def board_offsets_deg(self) -> dict:
+    def board_offsets_deg(self, names=None) -> dict:
         out = {}
         for n, j in MODEL.joints.items():
+            if names is not None and n not in names:
+                continue
             r = self.probe.command("sim", "var", {"index": j.offset_var})
             out[n] = r["value"] / j.servo_units_per_deg
         return out
@@ -169,8 +171,13 @@ def sweep(loop):
         t_on = time.time()
         with_ = loop.record(WITH_S)
         last = with_[bus.OFFSETS][-1]["offsets_deg"] if with_[bus.OFFSETS] else {}
-        out[tilt] = {"without": without, "with": with_, "t_on": t_on, "last_sent": last,
-                     "board": loop.board_offsets_deg()}
+        # the board's variable of the largest offset, and what was sent around the read
+        # (the offsets keep moving a little while the corrector holds the torso)
+        big = max(last, key=lambda n: abs(last[n])) if last else None
+        board = loop.board_offsets_deg([big]) if big else {}
+        around = with_[bus.OFFSETS][-25:] + loop.drain(bus.OFFSETS)
+        out[tilt] = {"without": without, "with": with_, "t_on": t_on, "last_sent": last, "big": big,
+                     "board": board, "sent_around_read": [m["offsets_deg"].get(big, 0.0) for m in around]}
     loop.corrector(False)
     out["bridge"] = loop.probe.status("usb-bridge")
     if os.environ.get("ROBOVIE_TEST_DUMP"):          # the raw records, for a closer look
@@ -244,8 +251,10 @@ def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     print(f"plane ({pitch}, {roll}): corrector active {t_active - v['t_on']:.2f} s after 'on', "
           f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°")
     assert st is not None and st <= 3.0, (st, [round(incl_deg(m), 2) for m in tr[::10]])
-    # the offsets are on the board (read back through the sim), equal to the last sent
-    last, board = v["last_sent"], v["board"]
-    big = max(last, key=lambda n: abs(last[n]))
-    assert abs(last[big]) > 3.0 and abs(board[big] - last[big]) < 0.5, (big, last[big], board[big])
+    # the offsets are on the board (read back through the sim): the board's variable holds
+    # one of the values the corrector sent around the read, to the servo-unit resolution
+    big, board, sent = v["big"], v["board"], v["sent_around_read"]
+    assert abs(v["last_sent"][big]) > 3.0
+    resolution = 1.0 / MODEL.joints[big].servo_units_per_deg
+    assert min(abs(board[big] - x) for x in sent) <= resolution, (big, board[big], sent[-5:])
     assert sweep["bridge"]["extra"]["clamped_by_joint"] == {}
