@@ -259,11 +259,11 @@ def test_the_recorders_disk_fills_up_and_the_pipeline_does_not_care(pipeline):
     time.sleep(3.0)
     before = {k: tape.rate(k, time.time() - 3.0, time.time()) for k in RATES}
     t0 = time.time()
-    with filler.open("wb") as f:
+    # unbuffered: the write that hits ENOSPC raises here, and close() has nothing left to flush
+    with filler.open("wb", buffering=0) as f:
         try:
             while True:
                 f.write(b"\0" * 65536)
-                f.flush()
         except OSError:
             pass
     t_full = time.time()
