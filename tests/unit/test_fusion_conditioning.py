@@ -92,3 +92,45 @@ def test_vsix001_mapping_from_config():
 def test_check_mapping_rejects_a_reflection():
     with pytest.raises(ValueError):
         check_mapping(np.diag([1.0, 1.0, -1.0]))
+
+
+# --- TiltRateReference: the rotation part of the walking window's mean ---------------------
+from robovie.fusion.conditioning import TiltRateReference  # noqa: E402
+
+
+def _gravity_in_sensor(roll_rad):
+    """Gravity direction in a sensor rolled about its x axis by ``roll_rad``."""
+    return np.array([0.0, math.sin(roll_rad), math.cos(roll_rad)])
+
+
+def test_tilt_rate_reads_a_steady_rotation_about_x_and_its_sign():
+    n, dt, rate = 50, 0.005, math.radians(5.0)    # 5 deg/s
+    ref = TiltRateReference(n)
+    # dg/dt = −ω × g: a positive rate about x moves g = (0, 0, 1) towards +y
+    out = [ref.update(k * dt, _gravity_in_sensor(rate * k * dt)) for k in range(3 * n)]
+    assert np.allclose(out[2 * n - 2], 0.0)                # not enough samples yet
+    assert out[-1][0] == pytest.approx(5.0, rel=1e-3)
+    assert abs(out[-1][1]) < 1e-9
+
+
+def test_tilt_rate_is_zero_on_a_still_tilt_and_on_a_zero_mean_oscillation_of_one_window():
+    n, dt = 40, 0.005
+    ref = TiltRateReference(n)
+    still = [ref.update(k * dt, 980.0 * _gravity_in_sensor(0.2)) for k in range(3 * n)]
+    assert np.allclose(still[-1], 0.0, atol=1e-9)
+    ref.reset()
+    # a sway whose period is the window: the two halves' mean directions are the same
+    sway = [ref.update(k * dt, _gravity_in_sensor(0.1 * math.sin(2 * math.pi * k / n))) for k in range(4 * n)]
+    assert np.all(np.abs(np.array(sway[2 * n:])) < 1e-6)
+
+
+def test_tilt_rate_repeats_the_last_direction_on_a_dropped_sample_and_ignores_zero_vectors():
+    n, dt = 10, 0.01
+    ref = TiltRateReference(n)
+    assert np.allclose(ref.update(0.0, None), 0.0)          # nothing seen yet
+    for k in range(2 * n):
+        ref.update(k * dt, [0.0, 0.0, 1.0] if k % 3 else None)
+    out = ref.update(2 * n * dt, [0.0, 0.0, 0.0])           # a zero vector is no direction
+    assert np.all(np.isfinite(out)) and np.allclose(out, 0.0)
+    with pytest.raises(ValueError):
+        TiltRateReference(0)

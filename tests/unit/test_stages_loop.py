@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import statistics
 
+import numpy as np
+
 import pytest
 
 from robovie.stages.loop import ClosedLoop
@@ -89,3 +91,23 @@ def test_offsets_history_restarts_when_the_corrector_clock_goes_back():
     s.on_offsets({"t": 200.0, "offsets_deg": {"left_knee": 1.0}})
     s.on_offsets({"t": 50.0, "offsets_deg": {"left_knee": 3.0}})
     assert s.offsets_in_force(50.1, 50.1)["left_knee"] == 3.0
+
+
+def _walking_turn_fusion_error(keep_tilt_rate: bool) -> float:
+    """Walking on 10° (every quirk on), the corrector switched on after 8 s turns the torso
+    upright over ~3 s: fusion's largest 1 s mean pitch error during that turn."""
+    loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", corrections=False,
+                      overrides=[f"fusion:bias.keep_tilt_rate={str(keep_tilt_rate).lower()}"])
+    loop.run(8.0)
+    loop.corrector.set_enabled(True)
+    rows = loop.run(5.0)
+    err = np.array([r.est_pitch_deg - r.torso_pitch_deg for r in rows])
+    return float(max(abs(err[k:k + 200].mean()) for k in range(0, len(err) - 200, 50)))
+
+
+def test_walking_bias_removal_keeps_the_rotation_the_corrector_makes():
+    """§8.2.2's moving average alone strips a slow real rotation with the drift; the
+    tilt-rate reference gives it back (bias.keep_tilt_rate)."""
+    with_ref, without = _walking_turn_fusion_error(True), _walking_turn_fusion_error(False)
+    assert with_ref < 2.0, with_ref
+    assert without > 2.5 and with_ref < 0.6 * without, (with_ref, without)

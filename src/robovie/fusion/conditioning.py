@@ -130,6 +130,68 @@ class MovingAverageBias:
         return v - self._sum / len(self._buf)
 
 
+class TiltRateReference:
+    """The mean angular rate (gyro axes x, y; deg/s) over the last N samples as the
+    accelerometer sees it, for the walking bias removal to give back.
+
+    The moving average of §8.2.2 cannot tell a gyro drift from a slow real rotation: both
+    are in the window's mean, so the corrector turning the torso over ~2 s was stripped
+    from the rate and fusion lagged the torso by 3.5° (closed loop, walking on 10°). The
+    gravity direction averaged over the newer N samples (g2) and the N before them (g1)
+    is free of the step accelerations (one window ≥ one step, §8.2.2) and moved only by
+    the real rotation: ω⊥ = −(g1 × g2) / Δt, from dg/dt = −ω × g in the sensor frame
+    (Δt between the two halves' mean times). Its x, y components, in the sensor frame
+    of the gyro axes, are the part of the window mean that is rotation, not drift; it
+    lags the window mean by N/2 samples, and reads 0 until 2N samples are in.
+    Accelerometer samples that were dropped (``None``) repeat the last good direction.
+    """
+
+    def __init__(self, window_samples: int):
+        if int(window_samples) < 1:
+            raise ValueError("window_samples must be >= 1")
+        self.n = int(window_samples)
+        self.reset()
+
+    def reset(self) -> None:
+        self._new, self._old = deque(), deque()      # (gx, gy, gz, t) rows
+        self._s_new, self._s_old = np.zeros(4), np.zeros(4)
+        self._last_dir = None
+        self._count = 0
+
+    def update(self, t_s: float, acc=None) -> np.ndarray:
+        if acc is not None:
+            a = np.asarray(acc, dtype=float)
+            n = float(np.linalg.norm(a))
+            if n > 0.0 and math.isfinite(n):
+                self._last_dir = a / n
+        if self._last_dir is None:
+            return np.zeros(2)
+        row = np.append(self._last_dir, float(t_s))
+        self._new.append(row)
+        self._s_new += row
+        if len(self._new) > self.n:
+            moved = self._new.popleft()
+            self._s_new -= moved
+            self._old.append(moved)
+            self._s_old += moved
+            if len(self._old) > self.n:
+                self._s_old -= self._old.popleft()
+        self._count += 1
+        if self._count >= 10_000:            # float drift of the running sums
+            self._s_new = np.sum(np.array(self._new), axis=0)
+            self._s_old = np.sum(np.array(self._old), axis=0) if self._old else np.zeros(4)
+            self._count = 0
+        if len(self._old) < self.n:
+            return np.zeros(2)
+        g1, g2 = self._s_old[:3] / self.n, self._s_new[:3] / self.n
+        dt = (self._s_new[3] - self._s_old[3]) / self.n
+        n1, n2 = float(np.linalg.norm(g1)), float(np.linalg.norm(g2))
+        if not (dt > 0.0 and n1 > 0.0 and n2 > 0.0):
+            return np.zeros(2)
+        w_rad_s = -np.cross(g1, g2) / (n1 * n2 * dt)
+        return np.degrees(w_rad_s[:2])
+
+
 class RestDetector:
     """Stillness from the last N samples: per-axis standard deviation of the accelerometer
     (conditioned counts) and of the gyro's angular-acceleration counts below thresholds,

@@ -19,7 +19,7 @@ dropped accelerometer axis skips the correction, the estimate is gyro-propagated
 Config keys used (``load_fusion_config()`` sections): ``filter.mode``, ``filter.beta``,
 ``filter.max_gap_s``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
 ``conditioning.drop_threshold_counts``, ``bias.mode`` (``standing``/``walking``),
-``bias.window_samples``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
+``bias.window_samples``, ``bias.keep_tilt_rate``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from robovie.calibration import Calibration
 from robovie.frames import quat_to_matrix, roll_pitch_from_quat
 from robovie.fusion import load_fusion_config
 from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias, RestDetector,
-                                         adc_rail_ok, check_mapping, condition_accel)
+                                         TiltRateReference, adc_rail_ok, check_mapping, condition_accel)
 from robovie.fusion.madgwick import filter_from_config
 
 ACC_KEYS = ("acc_x_counts", "acc_y_counts", "acc_z_counts")
@@ -70,6 +70,8 @@ class FusionCore:
                                    max_gap_s=self.filter.max_gap_s, leak_tau_s=b.get("leak_tau_s", 0.0),
                                    max_rate_deg_s=b.get("max_rate_deg_s", 0.0))
         self.bias = MovingAverageBias(b["window_samples"], n_axes=2)
+        # walking: give back the part of the window mean that the accelerometer sees as rotation
+        self.tilt_rate = TiltRateReference(b["window_samples"]) if b.get("keep_tilt_rate", False) else None
         self.standing_removal = bool(b.get("standing_removal", False))
         self.standing_bias = MovingAverageBias(b.get("standing_window_samples", b["window_samples"]), n_axes=2)
         r = self.config.get("rest", {})
@@ -108,6 +110,8 @@ class FusionCore:
         self.gyro.reset()
         self.bias.reset()
         self.standing_bias.reset()
+        if self.tilt_rate is not None:
+            self.tilt_rate.reset()
         if self.rest is not None:
             self.rest.reset()
         self._last = None
@@ -156,6 +160,9 @@ class FusionCore:
             omega_deg_s = np.zeros(2)
             self.counters["rest_samples"] += 1
         w_walk = self.bias.update(omega_deg_s)
+        if self.tilt_rate is not None:
+            a_dir = a_imu if a_imu is not None and all(v != 0.0 for v in acc) else None
+            w_walk = w_walk + self.tilt_rate.update(t, a_dir)
         w_stand = self.standing_bias.update(omega_deg_s)
         if self._bias_mode == "walking":
             omega_deg_s = w_walk
@@ -189,6 +196,8 @@ class FusionCore:
             self.gyro.reset()     # the integrated velocity is meaningless across a gap
             self.bias.reset()
             self.standing_bias.reset()
+            if self.tilt_rate is not None:
+                self.tilt_rate.reset()
         elif dropped:
             quality = Quality.DROPPED_SAMPLE
         else:
