@@ -111,3 +111,26 @@ def test_walking_bias_removal_keeps_the_rotation_the_corrector_makes():
     with_ref, without = _walking_turn_fusion_error(True), _walking_turn_fusion_error(False)
     assert with_ref < 2.0, with_ref
     assert without > 2.5 and with_ref < 0.6 * without, (with_ref, without)
+
+
+def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06) -> float:
+    """Standing on −10° (every quirk on): five single reads ``stall_s`` late (a USB stall under
+    fusion's max_gap_s), 0.6 s apart; fusion's largest error after them."""
+    loop = ClosedLoop(scenario="fixed:pitch_deg=-10", walk="standing", corrections=False,
+                      overrides=[f"fusion:filter.max_step_s={max_step_s}"])
+    loop.run(5.0)
+    n0 = len(loop.fusion_err_deg)
+    for _ in range(5):
+        loop.dt = stall_s
+        loop.step()
+        loop.dt = 1.0 / 200.0
+        loop.run(0.6)
+    return max(loop.fusion_err_deg[n0:])
+
+
+def test_a_usb_stall_does_not_throw_the_standing_estimate_off():
+    """One 60 ms Δt at the standing β: a single normalised-gradient step of 2β·Δt would
+    overshoot the accelerometer by ~2°; the substeps (filter.max_step_s) hold it."""
+    sub, single = _fusion_error_after_stalls(0.006), _fusion_error_after_stalls(0.0)
+    assert sub < 1.2, sub
+    assert single > 3.0, single

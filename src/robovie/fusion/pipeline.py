@@ -17,7 +17,7 @@ dropped accelerometer axis skips the correction, the estimate is gyro-propagated
 ``rejected`` (non-finite time or missing keys: nothing changed, last estimate repeated).
 
 Config keys used (``load_fusion_config()`` sections): ``filter.mode``, ``filter.beta``,
-``filter.max_gap_s``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
+``filter.max_gap_s``, ``filter.max_step_s``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
 ``conditioning.drop_threshold_counts``, ``bias.mode`` (``standing``/``walking``),
 ``bias.window_samples``, ``bias.keep_tilt_rate``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
 """
@@ -65,6 +65,12 @@ class FusionCore:
         # sensors of the board before the IMU → torso mapping
         self._imu_to_torso_corr = self.imu_to_torso @ calibration.mounting_correction()
         self.filter = filter_from_config(self.config)
+        # a Δt longer than this (a USB stall under max_gap_s) advances the filter in equal
+        # substeps with the sample held: one normalised-gradient step of 2β·Δt would
+        # overshoot the accelerometer (β 0.3, a 60 ms stall: 2° on a still robot)
+        self.max_step_s = float(self.config["filter"].get("max_step_s", 0.0))
+        self._max_gap_s = float(self.filter.max_gap_s)
+        self._filter_t = None
         b = self.config["bias"]
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
                                    max_gap_s=self.filter.max_gap_s, leak_tau_s=b.get("leak_tau_s", 0.0),
@@ -115,6 +121,7 @@ class FusionCore:
         if self.rest is not None:
             self.rest.reset()
         self._last = None
+        self._filter_t = None
 
     @property
     def at_rest(self) -> bool:
@@ -185,7 +192,7 @@ class FusionCore:
                 if getattr(self.filter, "_boost_t0", None) is None:
                     self.filter.boost()
                     self.counters["recoveries"] += 1
-        self.filter.update(t, self._omega_torso, a_torso)
+        self._update_filter(t, self._omega_torso, a_torso)
         st = self.filter.status
         if st == "rejected":
             return self._rejected(sample)
@@ -204,6 +211,16 @@ class FusionCore:
             quality = Quality.OK
         self._last = self._result(t, quality)
         return self._last
+
+    def _update_filter(self, t: float, omega_torso, a_torso) -> None:
+        h, t0 = self.max_step_s, self._filter_t
+        if h > 0.0 and t0 is not None and h < t - t0 <= self._max_gap_s:
+            n = math.ceil((t - t0) / h)
+            for k in range(1, n):
+                self.filter.update(t0 + (t - t0) * k / n, omega_torso, a_torso)
+        self.filter.update(t, omega_torso, a_torso)
+        if self.filter.status != "rejected":
+            self._filter_t = t
 
     def _check(self, axis: str, value: float, thr: float) -> bool:
         ok = self.drops.check(axis, value, thr)
