@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import queue
-import random
 import signal
 import subprocess
 import sys
@@ -20,13 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
+from robovie.runtime import free_port_base
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main(seconds: float = 10.0) -> None:
     from robovie import bus
     from robovie.runtime import subscribe_queue, tool_session
-    base = random.randrange(20000, 60000, 16)
+    base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
     tmp = tempfile.mkdtemp()
     sock = f"{tmp}/sim.sock"

@@ -12,9 +12,7 @@ counters. Second table: the bridge core alone in this process (cycle cost).
 import argparse
 import os
 import platform
-import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,6 +30,7 @@ from robovie.stages.common import stage_defaults
 from robovie.sim.factory import build_sim_board
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
+from robovie.runtime import free_port_base
 
 
 def run(rate_hz, seconds, path, usb, model):
@@ -73,23 +72,10 @@ def run(rate_hz, seconds, path, usb, model):
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _free_port_base() -> int:
-    for _ in range(100):
-        base = random.randrange(20000, 60000, 16)
-        try:
-            for port in range(base + 1, base + 12):
-                with socket.socket() as s:
-                    s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-    raise RuntimeError("no free port range")
-
-
 def run_service(rate_hz, seconds, tmp):
     """robovie sim + the usb-bridge service at ``rate_hz``; samples seen over ``seconds``."""
     from robovie.runtime import query_json, raw_publisher, subscribe_queue, tool_session
-    base = _free_port_base()
+    base = free_port_base()
     env = {**os.environ, "ROBOVIE_ZENOH_PORT_BASE": str(base)}
     sock = str(Path(tmp) / f"sim-{rate_hz:.0f}.sock")
     logs = [open(Path(tmp) / f"{n}-{rate_hz:.0f}.log", "wb") for n in ("sim", "bridge")]

@@ -23,6 +23,7 @@ from pathlib import Path
 from robovie import bus
 from robovie.recorder import McapRecorder, rec_info, read_messages
 from robovie.recorder.synth import sample_message
+from robovie.runtime import free_port_base
 
 _ARGS = [a for a in sys.argv[1:] if not a.startswith("--")]
 N = int(_ARGS[0]) if _ARGS and _ARGS[0].isdigit() else 20_000
@@ -78,24 +79,6 @@ def publisher_main(rate: float, seconds: float) -> None:
     print(json.dumps({"published": n_total, "wall_s": wall, "rate_hz": n_total / wall}), flush=True)
 
 
-def _free_base() -> int:
-    import random
-    import socket
-    for _ in range(200):
-        base = random.randrange(20000, 60000, 16)
-        ok = True
-        for p in range(base + 1, base + 12):
-            with socket.socket() as so:
-                try:
-                    so.bind(("127.0.0.1", p))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free port range")
-
-
 def _status(session, name):
     from robovie.runtime import query_json
     r = query_json(session, bus.status_key(name), timeout_s=1.0)
@@ -107,7 +90,7 @@ def bench_service(tmp: Path) -> list[dict]:
     import signal
     import subprocess
     from robovie.runtime import tool_session
-    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(_free_base()))
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(free_port_base()))
     os.environ["ROBOVIE_ZENOH_PORT_BASE"] = env["ROBOVIE_ZENOH_PORT_BASE"]
     rows = []
     for rate in RATES[:3] if QUICK else RATES:
@@ -164,7 +147,7 @@ def bench_offline(tmp: Path) -> dict:
     import subprocess
     from robovie.recorder import replay_pipeline
     from robovie.stages.offline import make_offline_stages
-    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(_free_base()))
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(free_port_base()))
     seconds = 12 if QUICK else 25
     subprocess.run([sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
                     "--record-dir", str(tmp / "up"), "--status-every", "0", "--duration", str(seconds)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -193,7 +176,7 @@ def bench_replay(src: Path) -> dict:
     from robovie.config import common_defaults
     from robovie.recorder import iter_decoded
     from robovie.runtime import open_session, subscribe_queue, tool_session
-    base = _free_base()
+    base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
     os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(base)
     out: dict = {}

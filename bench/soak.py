@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import shutil
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -23,24 +21,10 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from robovie.runtime import free_port_base
+
 REPO = Path(__file__).resolve().parents[1]
 SERVICES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder", "sim")
-
-
-def free_base() -> int:
-    for _ in range(200):
-        base = random.randrange(20000, 60000, 16)
-        ok = True
-        for p in range(base, base + 12):
-            with socket.socket() as s:
-                try:
-                    s.bind(("127.0.0.1", p))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free port range")
 
 
 def rss_kb(pid: int) -> int | None:
@@ -86,7 +70,7 @@ def main(argv=None) -> int:
     from robovie.runtime import query_json, tool_session
 
     tmp = Path(tempfile.mkdtemp(prefix="robovie-soak-"))
-    base = free_base()
+    base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
     os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(base)
     log = (tmp / "up.log").open("wb")

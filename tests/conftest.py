@@ -2,9 +2,7 @@
 from __future__ import annotations
 
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,26 +13,13 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _ports_free(base: int, n: int = 12) -> bool:
-    for p in range(base, base + n):
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", p))
-            except OSError:
-                return False
-    return True
-
-
 @pytest.fixture
 def port_base(monkeypatch) -> int:
     """A Zenoh port range of our own, so tests never see another run's processes."""
-    rnd = random.Random()
-    for _ in range(100):
-        base = rnd.randrange(20000, 60000, 16)
-        if _ports_free(base + 1):
-            monkeypatch.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
-            return base
-    raise RuntimeError("no free port range")
+    from robovie.runtime import free_port_base
+    base = free_port_base()
+    monkeypatch.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
+    return base
 
 
 class Procs:
@@ -132,6 +117,22 @@ class BusProbe:
         if len(out) < n:
             raise AssertionError(f"only {len(out)} of {n} samples on {pattern} in {timeout} s")
         return out
+
+    def drain(self, pattern: str) -> list[dict]:
+        """Everything queued on ``pattern`` so far, without waiting: decoded dicts with
+        ``_key``/``_recv``. ``pattern`` must be listened to already."""
+        import queue as _queue
+        from robovie import bus
+        q = self._subs[pattern][1]
+        out = []
+        while True:
+            try:
+                key, payload, _zts, recv = q.get_nowait()
+            except _queue.Empty:
+                return out
+            msg = bus.decode(key, payload)
+            msg["_key"], msg["_recv"] = key, recv
+            out.append(msg)
 
     def status(self, service: str, timeout: float = 1.0) -> dict | None:
         from robovie import bus

@@ -70,6 +70,23 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     return c
 
 
+def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 60000) -> int:
+    """A ``ROBOVIE_ZENOH_PORT_BASE`` whose slots (``base + 1`` … ``base + span - 1``) are free
+    on loopback now: tests and benchmarks run a private bus there, never another run's."""
+    import random
+    import socket
+    for _ in range(tries):
+        base = random.randrange(low, high, span)
+        try:
+            for port in range(base + 1, base + span):
+                with socket.socket() as s:
+                    s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+    raise RuntimeError(f"no free range of {span} loopback ports in {tries} tries")
+
+
 def router_config(listen: list[str], dictionary_file: str | None, acl_json5: str | None) -> zenoh.Config:
     """A session in router mode (``robovie router``): usrpwd against ``dictionary_file``
     and Zenoh's access control from ``acl_json5`` (issue 9; see robovie.security)."""

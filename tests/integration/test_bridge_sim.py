@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import queue
 import signal
 import time
 
@@ -47,20 +46,6 @@ def start_rig(procs, probe, tmp_path, *bridge_sets: str, sim_args: tuple = (), s
     return sock, bridge
 
 
-def drain(probe, pattern=bus.IMU_RAW) -> list[dict]:
-    """Everything queued on ``pattern`` so far, decoded, with ``_recv``."""
-    q = probe._subs[pattern][1]
-    out = []
-    while True:
-        try:
-            key, payload, _zts, recv = q.get_nowait()
-        except queue.Empty:
-            return out
-        m = bus.decode(key, payload)
-        m["_recv"] = recv
-        out.append(m)
-
-
 def board_var(probe, index: int) -> int:
     r = probe.command("sim", "var", {"index": index})
     assert r["ok"], r
@@ -89,7 +74,7 @@ def bridge_status(probe) -> dict:
 
 def test_bridge_publishes_consecutive_samples_at_200_hz(procs, probe, tmp_path):
     start_rig(procs, probe, tmp_path)
-    drain(probe)
+    probe.drain(bus.IMU_RAW)
     msgs = probe.collect(bus.IMU_RAW, 1100, timeout=10)
     seq = np.array([m["seq"] for m in msgs])
     assert np.all(np.diff(seq) == 1), f"seq gaps at {np.nonzero(np.diff(seq) != 1)[0][:5]}"
@@ -212,12 +197,12 @@ def unplug_for(probe, seconds: float, while_out=None) -> tuple[float, float, flo
 def test_unplug_replug_cycle(procs, probe, tmp_path):
     start_rig(procs, probe, tmp_path)
     retry_s = bridge_status(probe)["config"]["bridge"]["reconnect_interval_s"]
-    drain(probe)
+    probe.drain(bus.IMU_RAW)
     time.sleep(0.3)
     t_unplug, t_unplugged, t_replug, t_replugged = unplug_for(probe, 1.5)
     wait_for(lambda: bridge_status(probe)["state"] == "running", retry_s + 2, what="bridge running again")
     time.sleep(0.3)
-    msgs = drain(probe)
+    msgs = probe.drain(bus.IMU_RAW)
     t = np.array([m["t"] for m in msgs])
     before, after = t[t < t_unplugged], t[t > t_unplugged]
     assert len(before) > 20 and len(after) > 20

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import queue
 import time
 
 import numpy as np
@@ -49,16 +48,7 @@ class Loop:
         return self.procs.service("fusion")
 
     def drain(self, key) -> list[dict]:
-        q = self.probe._subs[key][1]
-        out = []
-        while True:
-            try:
-                k, payload, _z, recv = q.get_nowait()
-            except queue.Empty:
-                return out
-            m = bus.decode(k, payload)
-            m["_recv"] = recv
-            out.append(m)
+        return self.probe.drain(key)
 
     def record(self, seconds: float, keys=(bus.SIM_TRUTH, bus.SLOPE, bus.OFFSETS)) -> dict:
         """Drain first, then everything on ``keys`` for ``seconds``."""
@@ -105,12 +95,11 @@ def settle_time(truth: list[dict], t0: float, limit_deg: float) -> float | None:
 
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
-    import random
-
-    from conftest import BusProbe, Procs, _ports_free
+    from conftest import BusProbe, Procs
+    from robovie.runtime import free_port_base
     tmp = tmp_path_factory.mktemp("closed_loop")
     mp = pytest.MonkeyPatch()
-    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    base = free_port_base()
     mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     procs = Procs(tmp)
     probe = BusProbe()
@@ -206,10 +195,6 @@ def slope_error(rec: dict, tilt, last_s: float) -> tuple[float, float]:
     return abs(float(ep.mean())), abs(float(er.mean()))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "flaky at the limit: in a fresh-clone CI run on the 2-core VM the plane-pitch-5° visit read "
-    "|mean error| 0.43° pitch / 0.60° roll (limit 0.5°) while the other 7 planes were ≤ 0.3°; "
-    "passes in most runs (0.00–0.23°). A residual fusion bias after the 1 s plane ramp, open in #4"))
 def test_slope_settles_within_half_a_degree_standing_without_corrections(sweep):
     """Issue 5: fixed planes of ±5° and ±10° in pitch and roll, corrector off."""
     worst = []
@@ -223,13 +208,6 @@ def test_slope_settles_within_half_a_degree_standing_without_corrections(sweep):
     assert all(max(mp, mr) < 0.5 for _a, _d, mp, mr in worst), worst
 
 
-AT_THE_LIMIT = pytest.mark.xfail(strict=False, reason=(
-    "passes in most runs on the shared 2-core VM (torso within 1° after 1.0-2.0 s; slope ≤ 0.3°) but "
-    "not reliably: one fresh-clone CI run had the 10° pitch plane settle in 3.17 s (limit 3 s) with "
-    "a 1.04° slope error; fusion's residual error while the corrector turns the torso, open in #4/#6"))
-
-
-@AT_THE_LIMIT
 def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
     """Issue 5: the same planes with the corrector straightening the torso: the FK of the
     offsets in force must keep the estimate on the plane, not collapse it towards 0."""
@@ -245,7 +223,6 @@ def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
     assert all(i < abs(d) / 2 for _a, d, _p, _r, i in worst), worst     # the torso was straightened
 
 
-@AT_THE_LIMIT
 @pytest.mark.parametrize("pitch,roll", TILTS)
 def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     """Issue 6: standing erect on a plane tilted in pitch, roll, both, and the 20° roll the

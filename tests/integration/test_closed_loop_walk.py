@@ -12,15 +12,15 @@ the 10° plane, mean 12.7° over the record).
 from __future__ import annotations
 
 import os
-import random
 import signal
 import time
 
 import numpy as np
 import pytest
 
-from conftest import BusProbe, Procs, _ports_free, wait_for
+from conftest import BusProbe, Procs, wait_for
 from robovie import bus
+from robovie.runtime import free_port_base
 from test_closed_loop import Loop
 
 pytestmark = pytest.mark.integration
@@ -30,7 +30,7 @@ pytestmark = pytest.mark.integration
 def walk_loop(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("walk_loop")
     mp = pytest.MonkeyPatch()
-    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    base = free_port_base()
     mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     procs = Procs(tmp)
     probe = BusProbe()
@@ -61,11 +61,6 @@ def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
     assert p.std() < 1.0 and r.std() < 1.0, (p.std(), r.std())
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "flaky at the limit: torso mean pitch −0.71° in one run, −1.27° in a fresh-clone CI run "
-    "(still converging, −1.78° → −0.89° across the 5 s window) with the slow walking smoothing "
-    "(c_walking) and the walking slope filter (τ ≈ 2 s); in-process it settles within 0.8° after "
-    "14 s. Needs a longer settle or faster walking estimation, open in #4/#8"))
 def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     """Issue 6: walking on the 10° slope with the corrections on, the torso's mean
     inclination (pitch and roll, over several steps) stays within 1° of vertical."""

@@ -1,5 +1,5 @@
 """Issue 9 faults, on the whole pipeline (`robovie up`, the simulated robot walking on
-flat ground; FAULT_SETS for the corrector), real processes on a real
+flat ground, shipped defaults), real processes on a real
 Zenoh bus. Each test measures what was lost and how long recovery took, prints it, and
 (with ROBOVIE_WRITE_RESULTS=1) the module writes bench/results/faults.md.
 
@@ -16,17 +16,16 @@ Zenoh bus. Each test measures what was lost and how long recovery took, prints i
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from conftest import REPO, BusProbe, Procs, _ports_free, wait_for
+from conftest import REPO, BusProbe, Procs, wait_for
 from robovie import bus
+from robovie.runtime import free_port_base
 
 pytestmark = pytest.mark.integration
 RESULTS: list[tuple[str, str]] = []
@@ -34,10 +33,6 @@ RATES = {bus.IMU_RAW: 200.0, bus.ORIENT: 200.0, bus.SLOPE: 200.0, bus.OFFSETS: 5
 OUTPUT = {"usb-bridge": bus.IMU_RAW, "fusion": bus.ORIENT, "slope-estimator": bus.SLOPE,
           "corrector": bus.OFFSETS, "recorder": None}
 STAGES = tuple(OUTPUT)
-# The faults are about fault handling, not control quality: the corrector's fall detector
-# is parked at 90° so a poor orientation estimate (the fusion in the working tree diverged
-# at times while this was written) cannot make "inactive (fall)" mask the input-loss ramp.
-FAULT_SETS = ("--set", "corrector:safety.fall_tilt_deg=90.0", "--set", "corrector:safety.fall_clear_deg=89.0")
 
 
 class Tape:
@@ -75,11 +70,11 @@ def pipeline(tmp_path_factory):
                            capture_output=True, text=True)
         mounted = r.returncode == 0
     mp = pytest.MonkeyPatch()
-    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    base = free_port_base()
     mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     procs = Procs(tmp)
     up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
-                            "--record-dir", str(rec_dir), "--status-every", "0", *FAULT_SETS])
+                            "--record-dir", str(rec_dir), "--status-every", "0"])
     probe = BusProbe()
     tape = Tape(probe.session)
     try:
@@ -106,7 +101,7 @@ def _write_results():
             "# Faults on the whole pipeline (issue 9)\n\n"
             "`ROBOVIE_WRITE_RESULTS=1 .venv/bin/pytest tests/integration/test_faults_pipeline.py -s`: "
             "`robovie up` on the simulated robot (kinematic body, flat ground, bridge 200 Hz, "
-            f"corrector fall detector parked at 90°), {time.strftime('%Y-%m-%d %H:%M')}, on the shared 2-core dev box (other "
+            f"shipped defaults), {time.strftime('%Y-%m-%d %H:%M')}, on the shared 2-core dev box (other "
             "engineers' jobs running: times include their load). *Outage*: the last sample before "
             "the fault to the first from the restarted/recovered publisher, at the test's own "
             "subscriber; *lost* = samples not published in that time at the nominal rate.\n\n"

@@ -27,20 +27,6 @@ def inclination_error_deg(q_est, q_true) -> float:
     return math.degrees(2.0 * math.atan2(math.hypot(e[1], e[2]), abs(e[0])))
 
 
-def drain(probe, pattern):
-    import queue
-    q = probe._subs[pattern][1]
-    out = []
-    while True:
-        try:
-            key, payload, _zts, recv = q.get_nowait()
-        except queue.Empty:
-            return out
-        m = bus.decode(key, payload)
-        m["_recv"] = recv
-        out.append(m)
-
-
 def rmse_against_truth(orient: list[dict], truth: list[dict]) -> tuple[float, int]:
     offset = min(o["_recv"] - o["t"] for o in orient)
     tt = np.array([m["t"] for m in truth])
@@ -74,8 +60,8 @@ def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, 
         raise AssertionError("no orient; fusion log:\n" + procs.log_of("fusion")[-2000:]
                              + "\nbridge log:\n" + procs.log_of("usb-bridge")[-2000:]) from None
     time.sleep(11.0)   # standing on the tilting plane, then ~8 s of walking on it
-    orient = [o for o in drain(probe, bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
-    truth = drain(probe, bus.SIM_TRUTH)
+    orient = [o for o in probe.drain(bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
+    truth = probe.drain(bus.SIM_TRUTH)
     assert len(orient) > 1000 and len(truth) > 300, (len(orient), len(truth))
     walking = [m for m in truth if m["pose_index"] not in (0, -1)]
     assert walking, "the walk never started"

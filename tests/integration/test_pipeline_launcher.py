@@ -12,8 +12,9 @@ import time
 import msgpack
 import pytest
 
-from conftest import REPO, BusProbe, Procs, _ports_free, wait_for
+from conftest import BusProbe, Procs, wait_for
 from robovie import bus
+from robovie.runtime import free_port_base
 
 pytestmark = pytest.mark.integration
 STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
@@ -21,10 +22,9 @@ STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
-    import random
     tmp = tmp_path_factory.mktemp("up")
     mp = pytest.MonkeyPatch()
-    base = next(b for b in (random.randrange(20000, 60000, 16) for _ in range(100)) if _ports_free(b + 1))
+    base = free_port_base()
     mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     procs = Procs(tmp)
     up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),

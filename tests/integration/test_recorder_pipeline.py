@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import re
 import signal
 import subprocess
@@ -24,8 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import BusProbe, Procs, _ports_free, wait_for
+from conftest import BusProbe, Procs, wait_for
 from robovie import bus
+from robovie.runtime import free_port_base
 
 pytestmark = pytest.mark.integration
 RECORD_S = 30.0
@@ -34,16 +34,11 @@ PUBLISHERS = ("sim", "usb-bridge", *STAGES)
 DATA_KEYS = (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS, bus.SIM_TRUTH)
 
 
-def _free_base() -> int:
-    rnd = random.Random()
-    return next(b for b in (rnd.randrange(20000, 60000, 16) for _ in range(200)) if _ports_free(b + 1))
-
-
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recpipe")
     mp = pytest.MonkeyPatch()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(_free_base()))
+    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(free_port_base()))
     procs = Procs(tmp)
     probe = BusProbe()
     sock = str(tmp / "sim.sock")
