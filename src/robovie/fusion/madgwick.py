@@ -69,6 +69,21 @@ def _gyro_rate(q, gx, gy, gz):
             0.5 * (w * gz + x * gy - y * gx))
 
 
+def _rotate(q, v):
+    """R(q) v (sensor → frame of q)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+def _rotate_inv(q, v):
+    """R(q)ᵀ v."""
+    return _rotate((q[0], -q[1], -q[2], -q[3]), v)
+
+
 def _normalise4(a, b, c, d):
     n = math.sqrt(a * a + b * b + c * c + d * d)
     if not math.isfinite(n) or n == 0.0:
@@ -146,7 +161,7 @@ class OrientationFilter:
                  bias_gain_zeta: float = 0.0, beta_init: float | None = None, init_s: float = 0.0,
                  acc_norm_tol: float = 0.0, gravity_norm: float | None = None,
                  rest_gyro_rad_s: float = 0.0, rest_acc_dev: float = 0.05, rest_min_s: float = 1.5,
-                 rest_tau_s: float = 0.5, rest_bias_tau_s: float = 3.0):
+                 rest_tau_s: float = 0.5, rest_bias_tau_s: float = 3.0, acc_lp_tau_s: float = 0.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         if not (beta >= 0.0 and math.isfinite(beta)):
@@ -188,6 +203,14 @@ class OrientationFilter:
         if self.acc_norm_tol < 0 or self.rest_gyro_rad_s < 0 or not self.rest_tau_s > 0 \
                 or not self.rest_bias_tau_s > 0:
             raise ValueError("acc_norm_tol, rest_gyro_rad_s >= 0; rest_tau_s, rest_bias_tau_s > 0")
+        # accelerometer low-pass in an almost-inertial frame (VQF, Laidig & Seel 2023; 0 = off):
+        # each sample is rotated into the frame of a gyro-only strapdown integration, low-passed
+        # there (first order, acc_lp_tau_s) and rotated back. Gravity is constant in that frame
+        # (up to the gyro error over acc_lp_tau_s), linear accelerations average out; the
+        # correction uses the low-passed direction instead of the raw sample.
+        self.acc_lp_tau_s = float(acc_lp_tau_s)
+        if not (self.acc_lp_tau_s >= 0.0 and math.isfinite(self.acc_lp_tau_s)):
+            raise ValueError("acc_lp_tau_s must be finite and >= 0")
         self._step = _STEPS[mode]
         self.reset()
 
@@ -220,6 +243,8 @@ class OrientationFilter:
         self._rest_s = 0.0
         self._rg_lp = None
         self._ra_lp = None
+        self._qi = (1.0, 0.0, 0.0, 0.0)   # strapdown (gyro-only) frame of the inertial low-pass
+        self._ai_lp = None                # low-passed accelerometer in that frame
         if not self._g_fixed:
             self.gravity_norm = None
 
@@ -274,6 +299,8 @@ class OrientationFilter:
         self.status = status
         self._a_lp = a
         self._da_lp = (0.0, 0.0, 0.0)
+        self._qi = (1.0, 0.0, 0.0, 0.0)
+        self._ai_lp = None
         self.boost()
 
     def _gravity_rate_z(self, a, dt, gx, gy):
@@ -299,6 +326,24 @@ class OrientationFilter:
         wz = (gy_s * rx - gx_s * ry) / h2
         return self.gravity_rate_gain * wz
 
+    def _inertial_lowpass(self, g, acc, dt):
+        """Unit accelerometer direction low-passed in the strapdown frame, or None."""
+        w, x, y, z = self._qi
+        dw, dx, dy, dz = _gyro_rate(self._qi, g[0], g[1], g[2])
+        self._qi = qi = _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
+        ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or ax == ay == az == 0.0:
+            return None
+        ai = _rotate(qi, (ax, ay, az))
+        lp = self._ai_lp
+        if lp is None:
+            self._ai_lp = lp = list(ai)
+        else:
+            k = dt / (self.acc_lp_tau_s + dt)
+            for i in range(3):
+                lp[i] += k * (ai[i] - lp[i])
+        return _unit_acc(_rotate_inv(qi, lp))
+
     def _learn_bias(self, q_gyro_only, dt):
         # correction rotation between the gyro-only and the fused step, in the sensor frame
         w0, x0, y0, z0 = q_gyro_only
@@ -313,6 +358,10 @@ class OrientationFilter:
         self.gyro_bias_rad_s = [min(lim, max(-lim, b[0] - k * ex)),
                                 min(lim, max(-lim, b[1] - k * ey)),
                                 min(lim, max(-lim, b[2] - k * ez if self.mode == "full" else 0.0))]
+
+    def _advance(self, g, a, acc, beta, dt):
+        """One filter step: gyro ``g`` (bias removed), unit accel ``a`` (or None), raw ``acc``."""
+        return self._step(self.q, g, a, beta, dt)
 
     def update(self, t_s: float, gyro_rad_s, acc) -> np.ndarray:
         t_s = float(t_s)
@@ -343,6 +392,10 @@ class OrientationFilter:
             self._update_rest(g, acc, dt)
             b = self.rest_bias_rad_s
             g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
+        if self.acc_lp_tau_s > 0.0:
+            a_lp = self._inertial_lowpass(g, acc, dt)
+            if a_lp is not None:
+                a = a_lp
         beta = self.beta_at(t_s)
         if self.acc_norm_tol > 0.0 and a is not None:
             beta *= self._acc_weight(acc)
@@ -352,7 +405,7 @@ class OrientationFilter:
             g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
             q_gyro_only = self._step(self.q, g, None, 0.0, dt)
         try:
-            self.q = self._step(self.q, g, a, beta, dt)
+            self.q = self._advance(g, a, acc, beta, dt)
             if zeta > 0.0 and a is not None:
                 self._learn_bias(q_gyro_only, dt)
         except FloatingPointError:
@@ -366,14 +419,29 @@ class OrientationFilter:
         return self.quat
 
 
+FILTER_MODES = MODES + ("tilt",)   # tilt: robovie.fusion.tilt.TiltFilter (EKF, 2-axis gyro)
+
+
 def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = None) -> OrientationFilter:
+    """The configured filter: an :class:`OrientationFilter`, or a ``TiltFilter`` for mode ``tilt``."""
     f = cfg["filter"]
-    return OrientationFilter(mode=mode or f["mode"], beta=f["beta"] if beta is None else beta,
-                             max_gap_s=f["max_gap_s"], gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
+    mode = mode or f["mode"]
+    common = dict(beta=f["beta"] if beta is None else beta, max_gap_s=f["max_gap_s"],
+                  beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0),
+                  acc_norm_tol=f.get("acc_norm_tol", 0.0), gravity_norm=f.get("gravity_norm"),
+                  rest_gyro_rad_s=f.get("rest_gyro_rad_s", 0.0), rest_acc_dev=f.get("rest_acc_dev", 0.05),
+                  rest_min_s=f.get("rest_min_s", 1.5), rest_tau_s=f.get("rest_tau_s", 0.5),
+                  rest_bias_tau_s=f.get("rest_bias_tau_s", 3.0))
+    if mode == "tilt":
+        from robovie.fusion.tilt import TiltFilter
+        return TiltFilter(acc_noise=f.get("tilt_acc_noise", 0.1), wz_noise=f.get("tilt_wz_noise", 1.0),
+                          wz_tau_s=f.get("tilt_wz_tau_s", 1.0), acc_dev_gain=f.get("tilt_acc_dev_gain", 0.0),
+                          wz_max_rad_s=f.get("tilt_wz_max_rad_s", 10.0),
+                          innovation_clip=f.get("tilt_innovation_clip", 0.0),
+                          acc_reject_dev=f.get("tilt_acc_reject_dev", 0.0),
+                          acc_lp_tau_s=f.get("tilt_acc_lp_tau_s", 0.0), **common)
+    return OrientationFilter(mode=mode, gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
                              gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05),
                              bias_gain_zeta=f.get("bias_gain_zeta", 0.0),
-                             beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0),
-                             acc_norm_tol=f.get("acc_norm_tol", 0.0), gravity_norm=f.get("gravity_norm"),
-                             rest_gyro_rad_s=f.get("rest_gyro_rad_s", 0.0), rest_acc_dev=f.get("rest_acc_dev", 0.05),
-                             rest_min_s=f.get("rest_min_s", 1.5), rest_tau_s=f.get("rest_tau_s", 0.5),
-                             rest_bias_tau_s=f.get("rest_bias_tau_s", 3.0))
+                             # the strapdown frame is only almost inertial with a z gyro: full mode only
+                             acc_lp_tau_s=f.get("acc_lp_tau_s", 0.0) if mode == "full" else 0.0, **common)

@@ -86,7 +86,11 @@ class FusionCore:
                                   r.get("max_acc_drift_counts", math.inf))
                      if r.get("enabled", False) else None)
         self.recover_error_rad = math.radians(float(r.get("recover_error_deg", 0.0)))
-        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0}
+        # a zero-valued accelerometer axis is a dropout (§6.1.3), not a reading: the thesis leaves
+        # it to the Madgwick step's bounded correction; the tilt EKF's correction is linear in the
+        # residual, so one such sample (|a| ≈ 0.16 g) would move it by degrees. Skipped (counted).
+        self.skip_zero_accel = bool(cond.get("skip_zero_accel", False))
+        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0, "acc_zero": 0}
         self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
         self._bias_mode = "standing"
         self.set_bias_mode(self.config["bias"]["mode"])
@@ -180,6 +184,9 @@ class FusionCore:
         omega_imu = np.radians([omega_deg_s[0], omega_deg_s[1], 0.0])
         self._omega_torso = self._imu_to_torso_corr @ omega_imu
 
+        if a_imu is not None and self.skip_zero_accel and any(v == 0.0 for v in acc):
+            self.counters["acc_zero"] += 1
+            a_imu = None      # no correction from this sample, gyro propagation only
         if a_imu is not None:
             a_torso = self._imu_to_torso_corr @ a_imu
         else:
