@@ -22,7 +22,7 @@ def read(path):
     return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
 
 
-@pytest.mark.parametrize("mode", ["thesis", "projected", "full"])
+@pytest.mark.parametrize("mode", ["thesis", "projected", "full", "tilt"])
 def test_orient_csv_static_tilt(tmp_path, mode):
     src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
     write_phys(src)

@@ -437,7 +437,6 @@ def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = 
         return TiltFilter(acc_noise=f.get("tilt_acc_noise", 0.1), wz_noise=f.get("tilt_wz_noise", 1.0),
                           wz_tau_s=f.get("tilt_wz_tau_s", 1.0), acc_dev_gain=f.get("tilt_acc_dev_gain", 0.0),
                           wz_max_rad_s=f.get("tilt_wz_max_rad_s", 10.0),
-                          innovation_clip=f.get("tilt_innovation_clip", 0.0),
                           acc_reject_dev=f.get("tilt_acc_reject_dev", 0.0),
                           acc_lp_tau_s=f.get("tilt_acc_lp_tau_s", 0.0), **common)
     return OrientationFilter(mode=mode, gravity_rate_gain=f.get("gravity_rate_gain", 0.0),

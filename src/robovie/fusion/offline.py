@@ -14,7 +14,7 @@ import numpy as np
 
 from robovie.frames import roll_pitch_from_quat
 from robovie.fusion import load_fusion_config
-from robovie.fusion.madgwick import MODES, OrientationFilter
+from robovie.fusion.madgwick import FILTER_MODES, OrientationFilter, filter_from_config
 
 PHYS_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az")
 RAW_COLUMNS = ("t", "acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gyro_y_counts")
@@ -40,8 +40,8 @@ def orient_csv(in_path, out_path, mode=None, beta=None, no_z_gyro=False, raw=Fal
     cfg = config or load_fusion_config()
     mode = mode or cfg["filter"]["mode"]
     beta = cfg["filter"]["beta"] if beta is None else beta
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}")
+    if mode not in FILTER_MODES:
+        raise ValueError(f"mode must be one of {FILTER_MODES}")
     rows = _read(in_path, RAW_COLUMNS if raw else PHYS_COLUMNS)
     n = rows.shape[0]
     out = np.empty((n, 7))
@@ -62,9 +62,12 @@ def orient_csv(in_path, out_path, mode=None, beta=None, no_z_gyro=False, raw=Fal
             if progress is not None and i % every == 0:
                 progress(i, n)
     else:
-        f = OrientationFilter(mode=mode, beta=beta, max_gap_s=cfg["filter"]["max_gap_s"],
-                              gravity_rate_gain=cfg["filter"].get("gravity_rate_gain", 0.0),
-                              gravity_rate_tau_s=cfg["filter"].get("gravity_rate_tau_s", 0.05))
+        if mode == "tilt":    # the EKF with its configured keys (robovie.fusion.tilt)
+            f = filter_from_config(cfg, mode=mode, beta=beta)
+        else:
+            f = OrientationFilter(mode=mode, beta=beta, max_gap_s=cfg["filter"]["max_gap_s"],
+                                  gravity_rate_gain=cfg["filter"].get("gravity_rate_gain", 0.0),
+                                  gravity_rate_tau_s=cfg["filter"].get("gravity_rate_tau_s", 0.05))
         t = rows[:, 0].tolist()
         gyr = rows[:, 1:4].copy()
         if no_z_gyro:
@@ -87,7 +90,7 @@ def orient_csv(in_path, out_path, mode=None, beta=None, no_z_gyro=False, raw=Fal
 def add_orient_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("input", help="CSV: t,gx,gy,gz,ax,ay,az (or raw counts with --raw)")
     parser.add_argument("output", help="CSV out: t,qw,qx,qy,qz,roll_deg,pitch_deg")
-    parser.add_argument("--mode", choices=MODES, default=None, help="filter mode (default from config)")
+    parser.add_argument("--mode", choices=FILTER_MODES, default=None, help="filter mode (default from config)")
     parser.add_argument("--beta", type=float, default=None, help="Madgwick gain β (default from config)")
     parser.add_argument("--no-z-gyro", action="store_true", help="ignore gz (emulate the 2-axis VS-IX001)")
     parser.add_argument("--raw", action="store_true", help="input is VS-IX001 counts; needs --calibration")

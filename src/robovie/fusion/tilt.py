@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from robovie.fusion.madgwick import OrientationFilter, _gyro_rate, _normalise4, _rotate, _rotate_inv, _unit_acc
+from robovie.fusion.madgwick import OrientationFilter, _unit_acc
 
 _SQRT_3_4 = math.sqrt(0.75)
 
@@ -43,7 +43,7 @@ def _swing_quat(g):
 
 
 def _rodrigues(wx, wy, wz, dt):
-    """exp(−[ω dt]×) as a 3x3 list: how a sensor-frame vector fixed in the earth moves."""
+    """exp(−[ω dt]×) as rows: how a sensor-frame vector fixed in the earth moves over dt."""
     rx, ry, rz = -wx * dt, -wy * dt, -wz * dt
     th2 = rx * rx + ry * ry + rz * rz
     if th2 < 1e-12:
@@ -51,9 +51,25 @@ def _rodrigues(wx, wy, wz, dt):
     else:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.array([[1.0 - b * (ry * ry + rz * rz), -a * rz + b * rx * ry, a * ry + b * rx * rz],
-                     [a * rz + b * rx * ry, 1.0 - b * (rx * rx + rz * rz), -a * rx + b * ry * rz],
-                     [-a * ry + b * rx * rz, a * rx + b * ry * rz, 1.0 - b * (rx * rx + ry * ry)]])
+    return ((1.0 - b * (ry * ry + rz * rz), -a * rz + b * rx * ry, a * ry + b * rx * rz),
+            (a * rz + b * rx * ry, 1.0 - b * (rx * rx + rz * rz), -a * rx + b * ry * rz),
+            (-a * ry + b * rx * rz, a * rx + b * ry * rz, 1.0 - b * (rx * rx + ry * ry)))
+
+
+def _tangent_basis(g):
+    """Unit e1, e2 with (e1, e2, g) right-handed (e1 × e2 = g)."""
+    gx, gy, gz = g
+    # e1 = ref × g / |·|, ref the axis least aligned with g
+    if abs(gx) <= abs(gy) and abs(gx) <= abs(gz):
+        e = (0.0, -gz, gy)          # x × g
+    elif abs(gy) <= abs(gz):
+        e = (gz, 0.0, -gx)          # y × g
+    else:
+        e = (-gy, gx, 0.0)          # z × g
+    n = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    e1 = (e[0] / n, e[1] / n, e[2] / n)
+    e2 = (gy * e1[2] - gz * e1[1], gz * e1[0] - gx * e1[2], gx * e1[1] - gy * e1[0])   # g × e1
+    return e1, e2
 
 
 class TiltFilter(OrientationFilter):
@@ -68,8 +84,7 @@ class TiltFilter(OrientationFilter):
 
     def __init__(self, beta: float = 0.05, max_gap_s: float = 0.1, acc_noise: float = 0.05,
                  wz_noise: float = 1.0, wz_tau_s: float = 1.0, acc_dev_gain: float = 0.0,
-                 wz_max_rad_s: float = 10.0, innovation_clip: float = 0.0,
-                 acc_reject_dev: float = 0.0, **kw):
+                 wz_max_rad_s: float = 10.0, acc_reject_dev: float = 0.0, **kw):
         for k in ("gravity_rate_gain", "bias_gain_zeta"):
             if kw.pop(k, 0.0):
                 raise ValueError(f"{k} is not used by the tilt mode")
@@ -79,12 +94,9 @@ class TiltFilter(OrientationFilter):
         self.wz_tau_s = float(wz_tau_s)
         self.acc_dev_gain = float(acc_dev_gain)
         self.wz_max_rad_s = float(wz_max_rad_s)
-        self.innovation_clip = float(innovation_clip)
         self.acc_reject_dev = float(acc_reject_dev)
         if not (self.acc_reject_dev >= 0.0 and math.isfinite(self.acc_reject_dev)):
             raise ValueError("acc_reject_dev must be finite and >= 0")
-        if not (self.innovation_clip >= 0.0 and math.isfinite(self.innovation_clip)):
-            raise ValueError("innovation_clip must be finite and >= 0")
         if not (self.acc_noise > 0.0 and self.wz_noise >= 0.0 and self.wz_tau_s >= 0.0
                 and self.acc_dev_gain >= 0.0 and self.wz_max_rad_s > 0.0) or not all(
                 math.isfinite(v) for v in (self.acc_noise, self.wz_noise, self.wz_tau_s, self.acc_dev_gain,
@@ -118,22 +130,31 @@ class TiltFilter(OrientationFilter):
         super().reset()
 
     def _initial_cov(self):
-        return np.diag([0.0, 0.0, 0.0, 0.0]) + np.diag([1e-2, 1e-2, 0.0, 1.0])
+        """Covariance (4x4 rows: δ_x, δ_y, δ_z, ω_z) after an initialisation from one sample."""
+        return [[1e-2, 0.0, 0.0, 0.0], [0.0, 1e-2, 0.0, 0.0], [0.0, 0.0, 1e-2, 0.0], [0.0, 0.0, 0.0, 1.0]]
 
     def _init_from(self, a, t_s, status, acc=None):
         super()._init_from(a, t_s, status, acc)
         self._g = a
         self.wz = 0.0
-        P = self._initial_cov()
-        self._P = self._project(P)
+        self._P = self._project(self._initial_cov())
 
     def _project(self, P):
-        """Remove the (meaningless) rotation about g from the δ block of P."""
-        g = np.array(self._g)
-        T = np.eye(4)
-        T[:3, :3] -= np.outer(g, g)
-        P = T @ P @ T.T
-        return 0.5 * (P + P.T)
+        """Remove the (meaningless) rotation about g from the δ block of P (T P T, T = I − g gᵀ)."""
+        g = self._g
+        v = [P[i][0] * g[0] + P[i][1] * g[1] + P[i][2] * g[2] for i in range(3)]   # P_δδ g
+        c = v[0] * g[0] + v[1] * g[1] + v[2] * g[2]
+        pw = (P[0][3], P[1][3], P[2][3])
+        gpw = g[0] * pw[0] + g[1] * pw[1] + g[2] * pw[2]
+        out = [[0.0] * 4 for _ in range(4)]
+        for i in range(3):
+            for j in range(i, 3):
+                x = 0.5 * (P[i][j] + P[j][i]) - g[i] * v[j] - v[i] * g[j] + c * g[i] * g[j]
+                out[i][j] = out[j][i] = x
+            x = pw[i] - g[i] * gpw
+            out[i][3] = out[3][i] = x
+        out[3][3] = P[3][3]
+        return out
 
     def _inertial_lowpass(self, g, acc, dt):
         # the strapdown frame turns with the estimated z rate as well
@@ -142,25 +163,33 @@ class TiltFilter(OrientationFilter):
     def _advance(self, gyro, a, acc, beta, dt):
         gx, gy = gyro[0], gyro[1]
         wz = self.wz
-        # -- predict --
+        P = self._P
+        # -- predict: g ← exp(−[ω dt]×) g, P ← F P Fᵀ + Q, F = [[Φ, −dt e_z], [0, λ]] --
         Phi = _rodrigues(gx, gy, wz, dt)
-        g = Phi @ np.array(self._g)
-        n = float(np.linalg.norm(g))
+        g0 = self._g
+        g = [Phi[i][0] * g0[0] + Phi[i][1] * g0[1] + Phi[i][2] * g0[2] for i in range(3)]
+        n = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
         if not (math.isfinite(n) and n > 0.0):
             raise FloatingPointError("gravity estimate collapsed")
-        g /= n
+        self._g = (g[0] / n, g[1] / n, g[2] / n)
         lam = math.exp(-dt / self.wz_tau_s) if self.wz_tau_s > 0.0 else 1.0
-        F = np.zeros((4, 4))
-        F[:3, :3] = Phi
-        F[2, 3] = -dt
-        F[3, 3] = lam
-        sg2 = (max(beta, 0.0) / _SQRT_3_4) ** 2 * dt
-        Q = np.diag([sg2, sg2, 0.0, self.wz_noise ** 2 * dt])
-        P = F @ self._P @ F.T + Q
+        A = [[Phi[i][0] * P[0][j] + Phi[i][1] * P[1][j] + Phi[i][2] * P[2][j] for j in range(4)] for i in range(3)]
+        A[2] = [A[2][j] - dt * P[3][j] for j in range(4)]
+        A.append([lam * P[3][j] for j in range(4)])
+        Pn = [[0.0] * 4 for _ in range(4)]
+        for i in range(4):
+            Ai = A[i]
+            for j in range(3):
+                Pn[i][j] = Ai[0] * Phi[j][0] + Ai[1] * Phi[j][1] + Ai[2] * Phi[j][2]
+            Pn[i][2] -= dt * Ai[3]
+            Pn[i][3] = lam * Ai[3]
+        sg2 = (max(beta, 0.0) / _SQRT_3_4) ** 2 * dt      # x/y gyro error (Madgwick's β)
+        Pn[0][0] += sg2
+        Pn[1][1] += sg2
+        Pn[3][3] += self.wz_noise * self.wz_noise * dt
         wz *= lam
-        self._g = (float(g[0]), float(g[1]), float(g[2]))
-        P = self._project(P)
-        # -- correct --
+        P = self._project(Pn)
+        # -- correct with the accelerometer direction (2-D, in the tangent plane at g) --
         dev = 0.0
         if a is not None and self.gravity_norm and (self.acc_dev_gain > 0.0 or self.acc_reject_dev > 0.0):
             nr = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
@@ -169,36 +198,53 @@ class TiltFilter(OrientationFilter):
                 a = None      # |a| far from 1 g: a failed read (zero-valued axis) or a shock
                 self.acc_rejected += 1
         if a is not None:
+            g = self._g
             sa = self.acc_noise * (1.0 + self.acc_dev_gain * dev)
             r = sa * sa / dt
-            z = np.array(a)
-            y = z - g
-            y -= float(y @ g) * g
-            H = np.zeros((3, 4))
-            H[0, 1], H[0, 2] = g[2], -g[1]          # −[g]×
-            H[1, 0], H[1, 2] = -g[2], g[0]
-            H[2, 0], H[2, 1] = g[1], -g[0]
-            PHt = P @ H.T
-            S = H @ PHt + r * np.eye(3)
-            K = np.linalg.solve(S, PHt.T).T
-            if self.innovation_clip > 0.0:
-                # Huber: an innovation beyond innovation_clip standard deviations (Mahalanobis)
-                # counts only up to it (a single outlier sample moves the estimate a bounded step)
-                m = math.sqrt(max(0.0, float(y @ np.linalg.solve(S, y))))
-                if m > self.innovation_clip:
-                    y = y * (self.innovation_clip / m)
-            dx = K @ y
-            d = dx[:3]
-            g = g + np.cross(d, g)
-            n = float(np.linalg.norm(g))
+            e1, e2 = _tangent_basis(g)
+            # δ = α e1 + β' e2 moves g by δ × g = β' e1 − α e2: the residual's (e1, e2)
+            # components measure (β', −α); H = [[0, 1, 0], [−1, 0, 0]] on (α, β', ω_z)
+            y1 = (a[0] - g[0]) * e1[0] + (a[1] - g[1]) * e1[1] + (a[2] - g[2]) * e1[2]
+            y2 = (a[0] - g[0]) * e2[0] + (a[1] - g[1]) * e2[1] + (a[2] - g[2]) * e2[2]
+            Pe1 = [P[i][0] * e1[0] + P[i][1] * e1[1] + P[i][2] * e1[2] for i in range(3)]
+            Pe2 = [P[i][0] * e2[0] + P[i][1] * e2[1] + P[i][2] * e2[2] for i in range(3)]
+            paa = e1[0] * Pe1[0] + e1[1] * Pe1[1] + e1[2] * Pe1[2]
+            pab = e1[0] * Pe2[0] + e1[1] * Pe2[1] + e1[2] * Pe2[2]
+            pbb = e2[0] * Pe2[0] + e2[1] * Pe2[1] + e2[2] * Pe2[2]
+            paw = e1[0] * P[0][3] + e1[1] * P[1][3] + e1[2] * P[2][3]
+            pbw = e2[0] * P[0][3] + e2[1] * P[1][3] + e2[2] * P[2][3]
+            pww = P[3][3]
+            s00, s01, s11 = pbb + r, -pab, paa + r
+            det = s00 * s11 - s01 * s01
+            if not (det > 0.0 and math.isfinite(det)):
+                raise FloatingPointError("tilt EKF innovation covariance")
+            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+            # M = P3 Hᵀ (3x2): columns (pab, pbb, pbw) and (−paa, −pab, −paw); K = M S⁻¹
+            M = ((pab, -paa), (pbb, -pab), (pbw, -paw))
+            K = [(m0 * i00 + m1 * i01, m0 * i01 + m1 * i11) for m0, m1 in M]
+            da = K[0][0] * y1 + K[0][1] * y2
+            db = K[1][0] * y1 + K[1][1] * y2
+            dw = K[2][0] * y1 + K[2][1] * y2
+            # P3 ← P3 − K Mᵀ
+            P3 = [[paa, pab, paw], [pab, pbb, pbw], [paw, pbw, pww]]
+            for i in range(3):
+                for j in range(3):
+                    P3[i][j] -= K[i][0] * M[j][0] + K[i][1] * M[j][1]
+            E = (e1, e2)
+            for i in range(3):
+                for j in range(3):
+                    P[i][j] = (E[0][i] * (P3[0][0] * E[0][j] + P3[0][1] * E[1][j])
+                               + E[1][i] * (P3[1][0] * E[0][j] + P3[1][1] * E[1][j]))
+                P[i][3] = P[3][i] = E[0][i] * P3[0][2] + E[1][i] * P3[1][2]
+            P[3][3] = P3[2][2]
+            gn = [g[i] + db * e1[i] - da * e2[i] for i in range(3)]
+            n = math.sqrt(gn[0] * gn[0] + gn[1] * gn[1] + gn[2] * gn[2])
             if not (math.isfinite(n) and n > 0.0):
                 raise FloatingPointError("gravity estimate collapsed")
-            g /= n
-            wz += float(dx[3])
-            P = P - K @ PHt.T
-            self._g = (float(g[0]), float(g[1]), float(g[2]))
+            self._g = (gn[0] / n, gn[1] / n, gn[2] / n)
+            wz += dw
             P = self._project(P)
-        if not (math.isfinite(wz) and np.all(np.isfinite(P))):
+        if not (math.isfinite(wz) and all(math.isfinite(x) for row in P for x in row)):
             raise FloatingPointError("tilt EKF diverged")
         self.wz = max(-self.wz_max_rad_s, min(self.wz_max_rad_s, wz))
         self._P = P
