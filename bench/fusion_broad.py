@@ -2,7 +2,10 @@
 
 Per trial and mode, with the full gyro and with gyr[:, 2] dropped (the VS-IX001 has no Z
 gyro), against VQF fed the same inputs. β is swept; the table uses, per configuration,
-the β with the lowest mean RMSE over the trials (the sweep is reported too).
+the β with the lowest mean RMSE over the trials (the sweep is reported too). Every Madgwick
+and tilt configuration takes its other keys from defaults.toml ``[filter]`` (rest detection,
+tilt noise densities), with the feature under test switched as the name says. The last
+table is the shipped default (mode and β from defaults.toml) vs VQF, both with gz dropped.
 
     .venv/bin/python bench/fusion_broad.py [--quick]
 
@@ -20,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robovie.fusion.madgwick import OrientationFilter
+from robovie.fusion import load_fusion_config
+from robovie.fusion.madgwick import filter_from_config
 
 DATA = Path(os.environ.get("BROAD_DIR", "/work/shared/data/broad"))
 OUT = Path(__file__).resolve().parent / "results"
@@ -39,7 +43,11 @@ def inclination_rmse_deg(q_est, q_true, movement):
 
 
 def run_filter(mode, beta, t, gyr, acc, **kw):
-    f = OrientationFilter(mode=mode, beta=beta, max_gap_s=1.0, **kw)
+    """The configured filter (defaults.toml [filter] + ``kw``) for ``mode``; fast ramp off,
+    no gap re-initialisation (BROAD is evenly sampled)."""
+    cfg = load_fusion_config()
+    fc = dict(cfg["filter"], max_gap_s=1.0, init_s=0.0, **kw)
+    f = filter_from_config(dict(cfg, filter=fc), mode=mode, beta=beta)
     out = np.empty((len(t), 4))
     g = gyr.tolist()
     a = acc.tolist()
@@ -73,6 +81,7 @@ def load_trials():
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer β values")
+    ap.add_argument("--trials", default=None, help="comma-separated trial number prefixes (e.g. 01,11,14)")
     ap.add_argument("--betas", default=None, help="comma-separated β sweep")
     ap.add_argument("--gravity-rate-gains", default="0.5", help="projected+gravity-rate variant gains")
     args = ap.parse_args()
@@ -80,20 +89,30 @@ def main():
         [0.03, 0.1, 0.3] if args.quick else [0.02, 0.05, 0.1, 0.2, 0.4])
     gr_gains = [float(x) for x in args.gravity_rate_gains.split(",") if x]
     trials = load_trials()
-    # configuration name -> (mode, drop gz, extra kwargs)
+    if args.trials:
+        trials = [t for t in trials if t["name"][:2] in args.trials.split(",")]
+    # configuration name -> (mode, drop gz, [filter] overrides). "+rest": filter-level rest
+    # detection (filter.rest_gyro_rad_s from defaults.toml), "+lp": the inertial-frame
+    # accelerometer low-pass (filter.acc_lp_tau_s); without them those keys are 0.
+    dflt = load_fusion_config()["filter"]
+    rest, lp = dflt["rest_gyro_rad_s"] or 0.035, dflt["acc_lp_tau_s"] or 3.0
+    off = {"rest_gyro_rad_s": 0.0, "acc_lp_tau_s": 0.0, "gravity_rate_gain": 0.0}
     configs = {
-        "full / 3-axis gyro": ("full", False, {}),
-        "projected / 3-axis gyro": ("projected", False, {}),
-        "full / gz dropped": ("full", True, {}),
-        "thesis / gz dropped": ("thesis", True, {}),
-        "projected / gz dropped": ("projected", True, {}),
-        # filter-level rest detection + gyro-bias learning (defaults.toml filter.rest_*)
-        "full+rest / 3-axis gyro": ("full", False, {"rest_gyro_rad_s": 0.035}),
-        "projected+rest / gz dropped": ("projected", True, {"rest_gyro_rad_s": 0.035}),
+        "full / 3-axis gyro": ("full", False, off),
+        "projected / 3-axis gyro": ("projected", False, off),
+        "full / gz dropped": ("full", True, off),
+        "thesis / gz dropped": ("thesis", True, off),
+        "projected / gz dropped": ("projected", True, off),
+        "full+rest / 3-axis gyro": ("full", False, {**off, "rest_gyro_rad_s": rest}),
+        "full+rest+lp / 3-axis gyro": ("full", False, {**off, "rest_gyro_rad_s": rest, "acc_lp_tau_s": lp}),
+        "full+rest+lp / gz dropped": ("full", True, {**off, "rest_gyro_rad_s": rest, "acc_lp_tau_s": lp}),
+        "projected+rest / gz dropped": ("projected", True, {**off, "rest_gyro_rad_s": rest}),
+        # the tilt EKF ignores the z gyro by construction, so the 3-axis row equals this one
+        "tilt+rest / gz dropped": ("tilt", True, {**off, "rest_gyro_rad_s": rest}),
     }
     for k in gr_gains:
         configs[f"projected+gravity-rate k={k:g} / gz dropped"] = (
-            "projected", True, {"gravity_rate_gain": k, "gravity_rate_tau_s": 0.05})
+            "projected", True, {**off, "gravity_rate_gain": k, "gravity_rate_tau_s": 0.05})
     sweep = {c: {b: {} for b in betas} for c in configs}
     t0 = time.time()
     for tr in trials:
@@ -124,7 +143,8 @@ def main():
     lines = ["# BROAD inclination RMSE (deg), movement phases", "",
              f"`bench/fusion_broad.py`; {len(trials)} trials from {DATA}; metric from the dataset README. "
              "Madgwick modes use, per configuration, the β with the lowest mean over trials (sweep below). "
-             "`thesis` ignores gz by construction (ω_z = 0, §6.2.3), so only its gz-dropped row is shown. "
+             "`thesis` (ω_z = 0, §6.2.3) and `tilt` (the EKF estimates ω_z itself) ignore gz by construction, "
+             "so only their gz-dropped columns are shown (the 3-axis ones are the same numbers). "
              f"Run time {time.time() - t0:.0f} s.", ""]
     short = [c.replace(" / ", "<br>") for c in cols]
     lines.append("| trial | " + " | ".join(short) + " |")
@@ -138,15 +158,23 @@ def main():
               "|---|" + "---|" * len(betas)]
     for c in configs:
         lines.append(f"| {c} | " + " | ".join(f"{best[c]['sweep_mean'][b]:.2f}" for b in betas) + " |")
-    from robovie.fusion import load_fusion_config
     dcfg = load_fusion_config()["filter"]
-    dname = f"{dcfg['mode']}{'+rest' if dcfg.get('rest_gyro_rad_s', 0.0) > 0 else ''} / gz dropped"
-    if dname in configs and dcfg["beta"] in betas and dcfg.get("gravity_rate_gain", 0.0) == 0.0:
-        lines += ["", f"## Default config (mode `{dcfg['mode']}`, β = {dcfg['beta']:g}, defaults.toml) vs VQF, gz dropped", "",
-                  "| trial | default | VQF gz dropped | default better |", "|---|---|---|---|"]
-        for n in names:
-            a, v = sweep[dname][dcfg["beta"]][n], vqf["VQF / gz dropped"][n]
-            lines.append(f"| {n} | {a:.2f} | {v:.2f} | {'yes' if a < v else 'no'} |")
+    default_q = {}
+    for tr in trials:     # the shipped default as the robot runs it (2-axis gyro), β from defaults.toml
+        gyr2 = tr["gyr"].copy()
+        gyr2[:, 2] = 0.0
+        default_q[tr["name"]] = inclination_rmse_deg(run_filter(dcfg["mode"], dcfg["beta"], tr["t"], gyr2, tr["acc"]),
+                                                     tr["quat"], tr["movement"])
+    lines += ["", f"## Default config (mode `{dcfg['mode']}`, β = {dcfg['beta']:g}, every other key from defaults.toml) "
+              "vs VQF, both with gz dropped", "",
+              "| trial | default | VQF gz dropped | default better |", "|---|---|---|---|"]
+    for n in names:
+        a, v = default_q[n], vqf["VQF / gz dropped"][n]
+        lines.append(f"| {n} | {a:.2f} | {v:.2f} | {'yes' if a < v else 'no'} |")
+    lines.append(f"| **mean** | **{np.mean(list(default_q.values())):.2f}** | "
+                 f"**{np.mean(list(vqf['VQF / gz dropped'].values())):.2f}** | |")
+    best["default / gz dropped"] = dict(beta=dcfg["beta"], mode=dcfg["mode"], per_trial=default_q,
+                                        mean=float(np.mean(list(default_q.values()))), sweep_mean={})
     text = "\n".join(lines) + "\n"
     OUT.mkdir(exist_ok=True)
     (OUT / "fusion_broad.md").write_text(text)
