@@ -124,3 +124,24 @@ def test_bias_mode_switch_and_bad_values():
         core.set_bias_mode("running")
     with pytest.raises(ValueError):
         FusionCore(CAL, imu_to_torso=np.diag([1.0, 1.0, -1.0]))
+
+
+@pytest.mark.parametrize("tol,refused", [(0.3, True), (0.0, False)])
+def test_a_gap_does_not_reinitialise_from_a_zero_z_dropout(tol, refused):
+    """After a gap the attitude would come from one sample; a Z axis read as 0 (§6.1.3's
+    dropout, |a| ≈ 0.2 g here) is not one to take it from (filter.init_acc_norm_tol)."""
+    core = FusionCore(CAL, config=load_fusion_config(overrides={"filter": {"init_acc_norm_tol": tol}}))
+    up = up_for(5.0, -10.0)
+    for i in range(400):
+        core.process(raw_sample(i * 0.005, up))
+    bad = raw_sample(400 * 0.005 + 0.3, up)          # 0.3 s late: over filter.max_gap_s
+    bad["acc_z_counts"] = 0.0
+    r = core.process(bad)
+    err = math.hypot(r["roll_deg"] - 5.0, r["pitch_deg"] + 10.0)
+    if refused:
+        assert core.counters["init_refused"] == 1 and r["quality"] != Quality.REINITIALISED
+        assert err < 1.0, err
+        r = core.process(raw_sample(400 * 0.005 + 0.305, up))    # the next good sample carries on
+        assert r["quality"] == Quality.OK and math.hypot(r["roll_deg"] - 5.0, r["pitch_deg"] + 10.0) < 1.0
+    else:
+        assert r["quality"] == Quality.REINITIALISED and err > 30.0, err

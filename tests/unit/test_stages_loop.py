@@ -134,3 +134,29 @@ def test_a_usb_stall_does_not_throw_the_standing_estimate_off():
     sub, single = _fusion_error_after_stalls(0.006), _fusion_error_after_stalls(0.0)
     assert sub < 1.2, sub
     assert single > 3.0, single
+
+
+def test_fusion_follows_a_hand_tilt_through_usb_stalls():
+    """The plane tilts from −10° pitch to 5° roll over 1 s (smoothstep, as the process tests
+    do) while 3 % of the reads come 20–150 ms late (a loaded machine), seeded. Seed 4 once
+    re-initialised from a zero-Z dropout after a gap: 68° (filter.init_acc_norm_tol)."""
+    import random
+
+    from robovie.sim.scenarios import make_scenario
+    from robovie.simproc import BlendedScenario, parse_scenario
+    rnd = random.Random(4)
+    loop = ClosedLoop(scenario="fixed:pitch_deg=-10", walk="standing", seed=4, corrections=False)
+    loop.run(5.0)
+    body = loop.board.body
+    body.scenario = BlendedScenario(body.scenario, make_scenario(parse_scenario("fixed:roll_deg=5")),
+                                    body.t_s, 1.0)
+    n0 = len(loop.fusion_err_deg)
+    stalls = 0
+    for _ in range(600):
+        late = rnd.random() < 0.03
+        stalls += late
+        loop.dt = rnd.uniform(0.02, 0.15) if late else 0.005
+        loop.step()
+    assert stalls >= 10
+    assert max(loop.fusion_err_deg[n0:]) < 3.0, max(loop.fusion_err_deg[n0:])
+    assert loop.fusion.core.counters["init_refused"] >= 1

@@ -17,7 +17,7 @@ dropped accelerometer axis skips the correction, the estimate is gyro-propagated
 ``rejected`` (non-finite time or missing keys: nothing changed, last estimate repeated).
 
 Config keys used (``load_fusion_config()`` sections): ``filter.mode``, ``filter.beta``,
-``filter.max_gap_s``, ``filter.max_step_s``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
+``filter.max_gap_s``, ``filter.max_step_s``, ``filter.init_acc_norm_tol``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
 ``conditioning.drop_threshold_counts``, ``bias.mode`` (``standing``/``walking``),
 ``bias.window_samples``, ``bias.keep_tilt_rate``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
 """
@@ -70,7 +70,10 @@ class FusionCore:
         # overshoot the accelerometer (β 0.3, a 60 ms stall: 2° on a still robot)
         self.max_step_s = float(self.config["filter"].get("max_step_s", 0.0))
         self._max_gap_s = float(self.filter.max_gap_s)
-        self._filter_t = None
+        # a (re)initialisation takes the attitude from one accelerometer sample: only from
+        # one whose |a| is within this share of 1 g (a zero-Z dropout, §6.1.3, reads 0.2 g)
+        self.init_acc_norm_tol = float(self.config["filter"].get("init_acc_norm_tol", 0.0))
+        self._one_g_counts = abs(float(calibration.acc_one_g_counts[2]))
         b = self.config["bias"]
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
                                    max_gap_s=self.filter.max_gap_s, leak_tau_s=b.get("leak_tau_s", 0.0),
@@ -90,7 +93,7 @@ class FusionCore:
         # it to the Madgwick step's bounded correction; the tilt EKF's correction is linear in the
         # residual, so one such sample (|a| ≈ 0.16 g) would move it by degrees. Skipped (counted).
         self.skip_zero_accel = bool(cond.get("skip_zero_accel", False))
-        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0, "acc_zero": 0}
+        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0, "acc_zero": 0, "init_refused": 0}
         self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
         self._bias_mode = "standing"
         self.set_bias_mode(self.config["bias"]["mode"])
@@ -125,7 +128,6 @@ class FusionCore:
         if self.rest is not None:
             self.rest.reset()
         self._last = None
-        self._filter_t = None
 
     @property
     def at_rest(self) -> bool:
@@ -220,14 +222,20 @@ class FusionCore:
         return self._last
 
     def _update_filter(self, t: float, omega_torso, a_torso) -> None:
-        h, t0 = self.max_step_s, self._filter_t
-        if h > 0.0 and t0 is not None and h < t - t0 <= self._max_gap_s:
-            n = math.ceil((t - t0) / h)
-            for k in range(1, n):
-                self.filter.update(t0 + (t - t0) * k / n, omega_torso, a_torso)
+        t0 = self.filter.t_s if self.filter.initialised else None
+        gap = t0 is None or not 0.0 < t - t0 <= self._max_gap_s
+        if gap and self.init_acc_norm_tol > 0.0:
+            n = float(np.linalg.norm(a_torso)) / self._one_g_counts
+            if n > 0.0 and not abs(n - 1.0) <= self.init_acc_norm_tol:
+                # not from this one: the filter holds its estimate (or keeps initialising)
+                a_torso = (0.0, 0.0, 0.0)
+                self.counters["init_refused"] += 1
+        h = self.max_step_s
+        if h > 0.0 and not gap and t - t0 > h:
+            n_steps = math.ceil((t - t0) / h)
+            for k in range(1, n_steps):
+                self.filter.update(t0 + (t - t0) * k / n_steps, omega_torso, a_torso)
         self.filter.update(t, omega_torso, a_torso)
-        if self.filter.status != "rejected":
-            self._filter_t = t
 
     def _check(self, axis: str, value: float, thr: float) -> bool:
         ok = self.drops.check(axis, value, thr)
