@@ -128,14 +128,15 @@ def test_bias_mode_switch_and_bad_values():
 
 @pytest.mark.parametrize("tol,refused", [(0.3, True), (0.0, False)])
 def test_a_gap_does_not_reinitialise_from_a_zero_z_dropout(tol, refused):
-    """After a gap the attitude would come from one sample; a Z axis read as 0 (§6.1.3's
-    dropout, |a| ≈ 0.2 g here) is not one to take it from (filter.init_acc_norm_tol)."""
+    """After a gap the attitude would come from one sample; one whose Z axis reads 0.15 g
+    (a torn read, an impact) is not one to take it from (filter.init_acc_norm_tol). An
+    exact-zero axis is skipped before this (conditioning.skip_zero_accel)."""
     core = FusionCore(CAL, config=load_fusion_config(overrides={"filter": {"init_acc_norm_tol": tol}}))
     up = up_for(5.0, -10.0)
     for i in range(400):
         core.process(raw_sample(i * 0.005, up))
     bad = raw_sample(400 * 0.005 + 0.3, up)          # 0.3 s late: over filter.max_gap_s
-    bad["acc_z_counts"] = 0.0
+    bad["acc_z_counts"] = CAL.acc_zero_counts[2] + 0.15 * CAL.acc_one_g_counts[2]
     r = core.process(bad)
     err = math.hypot(r["roll_deg"] - 5.0, r["pitch_deg"] + 10.0)
     if refused:

@@ -132,14 +132,14 @@ def test_a_usb_stall_does_not_throw_the_standing_estimate_off():
     """One 60 ms Δt at the standing β: a single normalised-gradient step of 2β·Δt would
     overshoot the accelerometer by ~2°; the substeps (filter.max_step_s) hold it."""
     sub, single = _fusion_error_after_stalls(0.006), _fusion_error_after_stalls(0.0)
-    assert sub < 1.2, sub
-    assert single > 3.0, single
+    assert sub < 1.0, sub
+    assert single > 1.5 and single > 2.5 * sub, (single, sub)
 
 
 def test_fusion_follows_a_hand_tilt_through_usb_stalls():
     """The plane tilts from −10° pitch to 5° roll over 1 s (smoothstep, as the process tests
     do) while 3 % of the reads come 20–150 ms late (a loaded machine), seeded. Seed 4 once
-    re-initialised from a zero-Z dropout after a gap: 68° (filter.init_acc_norm_tol)."""
+    re-initialised from a zero-Z dropout after a gap: 68°."""
     import random
 
     from robovie.sim.scenarios import make_scenario
@@ -159,4 +159,3 @@ def test_fusion_follows_a_hand_tilt_through_usb_stalls():
         loop.step()
     assert stalls >= 10
     assert max(loop.fusion_err_deg[n0:]) < 3.0, max(loop.fusion_err_deg[n0:])
-    assert loop.fusion.core.counters["init_refused"] >= 1
