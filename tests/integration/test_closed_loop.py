@@ -238,7 +238,11 @@ def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     st = settle_time(tr, t_active, 1.0)
     print(f"plane ({pitch}, {roll}): corrector active {t_active - v['t_on']:.2f} s after 'on', "
           f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°")
-    assert st is not None and st <= 3.0, (st, [round(incl_deg(m), 2) for m in tr[::10]])
+    # a tick whose inputs were > 100 ms old ramps the offsets towards zero (issue 6 safety):
+    # on an overloaded machine that, not the control, is what keeps the torso tilted
+    stale = sum("stale" in m["reason"] for m in off)
+    assert st is not None and st <= 3.0, (st, f"{stale} ticks with stale inputs",
+                                          [round(incl_deg(m), 2) for m in tr[::10]])
     # the offsets are on the board (read back through the sim): the board's variable holds
     # one of the values the corrector sent around the read, to the servo-unit resolution
     big, board, sent = v["big"], v["board"], v["sent_around_read"]

@@ -80,7 +80,9 @@ def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     active = np.mean([m["active"] for m in rec[bus.OFFSETS]])
     print(f"walking torso: pitch mean {pitch.mean():.2f} (std {pitch.std():.2f}), roll mean {roll.mean():.2f} "
           f"(std {roll.std():.2f}); offsets active {active:.0%} of the ticks")
-    assert abs(pitch.mean()) < 1.0 and abs(roll.mean()) < 1.0, (pitch.mean(), roll.mean())
+    stale = sum("stale" in m["reason"] for m in rec[bus.OFFSETS])
+    assert abs(pitch.mean()) < 1.0 and abs(roll.mean()) < 1.0, (pitch.mean(), roll.mean(),
+                                                                 f"{stale} ticks with stale inputs")
     assert lp.probe.status("usb-bridge")["extra"]["clamped_by_joint"] == {}
 
 
