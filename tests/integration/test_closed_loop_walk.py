@@ -11,6 +11,7 @@ the 10° plane, mean 12.7° over the record).
 """
 from __future__ import annotations
 
+import collections
 import os
 import signal
 import time
@@ -80,9 +81,9 @@ def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     active = np.mean([m["active"] for m in rec[bus.OFFSETS]])
     print(f"walking torso: pitch mean {pitch.mean():.2f} (std {pitch.std():.2f}), roll mean {roll.mean():.2f} "
           f"(std {roll.std():.2f}); offsets active {active:.0%} of the ticks")
-    stale = sum("stale" in m["reason"] for m in rec[bus.OFFSETS])
+    reasons = collections.Counter(m["reason"] for m in rec[bus.OFFSETS] if not m["active"])
     assert abs(pitch.mean()) < 1.0 and abs(roll.mean()) < 1.0, (pitch.mean(), roll.mean(),
-                                                                 f"{stale} ticks with stale inputs")
+                                                                 "inactive ticks:", reasons.most_common(5))
     assert lp.probe.status("usb-bridge")["extra"]["clamped_by_joint"] == {}
 
 
