@@ -113,11 +113,11 @@ def test_walking_bias_removal_keeps_the_rotation_the_corrector_makes():
     assert without > 2.5 and with_ref < 0.6 * without, (with_ref, without)
 
 
-def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06) -> float:
+def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06, mode: str = "projected") -> float:
     """Standing on −10° (every quirk on): five single reads ``stall_s`` late (a USB stall under
     fusion's max_gap_s), 0.6 s apart; fusion's largest error after them."""
     loop = ClosedLoop(scenario="fixed:pitch_deg=-10", walk="standing", corrections=False,
-                      overrides=[f"fusion:filter.max_step_s={max_step_s}"])
+                      overrides=[f"fusion:filter.max_step_s={max_step_s}", f'fusion:filter.mode="{mode}"'])
     loop.run(5.0)
     n0 = len(loop.fusion_err_deg)
     for _ in range(5):
@@ -129,11 +129,13 @@ def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06) -> floa
 
 
 def test_a_usb_stall_does_not_throw_the_standing_estimate_off():
-    """One 60 ms Δt at the standing β: a single normalised-gradient step of 2β·Δt would
-    overshoot the accelerometer by ~2°; the substeps (filter.max_step_s) hold it."""
+    """One 60 ms Δt at the standing β: in the Madgwick modes a single normalised-gradient
+    step of 2β·Δt would overshoot the accelerometer by ~2°; the substeps (filter.max_step_s)
+    hold it. The tilt EKF's correction is proportional to the residual: no overshoot."""
     sub, single = _fusion_error_after_stalls(0.006), _fusion_error_after_stalls(0.0)
     assert sub < 1.0, sub
     assert single > 1.5 and single > 2.5 * sub, (single, sub)
+    assert _fusion_error_after_stalls(0.0, mode="tilt") < 1.0
 
 
 def test_fusion_follows_a_hand_tilt_through_usb_stalls():
