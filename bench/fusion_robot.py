@@ -32,9 +32,12 @@ SCENARIOS = ["flat", "hand_tilt", "fixed:pitch_deg=10", "fixed:pitch_deg=-10", "
              "fixed:roll_deg=-10", "flat_then_incline"]
 VARIANTS = {  # name → fusion --set overrides
     "default": [],
+    "projected mode (the default before the tilt EKF)": ['filter.mode="projected"'],
+    "projected, zero-axis samples used": ['filter.mode="projected"', "conditioning.skip_zero_accel=false"],
     "standing-only bias (no removal when standing)": ["bias.standing_removal=false"],
     "no bias removal at all": ['fusion.bias_mode="standing"', "bias.standing_removal=false"],
-    "thesis path (offset only, no rest/rail/bound/boost, no mounting)": [
+    "thesis path (thesis mode, offset only, no rest/rail/bound/boost/zero skip, no mounting)": [
+        'filter.mode="thesis"', "conditioning.skip_zero_accel=false",
         'fusion.bias_mode="standing"', "bias.standing_removal=false", "rest.enabled=false",
         "conditioning.reject_adc_rail=false", "bias.max_rate_deg_s=0.0", "filter.init_s=0.0"],
     "default + vgyro": ["fusion.use_vgyro=true"],
@@ -132,7 +135,7 @@ def main(argv=None) -> int:
     rows.append(row)
     conv = []
     for name, sets in (("β ramp (default: beta_init 1.0 over 1 s)", []),
-                       ("no ramp (β = 0.05 throughout)", ["filter.init_s=0.0"])):
+                       ("no ramp (base β throughout)", ["filter.init_s=0.0"])):
         _, _, ts, errs = run("flat", sets + a.set, 4.0, start_error_deg=30.0)
         m = ts < 3.0   # at rest, before the walk starts
         conv.append((name, convergence_time_s(ts[m], errs[m], 1.0)))
@@ -145,8 +148,12 @@ def main(argv=None) -> int:
              "| variant | " + " | ".join(f"`{s}`" for s in scenarios) + " |",
              "|---|" + "---|" * len(scenarios)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
-    lines += ["", "Variants: *default* = defaults.toml (moving-average removal in both modes, rest detector, "
-              "ADC-rail rejection, |ω| bound, fast initial gain, mounting correction), `fusion.bias_mode=auto`. "
+    from robovie.fusion import load_fusion_config
+    fc = load_fusion_config()
+    lines += ["", f"Variants: *default* = defaults.toml (`filter.mode` {fc['filter']['mode']}, β "
+              f"{fc['filter']['beta']:g} walking / {fc['filter']['beta_standing']:g} standing, rest detector, "
+              "ADC-rail rejection, zero-axis skip, |ω| bound, fast initial gain, mounting correction; "
+              f"`bias.standing_removal` {str(fc['bias']['standing_removal']).lower()}), `fusion.bias_mode=auto`. "
               "*vgyro*: the simulated visual gyroscope (15 Hz, 50 ms latency, 0.5° noise) as `robovie vgyro-sim`.",
               "", "## Convergence from a 30° roll error (flat, at rest; ≥ 3.0 = not within 3 s)", "",
               "| gain | time until the error stays < 1° (s) |", "|---|---|"]
