@@ -300,3 +300,17 @@ def test_inertial_lowpass_off_is_the_plain_update():
         assert np.array_equal(a.update(t, g, acc), b.update(t, g, acc))
     with pytest.raises(ValueError):
         OrientationFilter("full", acc_lp_tau_s=-1.0)
+
+
+def test_pipeline_standing_beta_is_mode_specific():
+    """Standing, the tilt EKF takes filter.tilt_beta_standing (its β is a noise density, the
+    correction proportional); the Madgwick modes keep beta_standing; walking uses beta in both."""
+    for mode, key in (("tilt", "tilt_beta_standing"), ("projected", "beta_standing")):
+        cfg = load_fusion_config(overrides={"filter": {"mode": mode}})
+        core = FusionCore(CAL, config=cfg)
+        core.set_bias_mode("standing")
+        assert core.filter.beta == cfg["filter"][key]
+        core.set_bias_mode("walking")
+        assert core.filter.beta == cfg["filter"]["beta"]
+    fc = load_fusion_config()["filter"]
+    assert fc["tilt_beta_standing"] != fc["beta_standing"]

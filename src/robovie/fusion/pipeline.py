@@ -114,9 +114,14 @@ class FusionCore:
         # moving-average removal to bound the integrated rate, so USB stalls leave a rate
         # error that only a stronger accelerometer pull holds (filter.beta_standing);
         # walking keeps the low β, which rejects the step accelerations.
-        walking_beta = self.config["filter"]["beta"]
-        self.filter.beta = (walking_beta if mode == "walking"
-                            else self.config["filter"].get("beta_standing", walking_beta))
+        f = self.config["filter"]
+        walking_beta = f["beta"]
+        standing_beta = f.get("beta_standing", walking_beta)
+        if getattr(self.filter, "mode", None) == "tilt":
+            # in the tilt EKF β is a noise density (proportional correction), not Madgwick's bounded
+            # correction rate: the same rate error needs a wider band to leave a small offset
+            standing_beta = f.get("tilt_beta_standing", standing_beta)
+        self.filter.beta = walking_beta if mode == "walking" else standing_beta
 
     def reset(self) -> None:
         self.filter.reset()
