@@ -150,8 +150,9 @@ def main(argv=None) -> int:
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     from robovie.fusion import load_fusion_config
     fc = load_fusion_config()
+    sb = fc["filter"]["tilt_beta_standing"] if fc["filter"]["mode"] == "tilt" else fc["filter"]["beta_standing"]
     lines += ["", f"Variants: *default* = defaults.toml (`filter.mode` {fc['filter']['mode']}, β "
-              f"{fc['filter']['beta']:g} walking / {fc['filter']['beta_standing']:g} standing, rest detector, "
+              f"{fc['filter']['beta']:g} walking / {sb:g} standing, rest detector, "
               "ADC-rail rejection, zero-axis skip, |ω| bound, fast initial gain, mounting correction; "
               f"`bias.standing_removal` {str(fc['bias']['standing_removal']).lower()}), `fusion.bias_mode=auto`. "
               "*vgyro*: the simulated visual gyroscope (15 Hz, 50 ms latency, 0.5° noise) as `robovie vgyro-sim`.",

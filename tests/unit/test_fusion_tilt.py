@@ -314,3 +314,13 @@ def test_pipeline_standing_beta_is_mode_specific():
         assert core.filter.beta == cfg["filter"]["beta"]
     fc = load_fusion_config()["filter"]
     assert fc["tilt_beta_standing"] != fc["beta_standing"]
+
+
+def test_the_initial_ramp_never_lowers_beta():
+    f = TiltFilter(beta=1.5, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
+    f.update(0.0, [0, 0, 0], [0, 0, 1])
+    assert f.beta_at(0.1) == 1.5
+    g = TiltFilter(beta=0.05, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
+    g.update(0.0, [0, 0, 0], [0, 0, 1])
+    assert g.beta_at(0.0) == 1.0                       # the ramp starts at its first use
+    assert g.beta_at(0.5) == pytest.approx(0.525)      # and still lowers towards a small base β

@@ -105,6 +105,10 @@ class TiltFilter(OrientationFilter):
         super().__init__(mode="projected", beta=beta, max_gap_s=max_gap_s, **kw)
         self.mode = "tilt"
 
+    def beta_at(self, t_s: float) -> float:
+        """The fast initial ramp only ever raises β (the tilt standing β may exceed beta_init)."""
+        return max(self.beta, super().beta_at(t_s))
+
     # -- state: g (unit, sensor frame), ω_z, covariance P (4x4: δ, ω_z) --
     @property
     def q(self):
