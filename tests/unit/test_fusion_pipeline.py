@@ -45,9 +45,12 @@ def test_tilted_robot_reads_its_roll_and_pitch(roll_deg, pitch_deg):
     for i in range(400):
         r = core.process(raw_sample(i * 0.005, up_for(roll_deg, pitch_deg)))
     # the normalised gradient step leaves a limit cycle of about 2·β·Δt (β in force:
-    # standing uses filter.beta_standing)
-    assert core.bias_mode == "standing" and core.filter.beta == CFG["filter"]["beta_standing"]
-    tol_deg = math.degrees(2 * core.filter.beta * 0.005) * 1.1
+    # standing uses filter.beta_standing); the tilt EKF (proportional correction) has none
+    f = CFG["filter"]
+    tilt = f["mode"] == "tilt"
+    assert core.bias_mode == "standing"
+    assert core.filter.beta == (f["tilt_beta_standing"] if tilt else f["beta_standing"])
+    tol_deg = 0.05 if tilt else math.degrees(2 * core.filter.beta * 0.005) * 1.1
     assert r["roll_deg"] == pytest.approx(roll_deg, abs=tol_deg)
     assert r["pitch_deg"] == pytest.approx(pitch_deg, abs=tol_deg)
 

@@ -19,10 +19,12 @@ def _run(statuses, dt=0.005):
 
 def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     cfg = stage_config("fusion")["filter"]
+    # the standing β of the configured mode (the tilt EKF has its own, filter.tilt_beta_standing)
+    standing_beta = cfg["tilt_beta_standing"] if cfg["mode"] == "tilt" else cfg["beta_standing"]
     # 0 (not started) then status 1 held: one change only → standing, β_standing
     _st, modes = _run([0] * 100 + [1] * 500)
     assert {m for m, _b in modes} == {"standing"}
-    assert modes[-1][1] == cfg["beta_standing"]
+    assert modes[-1][1] == standing_beta
     # a gait: the status changes every 25 samples (125 ms) → walking with the walking β
     gait = [1 + (i // 25) % 8 for i in range(600)]
     _st, modes = _run([0] * 100 + gait)
@@ -30,7 +32,7 @@ def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     # the gait stops: back to standing once walking_hold_s has passed without changes
     hold = stage_config("fusion")["fusion"]["walking_hold_s"]
     _st, modes = _run(gait + [gait[-1]] * int(hold / 0.005 + 50))
-    assert modes[-1] == ("standing", cfg["beta_standing"])
+    assert modes[-1] == ("standing", standing_beta)
 
 
 def test_beta_reaches_the_filter_through_the_visual_gyro_wrapper():
