@@ -145,19 +145,22 @@ class TiltFilter(OrientationFilter):
 
     def _project(self, P):
         """Remove the (meaningless) rotation about g from the δ block of P (T P T, T = I − g gᵀ)."""
-        g = self._g
-        v = [P[i][0] * g[0] + P[i][1] * g[1] + P[i][2] * g[2] for i in range(3)]   # P_δδ g
-        c = v[0] * g[0] + v[1] * g[1] + v[2] * g[2]
-        pw = (P[0][3], P[1][3], P[2][3])
-        gpw = g[0] * pw[0] + g[1] * pw[1] + g[2] * pw[2]
+        g0, g1, g2 = g = self._g
+        P0, P1, P2, P3 = P
+        v = (P0[0] * g0 + P0[1] * g1 + P0[2] * g2,       # P_δδ g
+             P1[0] * g0 + P1[1] * g1 + P1[2] * g2,
+             P2[0] * g0 + P2[1] * g1 + P2[2] * g2)
+        c = v[0] * g0 + v[1] * g1 + v[2] * g2
+        gpw = g0 * P0[3] + g1 * P1[3] + g2 * P2[3]
         out = [[0.0] * 4 for _ in range(4)]
         for i in range(3):
+            Pi, gi, vi, oi = P[i], g[i], v[i], out[i]
             for j in range(i, 3):
-                x = 0.5 * (P[i][j] + P[j][i]) - g[i] * v[j] - v[i] * g[j] + c * g[i] * g[j]
-                out[i][j] = out[j][i] = x
-            x = pw[i] - g[i] * gpw
-            out[i][3] = out[3][i] = x
-        out[3][3] = P[3][3]
+                x = 0.5 * (Pi[j] + P[j][i]) - gi * v[j] - vi * g[j] + c * gi * g[j]
+                oi[j] = out[j][i] = x
+            x = Pi[3] - gi * gpw
+            oi[3] = out[3][i] = x
+        out[3][3] = P3[3]
         return out
 
     def _inertial_lowpass(self, g, acc, dt):
@@ -248,7 +251,7 @@ class TiltFilter(OrientationFilter):
             self._g = (gn[0] / n, gn[1] / n, gn[2] / n)
             wz += dw
             P = self._project(P)
-        if not (math.isfinite(wz) and all(math.isfinite(x) for row in P for x in row)):
+        if not math.isfinite(wz + sum(map(sum, P))):      # any inf/nan in P or ω_z
             raise FloatingPointError("tilt EKF diverged")
         self.wz = max(-self.wz_max_rad_s, min(self.wz_max_rad_s, wz))
         self._P = P
