@@ -159,22 +159,27 @@ def main():
     for c in configs:
         lines.append(f"| {c} | " + " | ".join(f"{best[c]['sweep_mean'][b]:.2f}" for b in betas) + " |")
     dcfg = load_fusion_config()["filter"]
-    default_q = {}
-    for tr in trials:     # the shipped default as the robot runs it (2-axis gyro), β from defaults.toml
-        gyr2 = tr["gyr"].copy()
-        gyr2[:, 2] = 0.0
-        default_q[tr["name"]] = inclination_rmse_deg(run_filter(dcfg["mode"], dcfg["beta"], tr["t"], gyr2, tr["acc"]),
-                                                     tr["quat"], tr["movement"])
-    lines += ["", f"## Default config (mode `{dcfg['mode']}`, β = {dcfg['beta']:g}, every other key from defaults.toml) "
-              "vs VQF, both with gz dropped", "",
-              "| trial | default | VQF gz dropped | default better |", "|---|---|---|---|"]
-    for n in names:
-        a, v = default_q[n], vqf["VQF / gz dropped"][n]
-        lines.append(f"| {n} | {a:.2f} | {v:.2f} | {'yes' if a < v else 'no'} |")
-    lines.append(f"| **mean** | **{np.mean(list(default_q.values())):.2f}** | "
-                 f"**{np.mean(list(vqf['VQF / gz dropped'].values())):.2f}** | |")
-    best["default / gz dropped"] = dict(beta=dcfg["beta"], mode=dcfg["mode"], per_trial=default_q,
-                                        mean=float(np.mean(list(default_q.values()))), sweep_mean={})
+    # the shipped default as the robot runs it (2-axis gyro, β = filter.beta), and the tilt mode
+    # with its shipped keys if it is not the default
+    shipped = [("default", dcfg["mode"])] + ([("tilt", "tilt")] if dcfg["mode"] != "tilt" else [])
+    for label, mode in shipped:
+        per = {}
+        for tr in trials:
+            gyr2 = tr["gyr"].copy()
+            gyr2[:, 2] = 0.0
+            per[tr["name"]] = inclination_rmse_deg(run_filter(mode, dcfg["beta"], tr["t"], gyr2, tr["acc"]),
+                                                   tr["quat"], tr["movement"])
+        what = ("Default config" if label == "default" else "Tilt mode (not the default)")
+        lines += ["", f"## {what} (mode `{mode}`, β = {dcfg['beta']:g}, every other key from defaults.toml) "
+                  "vs VQF, both with gz dropped", "",
+                  f"| trial | {label} | VQF gz dropped | {label} better |", "|---|---|---|---|"]
+        for n in names:
+            a, v = per[n], vqf["VQF / gz dropped"][n]
+            lines.append(f"| {n} | {a:.2f} | {v:.2f} | {'yes' if a < v else 'no'} |")
+        lines.append(f"| **mean** | **{np.mean(list(per.values())):.2f}** | "
+                     f"**{np.mean(list(vqf['VQF / gz dropped'].values())):.2f}** | |")
+        best[f"{label} / gz dropped"] = dict(beta=dcfg["beta"], mode=mode, per_trial=per,
+                                             mean=float(np.mean(list(per.values()))), sweep_mean={})
     text = "\n".join(lines) + "\n"
     OUT.mkdir(exist_ok=True)
     (OUT / "fusion_broad.md").write_text(text)

@@ -32,8 +32,9 @@ SCENARIOS = ["flat", "hand_tilt", "fixed:pitch_deg=10", "fixed:pitch_deg=-10", "
              "fixed:roll_deg=-10", "flat_then_incline"]
 VARIANTS = {  # name → fusion --set overrides
     "default": [],
-    "projected mode (the default before the tilt EKF)": ['filter.mode="projected"'],
-    "projected, zero-axis samples used": ['filter.mode="projected"', "conditioning.skip_zero_accel=false"],
+    "projected mode (Madgwick, the previous default)": ['filter.mode="projected"'],
+    "projected + vgyro": ['filter.mode="projected"', "fusion.use_vgyro=true"],
+    "default, zero-axis samples used": ["conditioning.skip_zero_accel=false"],
     "standing-only bias (no removal when standing)": ["bias.standing_removal=false"],
     "no bias removal at all": ['fusion.bias_mode="standing"', "bias.standing_removal=false"],
     "thesis path (thesis mode, offset only, no rest/rail/bound/boost/zero skip, no mounting)": [
