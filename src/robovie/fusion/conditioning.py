@@ -153,43 +153,56 @@ class TiltRateReference:
         self.reset()
 
     def reset(self) -> None:
-        self._new, self._old = deque(), deque()      # (gx, gy, gz, t) rows
-        self._s_new, self._s_old = np.zeros(4), np.zeros(4)
+        # (gx, gy, gz, t) rows in plain floats: this runs on every sample of the service
+        self._new, self._old = deque(), deque()
+        self._s_new, self._s_old = [0.0] * 4, [0.0] * 4
         self._last_dir = None
         self._count = 0
 
     def update(self, t_s: float, acc=None) -> np.ndarray:
         if acc is not None:
-            a = np.asarray(acc, dtype=float)
-            n = float(np.linalg.norm(a))
+            ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
+            n = math.sqrt(ax * ax + ay * ay + az * az)
             if n > 0.0 and math.isfinite(n):
-                self._last_dir = a / n
+                self._last_dir = (ax / n, ay / n, az / n)
         if self._last_dir is None:
             return np.zeros(2)
-        row = np.append(self._last_dir, float(t_s))
+        row = (*self._last_dir, float(t_s))
         self._new.append(row)
-        self._s_new += row
+        sn, so = self._s_new, self._s_old
+        for i in range(4):
+            sn[i] += row[i]
         if len(self._new) > self.n:
             moved = self._new.popleft()
-            self._s_new -= moved
             self._old.append(moved)
-            self._s_old += moved
+            for i in range(4):
+                sn[i] -= moved[i]
+                so[i] += moved[i]
             if len(self._old) > self.n:
-                self._s_old -= self._old.popleft()
+                gone = self._old.popleft()
+                for i in range(4):
+                    so[i] -= gone[i]
         self._count += 1
         if self._count >= 10_000:            # float drift of the running sums
-            self._s_new = np.sum(np.array(self._new), axis=0)
-            self._s_old = np.sum(np.array(self._old), axis=0) if self._old else np.zeros(4)
+            self._s_new = [math.fsum(r[i] for r in self._new) for i in range(4)]
+            self._s_old = [math.fsum(r[i] for r in self._old) for i in range(4)]
+            sn, so = self._s_new, self._s_old
             self._count = 0
         if len(self._old) < self.n:
             return np.zeros(2)
-        g1, g2 = self._s_old[:3] / self.n, self._s_new[:3] / self.n
-        dt = (self._s_new[3] - self._s_old[3]) / self.n
-        n1, n2 = float(np.linalg.norm(g1)), float(np.linalg.norm(g2))
+        # the sums stand for the means (same count n): the cross product's scale cancels
+        # against the norms
+        x1, y1, z1 = so[0], so[1], so[2]
+        x2, y2, z2 = sn[0], sn[1], sn[2]
+        dt = (sn[3] - so[3]) / self.n
+        n1 = math.sqrt(x1 * x1 + y1 * y1 + z1 * z1)
+        n2 = math.sqrt(x2 * x2 + y2 * y2 + z2 * z2)
         if not (dt > 0.0 and n1 > 0.0 and n2 > 0.0):
             return np.zeros(2)
-        w_rad_s = -np.cross(g1, g2) / (n1 * n2 * dt)
-        return np.degrees(w_rad_s[:2])
+        k = -1.0 / (n1 * n2 * dt)
+        wx = k * (y1 * z2 - z1 * y2)
+        wy = k * (z1 * x2 - x1 * z2)
+        return np.array((math.degrees(wx), math.degrees(wy)))
 
 
 class RestDetector:
@@ -215,47 +228,55 @@ class RestDetector:
         self.reset()
 
     def reset(self) -> None:
+        # plain-float running sums: this runs on every sample of the service
         self._buf = deque()
         self._half = deque()          # the newest n//2 accelerometer samples
-        self._h1 = np.zeros(3)
-        self._s1 = np.zeros(5)
-        self._s2 = np.zeros(5)
+        self._h1 = [0.0] * 3
+        self._s1 = [0.0] * 5
+        self._s2 = [0.0] * 5
         self._count = 0
         self.at_rest = False
 
     def update(self, acc_counts, gyro_counts) -> bool:
-        v = np.concatenate([np.asarray(acc_counts, float), np.asarray(gyro_counts, float)])
+        v = (float(acc_counts[0]), float(acc_counts[1]), float(acc_counts[2]),
+             float(gyro_counts[0]), float(gyro_counts[1]))
+        s1, s2, h1 = self._s1, self._s2, self._h1
         self._buf.append(v)
-        self._s1 += v
-        self._s2 += v * v
+        for i in range(5):
+            s1[i] += v[i]
+            s2[i] += v[i] * v[i]
         if len(self._buf) > self.n:
             old = self._buf.popleft()
-            self._s1 -= old
-            self._s2 -= old * old
-        self._half.append(v[:3])
-        self._h1 += v[:3]
+            for i in range(5):
+                s1[i] -= old[i]
+                s2[i] -= old[i] * old[i]
+        self._half.append(v)
+        for i in range(3):
+            h1[i] += v[i]
         if len(self._half) > self.n // 2:
-            self._h1 -= self._half.popleft()
+            gone = self._half.popleft()
+            for i in range(3):
+                h1[i] -= gone[i]
         self._count += 1
         if self._count >= 10_000:            # float drift of the running sums
-            arr = np.array(self._buf)
-            self._s1, self._s2, self._count = arr.sum(0), (arr * arr).sum(0), 0
-            self._h1 = np.array(self._half).sum(0)
+            self._s1 = s1 = [math.fsum(r[i] for r in self._buf) for i in range(5)]
+            self._s2 = s2 = [math.fsum(r[i] * r[i] for r in self._buf) for i in range(5)]
+            self._h1 = h1 = [math.fsum(r[i] for r in self._half) for i in range(3)]
+            self._count = 0
         if len(self._buf) < self.n:
             self.at_rest = False
             return False
-        mean = self._s1 / self.n
-        std = np.sqrt(np.maximum(self._s2 / self.n - mean * mean, 0.0))
-        norm_dev = abs(float(np.linalg.norm(mean[:3])) / self.one_g_counts - 1.0)
+        n = self.n
+        mean = [x / n for x in s1]
+        std = [math.sqrt(max(s2[i] / n - mean[i] * mean[i], 0.0)) for i in range(5)]
+        norm_dev = abs(math.sqrt(mean[0] ** 2 + mean[1] ** 2 + mean[2] ** 2) / self.one_g_counts - 1.0)
         # a slow rotation hides in the noise of the spread but not in the mean's drift:
         # newest half vs oldest half of the window
         nh = len(self._half)
-        new_mean = self._h1 / nh
-        old_mean = (self._s1[:3] - self._h1) / (self.n - nh)
-        drift = float(np.max(np.abs(new_mean - old_mean)))
+        drift = max(abs(h1[i] / nh - (s1[i] - h1[i]) / (n - nh)) for i in range(3))
         self.at_rest = bool(drift <= self.max_acc_drift_counts
-                            and np.all(std[:3] <= self.max_acc_std_counts)
-                            and np.all(std[3:] <= self.max_gyro_std_counts)
+                            and max(std[:3]) <= self.max_acc_std_counts
+                            and max(std[3:]) <= self.max_gyro_std_counts
                             and norm_dev <= self.max_norm_dev)
         return self.at_rest
 
