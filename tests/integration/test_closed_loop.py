@@ -235,13 +235,17 @@ def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     tr = rec[bus.SIM_TRUTH]
     tilted = incl_deg(v["without"][bus.SIM_TRUTH][-1])      # just before the corrector went on
     assert tilted > 0.8 * math.hypot(pitch, roll), tilted       # the torso stood tilted with the plane
-    st = settle_time(tr, t_active, 1.0)
+    # A tick whose inputs were > 100 ms old (a scheduling hiccup of the shared VM) starts the
+    # safety ramp to zero (issue 6) and tips the torso again: that is the safety acting, tested
+    # on its own (test_killing_fusion_...), not the control settling. The settling is judged on
+    # the record before the first such tick; it must still have settled, and stayed 0.5 s.
+    stale = [m["t"] for m in off if m["t"] >= t_active and "stale" in m["reason"]]
+    judged = [m for m in tr if not stale or m["t"] < stale[0]]
+    st = settle_time(judged, t_active, 1.0)
     print(f"plane ({pitch}, {roll}): corrector active {t_active - v['t_on']:.2f} s after 'on', "
-          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°")
-    # a tick whose inputs were > 100 ms old ramps the offsets towards zero (issue 6 safety):
-    # on an overloaded machine that, not the control, is what keeps the torso tilted
-    stale = sum("stale" in m["reason"] for m in off)
-    assert st is not None and st <= 3.0, (st, f"{stale} ticks with stale inputs",
+          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°; {len(stale)} stale ticks"
+          + (f", the first {stale[0] - t_active:.2f} s after active" if stale else ""))
+    assert st is not None and st <= 3.0, (st, f"{len(stale)} ticks with stale inputs",
                                           [round(incl_deg(m), 2) for m in tr[::10]])
     # the offsets are on the board (read back through the sim): the board's variable holds
     # one of the values the corrector sent around the read, to the servo-unit resolution
