@@ -52,7 +52,12 @@ def quat_from_accel(acc):
     a = _unit_acc(acc)
     if a is None:
         raise ValueError(f"cannot initialise from accelerometer {acc!r}")
-    ax, ay, az = a
+    return swing_from_up(a)
+
+
+def swing_from_up(up):
+    """The pure swing (no heading) whose gravity direction is the unit vector ``up``."""
+    ax, ay, az = up
     w, x, y = 1.0 + az, ay, -ax
     n = math.sqrt(w * w + x * x + y * y)
     if n < 1e-9:

@@ -27,19 +27,9 @@ import math
 
 import numpy as np
 
-from robovie.fusion.madgwick import OrientationFilter, _unit_acc
+from robovie.fusion.madgwick import OrientationFilter, _unit_acc, swing_from_up
 
 _SQRT_3_4 = math.sqrt(0.75)
-
-
-def _swing_quat(g):
-    """Heading-free quaternion whose gravity direction (sensor frame) is the unit ``g``."""
-    gx, gy, gz = g
-    w, x, y = 1.0 + gz, gy, -gx
-    n = math.sqrt(w * w + x * x + y * y)
-    if n < 1e-9:
-        return (0.0, 1.0, 0.0, 0.0)
-    return (w / n, x / n, y / n, 0.0)
 
 
 def _rodrigues(wx, wy, wz, dt):
@@ -112,7 +102,7 @@ class TiltFilter(OrientationFilter):
     # -- state: g (unit, sensor frame), ω_z, covariance P (4x4: δ, ω_z) --
     @property
     def q(self):
-        return _swing_quat(self._g)
+        return swing_from_up(self._g)
 
     @q.setter
     def q(self, value):
