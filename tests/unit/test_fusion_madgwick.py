@@ -3,6 +3,7 @@ import math
 
 import numpy as np
 import pytest
+from filter_strategies import steps
 from hypothesis import given, settings, strategies as st
 
 from robovie.frames import inclination_rad, quat_from_roll_pitch, quat_to_matrix, remove_heading
@@ -62,9 +63,6 @@ def test_thesis_mode_integrates_roll_rate():
     assert math.isclose(inclination_rad(q), 0.5, abs_tol=1e-3)
 
 
-finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
-vec3 = st.tuples(finite, finite, finite)
-steps = st.lists(st.tuples(st.floats(min_value=-0.05, max_value=0.3), vec3, vec3), min_size=1, max_size=40)
 
 
 @settings(max_examples=60, deadline=None)

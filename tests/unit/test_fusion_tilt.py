@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from filter_strategies import steps
 from hypothesis import given, settings, strategies as st
 
 from robovie.calibration import Calibration
@@ -143,9 +144,6 @@ def test_setting_q_moves_the_gravity_estimate():
 
 # ---- robustness --------------------------------------------------------------------------
 
-finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
-vec3 = st.tuples(finite, finite, finite)
-steps = st.lists(st.tuples(st.floats(min_value=-0.05, max_value=0.3), vec3, vec3), min_size=1, max_size=40)
 
 
 @settings(max_examples=60, deadline=None)
