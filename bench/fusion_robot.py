@@ -32,6 +32,9 @@ SCENARIOS = ["flat", "hand_tilt", "fixed:pitch_deg=10", "fixed:pitch_deg=-10", "
              "fixed:roll_deg=-10", "flat_then_incline"]
 VARIANTS = {  # name → fusion --set overrides
     "default": [],
+    "default, previous walking settings (β 0.05, direction-only accelerometer)": [
+        "filter.tilt_beta_walking=0.05", "filter.tilt_acc_vector_mean=false"],
+    "default, direction-only accelerometer (tilt_acc_vector_mean off)": ["filter.tilt_acc_vector_mean=false"],
     "projected mode (Madgwick, the previous default)": ['filter.mode="projected"'],
     "projected + vgyro": ['filter.mode="projected"', "fusion.use_vgyro=true"],
     "default, zero-axis samples used": ["conditioning.skip_zero_accel=false"],
@@ -151,12 +154,18 @@ def main(argv=None) -> int:
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     from robovie.fusion import load_fusion_config
     fc = load_fusion_config()
-    sb = fc["filter"]["tilt_beta_standing"] if fc["filter"]["mode"] == "tilt" else fc["filter"]["beta_standing"]
+    tilt = fc["filter"]["mode"] == "tilt"
+    sb = fc["filter"]["tilt_beta_standing"] if tilt else fc["filter"]["beta_standing"]
+    wb = fc["filter"]["tilt_beta_walking"] if tilt else fc["filter"]["beta"]
     lines += ["", f"Variants: *default* = defaults.toml (`filter.mode` {fc['filter']['mode']}, β "
-              f"{fc['filter']['beta']:g} walking / {sb:g} standing, rest detector, "
+              f"{wb:g} walking / {sb:g} standing, |a|-weighted accelerometer (tilt), rest detector, "
               "ADC-rail rejection, zero-axis skip, |ω| bound, fast initial gain, mounting correction; "
               f"`bias.standing_removal` {str(fc['bias']['standing_removal']).lower()}), `fusion.bias_mode=auto`. "
               "*vgyro*: the simulated visual gyroscope (15 Hz, 50 ms latency, 0.5° noise) as `robovie vgyro-sim`.",
+              "", "The walking β 0.1 (was 0.05) costs RMSE here and buys a smaller *mean* error, which is what the "
+              "slope estimate and the corrector integrate: in-process closed loop walking on 10° with corrections, "
+              "seeds 0-3, fusion mean pitch error ≤ 0.17° and torso mean -0.12..+0.01° (β 0.05 with the |a| weighting: up to "
+              "+0.49°, torso -0.21..+0.08°; the previous default, seeds 0-1: +0.46/+0.57°, torso -0.54/-0.29°); see `filter.tilt_beta_walking` in defaults.toml.",
               "", "## Convergence from a 30° roll error (flat, at rest; ≥ 3.0 = not within 3 s)", "",
               "| gain | time until the error stays < 1° (s) |", "|---|---|"]
     lines += [f"| {n} | {c:.2f} |" for n, c in conv]

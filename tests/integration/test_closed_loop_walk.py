@@ -62,10 +62,6 @@ def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):
     assert p.std() < 1.0 and r.std() < 1.0, (p.std(), r.std())
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "not reliable yet: torso mean pitch -0.50, 0.21, -0.11, 0.26, 0.01° in five runs on the quiet "
-    "VM, 0.06° in another, but -1.54° (std 0.10, offsets active 100 %) in one fresh-clone CI run "
-    "with the tilt EKF default: a steady walking fusion/slope bias of ~1.5° now and then; open in #6"))
 def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     """Issue 6: walking on the 10° slope with the corrections on, the torso's mean
     inclination (pitch and roll, over several steps) stays within 1° of vertical."""
@@ -77,14 +73,19 @@ def test_torso_upright_while_walking_on_10_deg_with_corrections(walk_loop):
     gains = lp.probe.status("corrector")["config"]["gains"]
     tau_s = lp.probe.status("corrector")["config"]["safety"]["tick_s"] / gains["c_walking"]
     time.sleep(0.5 + 4 * tau_s)
-    rec = lp.record(5.0, keys=(bus.SIM_TRUTH, bus.OFFSETS))
+    rec = lp.record(5.0, keys=(bus.SIM_TRUTH, bus.OFFSETS, bus.ORIENT, bus.SLOPE))
     tr = rec[bus.SIM_TRUTH]
     assert len({m["pose_index"] for m in tr}) >= 6
     pitch = np.array([m["torso_pitch_deg"] for m in tr])
     roll = np.array([m["torso_roll_deg"] for m in tr])
     active = np.mean([m["active"] for m in rec[bus.OFFSETS]])
+    # which stage holds a miss: the fusion's mean error against the truth, the slope's mean
+    est = np.array([(m["pitch_deg"], m["roll_deg"]) for m in rec[bus.ORIENT]])
+    slope = np.array([(m["slope_pitch_deg"], m["slope_roll_deg"]) for m in rec[bus.SLOPE] if m["ready"]])
     print(f"walking torso: pitch mean {pitch.mean():.2f} (std {pitch.std():.2f}), roll mean {roll.mean():.2f} "
-          f"(std {roll.std():.2f}); offsets active {active:.0%} of the ticks")
+          f"(std {roll.std():.2f}); offsets active {active:.0%} of the ticks; fusion mean pitch "
+          f"{est[:, 0].mean():.2f} roll {est[:, 1].mean():.2f} (error {est[:, 0].mean() - pitch.mean():+.2f}, "
+          f"{est[:, 1].mean() - roll.mean():+.2f}); slope mean pitch {slope[:, 0].mean():.2f} roll {slope[:, 1].mean():.2f}")
     reasons = collections.Counter(m["reason"] for m in rec[bus.OFFSETS] if not m["active"])
     assert abs(pitch.mean()) < 1.0 and abs(roll.mean()) < 1.0, (pitch.mean(), roll.mean(),
                                                                  "inactive ticks:", reasons.most_common(5))

@@ -300,18 +300,52 @@ def test_inertial_lowpass_off_is_the_plain_update():
         OrientationFilter("full", acc_lp_tau_s=-1.0)
 
 
-def test_pipeline_standing_beta_is_mode_specific():
-    """Standing, the tilt EKF takes filter.tilt_beta_standing (its β is a noise density, the
-    correction proportional); the Madgwick modes keep beta_standing; walking uses beta in both."""
-    for mode, key in (("tilt", "tilt_beta_standing"), ("projected", "beta_standing")):
+def test_pipeline_standing_and_walking_beta_are_mode_specific():
+    """The tilt EKF takes filter.tilt_beta_standing / tilt_beta_walking (its β is a noise
+    density, the correction proportional); the Madgwick modes keep beta_standing / beta."""
+    for mode, stand, walk in (("tilt", "tilt_beta_standing", "tilt_beta_walking"),
+                              ("projected", "beta_standing", "beta")):
         cfg = load_fusion_config(overrides={"filter": {"mode": mode}})
         core = FusionCore(CAL, config=cfg)
         core.set_bias_mode("standing")
-        assert core.filter.beta == cfg["filter"][key]
+        assert core.filter.beta == cfg["filter"][stand]
         core.set_bias_mode("walking")
-        assert core.filter.beta == cfg["filter"]["beta"]
+        assert core.filter.beta == cfg["filter"][walk]
     fc = load_fusion_config()["filter"]
-    assert fc["tilt_beta_standing"] != fc["beta_standing"]
+    assert fc["tilt_beta_standing"] != fc["beta_standing"] and fc["tilt_beta_walking"] != fc["beta"]
+
+
+def _heel_strikes(f, n=4000, dt=0.005):
+    """Gravity straight up plus a zero-mean linear acceleration whose vertical and fore-aft
+    parts move together (a heel strike: 0.5 g up with 0.25 g forward, then the reverse)."""
+    for k in range(n):
+        s = 1.0 if k % 2 else -1.0
+        q = f.update(k * dt, [0, 0, 0], 9.81 * np.array([0.25 * s, 0.0, 1.0 + 0.5 * s]))
+    return angle_deg(up(q), [0, 0, 1])
+
+
+def test_vector_mean_follows_the_mean_specific_force_not_the_mean_direction():
+    # mean direction: (atan(0.25/1.5) - atan(0.25/0.5)) / 2 = -9.6°; mean vector: 0°
+    assert _heel_strikes(TiltFilter(beta=0.05, max_gap_s=1.0)) > 5.0
+    assert _heel_strikes(TiltFilter(beta=0.05, max_gap_s=1.0, acc_vector_mean=True)) < 0.5
+
+
+def test_vector_mean_is_the_plain_update_at_one_g():
+    q_tilt = remove_heading(quat_from_roll_pitch(math.radians(20.0), math.radians(-5.0)))
+    fs = [TiltFilter(beta=0.3, max_gap_s=1.0, acc_vector_mean=vm) for vm in (False, True)]
+    for f in fs:
+        f.update(0.0, [0, 0, 0], [0, 0, 9.81])
+        for i in range(1, 100):
+            f.update(i * 0.005, [0.1, -0.05, 0], 9.81 * up(q_tilt))
+    assert np.allclose(fs[0].q, fs[1].q, atol=1e-9)
+    assert angle_deg(up(fs[0].q), [0, 0, 1]) > 1.0      # it did move
+
+
+def test_config_switches_the_vector_mean():
+    cfg = load_fusion_config()
+    assert filter_from_config(cfg, mode="tilt").acc_vector_mean == cfg["filter"]["tilt_acc_vector_mean"]
+    off = load_fusion_config(overrides={"filter": {"tilt_acc_vector_mean": False}})
+    assert filter_from_config(off, mode="tilt").acc_vector_mean is False
 
 
 def test_the_initial_ramp_never_lowers_beta():

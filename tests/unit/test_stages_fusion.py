@@ -19,8 +19,11 @@ def _run(statuses, dt=0.005):
 
 def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     cfg = stage_config("fusion")["filter"]
-    # the standing β of the configured mode (the tilt EKF has its own, filter.tilt_beta_standing)
-    standing_beta = cfg["tilt_beta_standing"] if cfg["mode"] == "tilt" else cfg["beta_standing"]
+    # the standing and walking β of the configured mode (the tilt EKF has its own,
+    # filter.tilt_beta_standing / tilt_beta_walking)
+    tilt = cfg["mode"] == "tilt"
+    standing_beta = cfg["tilt_beta_standing"] if tilt else cfg["beta_standing"]
+    walking_beta = cfg["tilt_beta_walking"] if tilt else cfg["beta"]
     # 0 (not started) then status 1 held: one change only → standing, β_standing
     _st, modes = _run([0] * 100 + [1] * 500)
     assert {m for m, _b in modes} == {"standing"}
@@ -28,7 +31,7 @@ def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     # a gait: the status changes every 25 samples (125 ms) → walking with the walking β
     gait = [1 + (i // 25) % 8 for i in range(600)]
     _st, modes = _run([0] * 100 + gait)
-    assert modes[-1] == ("walking", cfg["beta"])
+    assert modes[-1] == ("walking", walking_beta)
     # the gait stops: back to standing once walking_hold_s has passed without changes
     hold = stage_config("fusion")["fusion"]["walking_hold_s"]
     _st, modes = _run(gait + [gait[-1]] * int(hold / 0.005 + 50))

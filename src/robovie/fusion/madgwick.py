@@ -443,6 +443,7 @@ def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = 
                           wz_tau_s=f.get("tilt_wz_tau_s", 1.0), acc_dev_gain=f.get("tilt_acc_dev_gain", 0.0),
                           wz_max_rad_s=f.get("tilt_wz_max_rad_s", 10.0),
                           acc_reject_dev=f.get("tilt_acc_reject_dev", 0.0),
+                          acc_vector_mean=f.get("tilt_acc_vector_mean", False),
                           acc_lp_tau_s=f.get("tilt_acc_lp_tau_s", 0.0), **common)
     return OrientationFilter(mode=mode, gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
                              gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05),

@@ -121,6 +121,7 @@ class FusionCore:
             # in the tilt EKF β is a noise density (proportional correction), not Madgwick's bounded
             # correction rate: the same rate error needs a wider band to leave a small offset
             standing_beta = f.get("tilt_beta_standing", standing_beta)
+            walking_beta = f.get("tilt_beta_walking", walking_beta)
         self.filter.beta = walking_beta if mode == "walking" else standing_beta
 
     def reset(self) -> None:

@@ -14,7 +14,12 @@ move the inclination either. This filter estimates both, as a small extended Kal
   a larger β trusts the accelerometer more (the pipeline's standing/walking β switch, §6.2.5);
 * measurement: the normalised accelerometer (optionally low-passed in the almost-inertial
   frame of a strapdown integration with the estimated ω_z, ``acc_lp_tau_s``), noise density
-  ``acc_noise`` inflated by ``1 + acc_dev_gain·| |a|/g − 1 |`` (linear acceleration changes |a|).
+  ``acc_noise`` inflated by ``1 + acc_dev_gain·| |a|/g − 1 |`` (linear acceleration changes |a|);
+  with ``acc_vector_mean`` the residual is taken from a/g instead of the direction a/|a|, so
+  each sample counts in proportion to |a|: the filter then converges to the direction of the
+  mean specific force (gravity, when the linear acceleration averages out over a step), not
+  to the mean of the directions, which is biased when |a| and direction are correlated (a
+  heel strike's vertical spike comes with its fore-aft lobe).
 
 The output quaternion is heading-free (a pure swing, as in ``projected``). Everything else
 (per-sample Δt, gaps, input checks, rest detection with gyro-bias learning, the fast initial
@@ -68,13 +73,15 @@ class TiltFilter(OrientationFilter):
     ``acc_noise`` (rad·√s): accelerometer direction noise density; ``wz_noise`` (rad/s/√s):
     ω_z random-walk density; ``wz_tau_s``: ω_z decays to 0 with this time constant where the
     accelerometer cannot see it (0 = pure random walk); ``acc_dev_gain``: measurement-noise
-    inflation per unit of | |a|/g − 1 |; ``wz_max_rad_s``: bound on |ω_z|. The gyro's z input
+    inflation per unit of | |a|/g − 1 |; ``wz_max_rad_s``: bound on |ω_z|; ``acc_vector_mean``:
+    weigh each accelerometer sample by |a|/g (module docstring). The gyro's z input
     is ignored (the board has none). Other keywords: :class:`OrientationFilter`.
     """
 
     def __init__(self, beta: float = 0.05, max_gap_s: float = 0.1, acc_noise: float = 0.05,
                  wz_noise: float = 1.0, wz_tau_s: float = 1.0, acc_dev_gain: float = 0.0,
-                 wz_max_rad_s: float = 10.0, acc_reject_dev: float = 0.0, **kw):
+                 wz_max_rad_s: float = 10.0, acc_reject_dev: float = 0.0, acc_vector_mean: bool = False,
+                 **kw):
         for k in ("gravity_rate_gain", "bias_gain_zeta"):
             if kw.pop(k, 0.0):
                 raise ValueError(f"{k} is not used by the tilt mode")
@@ -85,6 +92,7 @@ class TiltFilter(OrientationFilter):
         self.acc_dev_gain = float(acc_dev_gain)
         self.wz_max_rad_s = float(wz_max_rad_s)
         self.acc_reject_dev = float(acc_reject_dev)
+        self.acc_vector_mean = bool(acc_vector_mean)
         if not (self.acc_reject_dev >= 0.0 and math.isfinite(self.acc_reject_dev)):
             raise ValueError("acc_reject_dev must be finite and >= 0")
         if not (self.acc_noise > 0.0 and self.wz_noise >= 0.0 and self.wz_tau_s >= 0.0
@@ -194,6 +202,10 @@ class TiltFilter(OrientationFilter):
             if self.acc_reject_dev > 0.0 and dev > self.acc_reject_dev:
                 a = None      # |a| far from 1 g: a failed read (zero-valued axis) or a shock
                 self.acc_rejected += 1
+        if a is not None and self.acc_vector_mean and self.gravity_norm and self.acc_lp_tau_s <= 0.0:
+            # residual from a/g, not a/|a| (the low-passed direction is a vector mean already)
+            s = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2) / self.gravity_norm
+            a = (a[0] * s, a[1] * s, a[2] * s)
         if a is not None:
             g = self._g
             sa = self.acc_noise * (1.0 + self.acc_dev_gain * dev)
