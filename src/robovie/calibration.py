@@ -54,16 +54,22 @@ class Calibration:
         return rotvec_matrix(np.radians(self.acc_mounting_rotvec_deg)).T
 
 
-def load_calibration(path) -> Calibration:
-    with open(path, "rb") as fh:
-        d = tomllib.load(fh)
+def calibration_from_dict(d: dict, source: str = "calibration") -> Calibration:
+    """A :class:`Calibration` from the TOML tables (``[accel]``, ``[gyro]``, ``[meta]``),
+    the mounting correction included."""
     try:
         return Calibration(d["accel"]["zero_counts"], d["accel"]["one_g_counts"],
                            d["gyro"]["offset_counts"], d["gyro"]["scale_deg_per_count_s2"],
                            dict(d.get("meta", {})),
                            tuple(d["accel"].get("mounting_rotvec_deg", (0.0, 0.0, 0.0))))
     except KeyError as e:
-        raise ValueError(f"{path}: missing calibration key {e}") from None
+        raise ValueError(f"{source}: missing calibration key {e}") from None
+
+
+def load_calibration(path) -> Calibration:
+    with open(path, "rb") as fh:
+        d = tomllib.load(fh)
+    return calibration_from_dict(d, str(path))
 
 
 def _toml_value(v):

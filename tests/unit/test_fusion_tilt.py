@@ -356,3 +356,19 @@ def test_the_initial_ramp_never_lowers_beta():
     g.update(0.0, [0, 0, 0], [0, 0, 1])
     assert g.beta_at(0.0) == 1.0                       # the ramp starts at its first use
     assert g.beta_at(0.5) == pytest.approx(0.525)      # and still lowers towards a small base β
+
+
+def test_walking_leak_is_switched_with_the_bias_mode():
+    cfg = load_fusion_config(overrides={"bias": {"leak_tau_s": 0.0, "walking_leak_tau_s": 0.1}})
+    core = FusionCore(CAL, config=cfg)
+    core.set_bias_mode("walking")
+    assert core.gyro.leak_tau_s == 0.1
+    core.set_bias_mode("standing")
+    assert core.gyro.leak_tau_s == 0.0
+    # walking: a step in the integrated rate (a lost sample's Δω) decays with the leak
+    core.set_bias_mode("walking")
+    core.gyro.reset([20.0, -20.0])
+    core.gyro.t_s = 0.0
+    for k in range(1, 61):      # 0.3 s of zero angular acceleration at 200 Hz
+        w = core.gyro.update(k * 0.005, [CAL.gyro_offset_counts[0], CAL.gyro_offset_counts[1]])
+    assert np.allclose(w, [20.0 * math.exp(-3.0), -20.0 * math.exp(-3.0)])

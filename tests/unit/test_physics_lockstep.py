@@ -28,3 +28,34 @@ def test_corrections_off_send_no_offsets_and_the_slope_estimate_is_close():
                      stand_s=1.5, blend_s=0.5)
     assert s.max_offset_deg == 0.0
     assert math.isfinite(s.slope_err_pitch_deg) and s.slope_err_pitch_deg < 4.0
+
+
+def _fusion_error_deg(rows):
+    import numpy as np
+    e = np.array([(r["fusion_pitch_deg"] - r["torso_pitch_deg"], r["fusion_roll_deg"] - r["torso_roll_deg"])
+                  for r in rows])
+    return e.mean(axis=0), np.sqrt((e ** 2).mean(axis=0))
+
+
+def test_fusion_follows_the_physics_torso_standing_and_walking():
+    """Standing: the mounting correction is in the lockstep's calibration (without it the
+    VS-IX001 misalignment quirk read -0.8° pitch / +1.15° roll). Walking: the leaky
+    integration (bias.walking_leak_tau_s) keeps the dropouts' lost Δω from piling up
+    (without it 4.6° / 5.8° rms on this seed)."""
+    s = run_lockstep("flat", 0, corrections=False, duration_s=10.0, stand_s=3.0, blend_s=0.5, trace=True)
+    assert not s.fell
+    tr = s.extra["trace"]
+    t0 = tr[0]["t"]
+    standing = [r for r in tr if r["walk_t"] is None and r["t"] - t0 > 2.0]
+    walking = [r for r in tr if r["walk_t"] is not None and r["walk_t"] > 2.0]
+    mean, _ = _fusion_error_deg(standing)
+    assert len(standing) > 20 and max(abs(mean)) < 0.3, mean
+    _, rms = _fusion_error_deg(walking)
+    assert len(walking) > 300 and max(rms) < 2.0, rms
+
+
+def test_corrections_on_flat_ground_keep_the_robot_walking():
+    # before the two fixes above every seed 0-3 fell within 5-11 s
+    s = run_lockstep("flat", 0, corrections=True, duration_s=12.0)
+    assert not s.fell and s.progress_m > 0.3, (s.fall_t_s, s.progress_m)
+    assert s.max_offset_deg > 0.1        # the corrector ran

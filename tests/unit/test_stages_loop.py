@@ -93,11 +93,13 @@ def test_offsets_history_restarts_when_the_corrector_clock_goes_back():
     assert s.offsets_in_force(50.1, 50.1)["left_knee"] == 3.0
 
 
-def _walking_turn_fusion_error(keep_tilt_rate: bool) -> float:
+def _walking_turn_fusion_error(keep_tilt_rate: bool, walking_leak_tau_s: float | None = 0.0) -> float:
     """Walking on 10° (every quirk on), the corrector switched on after 8 s turns the torso
-    upright over ~3 s: fusion's largest 1 s mean pitch error during that turn."""
+    upright over ~3 s: fusion's largest 1 s mean pitch error during that turn.
+    ``walking_leak_tau_s`` None = the shipped leak."""
+    leak = [] if walking_leak_tau_s is None else [f"fusion:bias.walking_leak_tau_s={walking_leak_tau_s}"]
     loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", corrections=False,
-                      overrides=[f"fusion:bias.keep_tilt_rate={str(keep_tilt_rate).lower()}"])
+                      overrides=[f"fusion:bias.keep_tilt_rate={str(keep_tilt_rate).lower()}", *leak])
     loop.run(8.0)
     loop.corrector.set_enabled(True)
     rows = loop.run(5.0)
@@ -107,10 +109,14 @@ def _walking_turn_fusion_error(keep_tilt_rate: bool) -> float:
 
 def test_walking_bias_removal_keeps_the_rotation_the_corrector_makes():
     """§8.2.2's moving average alone strips a slow real rotation with the drift; the
-    tilt-rate reference gives it back (bias.keep_tilt_rate)."""
+    tilt-rate reference gives it back (bias.keep_tilt_rate). The mechanism alone (walking
+    leak off: 0.96° vs 2.51°), then with the shipped leak, which costs the turn some of it
+    (1.87° vs 2.60°: the leak forgets the lost samples' Δω, and part of the turn with them)."""
     with_ref, without = _walking_turn_fusion_error(True), _walking_turn_fusion_error(False)
-    assert with_ref < 2.0, with_ref
-    assert without > 2.5 and with_ref < 0.6 * without, (with_ref, without)
+    assert with_ref < 1.5, with_ref
+    assert without > 2.0 and with_ref < 0.6 * without, (with_ref, without)
+    shipped, shipped_without = _walking_turn_fusion_error(True, None), _walking_turn_fusion_error(False, None)
+    assert shipped < 2.0 and shipped < shipped_without, (shipped, shipped_without)
 
 
 def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06, mode: str = "projected") -> float:

@@ -123,6 +123,9 @@ class FusionCore:
             standing_beta = f.get("tilt_beta_standing", standing_beta)
             walking_beta = f.get("tilt_beta_walking", walking_beta)
         self.filter.beta = walking_beta if mode == "walking" else standing_beta
+        b = self.config["bias"]
+        self.gyro.leak_tau_s = float(b.get("walking_leak_tau_s", 0.0) if mode == "walking"
+                                     else b.get("leak_tau_s", 0.0))
 
     def reset(self) -> None:
         self.filter.reset()

@@ -89,7 +89,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     import time as _time
 
     from robovie.bridge import OffsetWriter
-    from robovie.calibration import Calibration
+    from robovie.calibration import calibration_from_dict
     from robovie.corrector import Corrector
     from robovie.fusion.pipeline import FusionCore
     from robovie.physics.factory import build_physics_board
@@ -112,9 +112,9 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                                 slope_deg=slope_deg, perturb=perturb, model=model,
                                 quirks=quirks)
     body = board.physics
-    cal_d = load_calibration(calibration)
-    cal = Calibration(cal_d["accel"]["zero_counts"], cal_d["accel"]["one_g_counts"],
-                      cal_d["gyro"]["offset_counts"], cal_d["gyro"]["scale_deg_per_count_s2"])
+    # the whole calibration, the board's mounting correction included (without it the
+    # VS-IX001 misalignment quirk, ~1°, went uncorrected into every physics run)
+    cal = calibration_from_dict(load_calibration(calibration), str(calibration))
     fusion = FusionCore(cal, imu_to_torso=model.imu_axes_in_torso, config=fusion_config)
     slope = SlopeEstimator(model, w, slope_config)
     corrector = Corrector(model, w, corrector_config) if corrections else None
