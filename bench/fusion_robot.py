@@ -32,8 +32,9 @@ SCENARIOS = ["flat", "hand_tilt", "fixed:pitch_deg=10", "fixed:pitch_deg=-10", "
              "fixed:roll_deg=-10", "flat_then_incline"]
 VARIANTS = {  # name → fusion --set overrides
     "default": [],
-    "default, previous walking settings (β 0.05, direction-only accelerometer)": [
-        "filter.tilt_beta_walking=0.05", "filter.tilt_acc_vector_mean=false"],
+    "default, previous walking settings (β 0.05, direction-only accelerometer, no walking leak)": [
+        "filter.tilt_beta_walking=0.05", "filter.tilt_acc_vector_mean=false", "bias.walking_leak_tau_s=0.0"],
+    "default, no walking leak (bias.walking_leak_tau_s 0)": ["bias.walking_leak_tau_s=0.0"],
     "default, direction-only accelerometer (tilt_acc_vector_mean off)": ["filter.tilt_acc_vector_mean=false"],
     "projected mode (Madgwick, the previous default)": ['filter.mode="projected"'],
     "projected + vgyro": ['filter.mode="projected"', "fusion.use_vgyro=true"],
@@ -165,7 +166,9 @@ def main(argv=None) -> int:
               "", "The walking β 0.1 (was 0.05) costs RMSE here and buys a smaller *mean* error, which is what the "
               "slope estimate and the corrector integrate: in-process closed loop walking on 10° with corrections, "
               "seeds 0-3, fusion mean pitch error ≤ 0.17° and torso mean -0.12..+0.01° (β 0.05 with the |a| weighting: up to "
-              "+0.49°, torso -0.21..+0.08°; the previous default, seeds 0-1: +0.46/+0.57°, torso -0.54/-0.29°); see `filter.tilt_beta_walking` in defaults.toml.",
+              "+0.49°, torso -0.21..+0.08°; the previous default, seeds 0-1: +0.46/+0.57°, torso -0.54/-0.29°); see `filter.tilt_beta_walking` in defaults.toml. "
+              "The walking leak costs `hand_tilt` and `flat_then_incline` (a slow tilt while walking leaks with the errors) "
+              "and is what makes fusion work on the MuJoCo body (`bias.walking_leak_tau_s` in defaults.toml).",
               "", "## Convergence from a 30° roll error (flat, at rest; ≥ 3.0 = not within 3 s)", "",
               "| gain | time until the error stays < 1° (s) |", "|---|---|"]
     lines += [f"| {n} | {c:.2f} |" for n, c in conv]
