@@ -216,11 +216,20 @@ def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
         tilt = _as_tilt(axis, deg)
         rec = sweep[tilt]["with"]
         assert any(m["active"] for m in rec[bus.OFFSETS])
+        # as in the settle check below: a tick with inputs > 100 ms old starts the safety ramp
+        # to zero, which moves the offsets and the torso under the estimate (-5° roll in one
+        # CI run: 0.72° while 0.02-0.06° in the quiet runs); the estimate is judged before it
+        t_active = next(m["t"] for m in rec[bus.OFFSETS] if m["active"])
+        stale = [m["t"] for m in rec[bus.OFFSETS] if m["t"] >= t_active and "stale" in m["reason"]]
+        if stale:
+            rec = {k: [m for m in v if m["t"] < stale[0]] for k, v in rec.items()}
+            assert stale[0] - t_active >= 1.0, (axis, deg, "stale input too early to judge", stale[0] - t_active,
+                                                sorted({m["reason"] for m in sweep[tilt]["with"][bus.OFFSETS] if m["reason"]}))
         worst.append((axis, deg, *(round(e, 2) for e in slope_error(rec, tilt, 0.5)),
-                      round(incl_deg(rec[bus.SIM_TRUTH][-1]), 2)))
-    print("with corrections |mean error| (axis, deg, pitch, roll, torso incl at the end):", worst)
-    assert all(max(mp, mr) < 0.5 for _a, _d, mp, mr, _i in worst), worst
-    assert all(i < abs(d) / 2 for _a, d, _p, _r, i in worst), worst     # the torso was straightened
+                      round(incl_deg(rec[bus.SIM_TRUTH][-1]), 2), len(stale)))
+    print("with corrections |mean error| (axis, deg, pitch, roll, torso incl at the end, stale ticks):", worst)
+    assert all(max(mp, mr) < 0.5 for _a, _d, mp, mr, _i, _n in worst), worst
+    assert all(i < abs(d) / 2 for _a, d, _p, _r, i, _n in worst), worst     # the torso was straightened
 
 
 @pytest.mark.parametrize("pitch,roll", TILTS)
