@@ -122,6 +122,16 @@ WITHOUT_S = 3.4    # from the start of the tilt: the tilt, then the estimate con
 WITH_S = 4.0       # corrections on: the torso settles (≤ 3 s) and the estimate with it
 
 
+MAX_VISITS = 3     # a visit with a stale-input tick (VM pause > 100 ms) is made again, at most this often
+
+
+def _stale_ticks(rec) -> list[float]:
+    """Times of the offsets ticks, from the corrector going active, whose inputs were stale."""
+    off = rec[bus.OFFSETS]
+    t_active = next((m["t"] for m in off if m["active"]), None)
+    return [] if t_active is None else [m["t"] for m in off if m["t"] >= t_active and "stale" in m["reason"]]
+
+
 def _as_tilt(axis, deg):
     return (deg, 0.0) if axis == "pitch" else (0.0, deg)
 
@@ -156,16 +166,26 @@ def sweep(loop):
                  "offsets ramped to zero")
         loop.scenario(f"fixed:pitch_deg={pitch},roll_deg={roll}", ramp_s=TILT_S)
         without = loop.record(WITHOUT_S)
-        loop.corrector(True)
-        t_on = time.time()
-        with_ = loop.record(WITH_S)
+        for visit in range(1, MAX_VISITS + 1):
+            loop.corrector(True)
+            t_on = time.time()
+            with_ = loop.record(WITH_S)
+            if not _stale_ticks(with_) or visit == MAX_VISITS:
+                break
+            # a tick with inputs > 100 ms old (the shared VM paused a process) started the
+            # safety ramp to zero mid-visit: that is the safety acting (tested on its own, in
+            # test_killing_fusion_...), so the visit is made again from the tilted stance
+            loop.corrector(False)
+            wait_for(lambda: (m := loop.drain(bus.OFFSETS)) and max_offset(m[-1]) < 1e-9, 5, 0.1,
+                     "offsets ramped to zero")
+            time.sleep(1.0)      # the torso back on the plane's tilt
         last = with_[bus.OFFSETS][-1]["offsets_deg"] if with_[bus.OFFSETS] else {}
         # the board's variable of the largest offset, and what was sent around the read
         # (the offsets keep moving a little while the corrector holds the torso)
         big = max(last, key=lambda n: abs(last[n])) if last else None
         board = loop.board_offsets_deg([big]) if big else {}
         around = with_[bus.OFFSETS][-25:] + loop.drain(bus.OFFSETS)
-        out[tilt] = {"without": without, "with": with_, "t_on": t_on, "last_sent": last, "big": big,
+        out[tilt] = {"without": without, "with": with_, "t_on": t_on, "visits": visit, "last_sent": last, "big": big,
                      "board": board, "sent_around_read": [m["offsets_deg"].get(big, 0.0) for m in around]}
     loop.corrector(False)
     out["bridge"] = loop.probe.status("usb-bridge")
@@ -220,7 +240,7 @@ def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
         # to zero, which moves the offsets and the torso under the estimate (-5° roll in one
         # CI run: 0.72° while 0.02-0.06° in the quiet runs); the estimate is judged before it
         t_active = next(m["t"] for m in rec[bus.OFFSETS] if m["active"])
-        stale = [m["t"] for m in rec[bus.OFFSETS] if m["t"] >= t_active and "stale" in m["reason"]]
+        stale = _stale_ticks(rec)
         if stale:
             rec = {k: [m for m in v if m["t"] < stale[0]] for k, v in rec.items()}
             assert stale[0] - t_active >= 1.0, (axis, deg, "stale input too early to judge", stale[0] - t_active,
@@ -246,13 +266,14 @@ def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     assert tilted > 0.8 * math.hypot(pitch, roll), tilted       # the torso stood tilted with the plane
     # A tick whose inputs were > 100 ms old (a scheduling hiccup of the shared VM) starts the
     # safety ramp to zero (issue 6) and tips the torso again: that is the safety acting, tested
-    # on its own (test_killing_fusion_...), not the control settling. The settling is judged on
-    # the record before the first such tick; it must still have settled, and stayed 0.5 s.
-    stale = [m["t"] for m in off if m["t"] >= t_active and "stale" in m["reason"]]
+    # on its own (test_killing_fusion_...), not the control settling. The sweep then makes the
+    # visit again (at most MAX_VISITS); if the last one still has such a tick, the settling is
+    # judged on the record before it: it must still have settled, and stayed 0.5 s.
+    stale = _stale_ticks(rec)
     judged = [m for m in tr if not stale or m["t"] < stale[0]]
     st = settle_time(judged, t_active, 1.0)
     print(f"plane ({pitch}, {roll}): corrector active {t_active - v['t_on']:.2f} s after 'on', "
-          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°; {len(stale)} stale ticks"
+          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°; visit {v['visits']}, {len(stale)} stale ticks"
           + (f", the first {stale[0] - t_active:.2f} s after active" if stale else ""))
     assert st is not None and st <= 3.0, (st, f"{len(stale)} ticks with stale inputs",
                                           [round(incl_deg(m), 2) for m in tr[::10]])
