@@ -122,7 +122,7 @@ WITHOUT_S = 3.4    # from the start of the tilt: the tilt, then the estimate con
 WITH_S = 4.0       # corrections on: the torso settles (≤ 3 s) and the estimate with it
 
 
-MAX_VISITS = 3     # a visit with a stale-input tick (VM pause > 100 ms) is made again, at most this often
+MAX_VISITS = 5     # a visit with a stale-input tick (VM pause > 100 ms) is made again, at most this often
 
 
 def _stale_ticks(rec) -> list[float]:
