@@ -125,6 +125,12 @@ WITH_S = 4.0       # corrections on: the torso settles (≤ 3 s) and the estimat
 MAX_VISITS = 5     # a visit with a stale-input tick (VM pause > 100 ms) is made again, at most this often
 
 
+def corrector_off_and_zero(loop) -> None:
+    loop.corrector(False)
+    wait_for(lambda: (m := loop.drain(bus.OFFSETS)) and max_offset(m[-1]) < 1e-9, 5, 0.1,
+             "offsets ramped to zero")
+
+
 def _stale_ticks(rec) -> list[float]:
     """Times of the offsets ticks, from the corrector going active, whose inputs were stale."""
     off = rec[bus.OFFSETS]
@@ -161,9 +167,7 @@ def sweep(loop):
     for tilt in [_as_tilt(a, d) for a, d in PLANES] + [t for t in TILTS if t not in
                                                          [_as_tilt(a, d) for a, d in PLANES]]:
         pitch, roll = tilt
-        loop.corrector(False)
-        wait_for(lambda: (m := loop.drain(bus.OFFSETS)) and max_offset(m[-1]) < 1e-9, 5, 0.1,
-                 "offsets ramped to zero")
+        corrector_off_and_zero(loop)
         loop.scenario(f"fixed:pitch_deg={pitch},roll_deg={roll}", ramp_s=TILT_S)
         without = loop.record(WITHOUT_S)
         for visit in range(1, MAX_VISITS + 1):
@@ -175,9 +179,7 @@ def sweep(loop):
             # a tick with inputs > 100 ms old (the shared VM paused a process) started the
             # safety ramp to zero mid-visit: that is the safety acting (tested on its own, in
             # test_killing_fusion_...), so the visit is made again from the tilted stance
-            loop.corrector(False)
-            wait_for(lambda: (m := loop.drain(bus.OFFSETS)) and max_offset(m[-1]) < 1e-9, 5, 0.1,
-                     "offsets ramped to zero")
+            corrector_off_and_zero(loop)
             time.sleep(1.0)      # the torso back on the plane's tilt
         last = with_[bus.OFFSETS][-1]["offsets_deg"] if with_[bus.OFFSETS] else {}
         # the board's variable of the largest offset, and what was sent around the read

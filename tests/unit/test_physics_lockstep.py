@@ -1,6 +1,8 @@
 """Lockstep runs (issue 8): the walk makes progress on flat ground; same seed, same run."""
 import math
 
+import numpy as np
+
 from robovie.physics.lockstep import run_lockstep
 
 
@@ -31,7 +33,6 @@ def test_corrections_off_send_no_offsets_and_the_slope_estimate_is_close():
 
 
 def _fusion_error_deg(rows):
-    import numpy as np
     e = np.array([(r["fusion_pitch_deg"] - r["torso_pitch_deg"], r["fusion_roll_deg"] - r["torso_roll_deg"])
                   for r in rows])
     return e.mean(axis=0), np.sqrt((e ** 2).mean(axis=0))

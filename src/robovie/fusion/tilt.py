@@ -196,16 +196,17 @@ class TiltFilter(OrientationFilter):
         P = self._project(Pn)
         # -- correct with the accelerometer direction (2-D, in the tangent plane at g) --
         dev = 0.0
-        if a is not None and self.gravity_norm and (self.acc_dev_gain > 0.0 or self.acc_reject_dev > 0.0):
-            nr = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
-            dev = abs(nr / self.gravity_norm - 1.0)
+        g_units = 0.0     # |a| / g of the raw sample (0: g not known yet)
+        if a is not None and self.gravity_norm:
+            g_units = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2) / self.gravity_norm
+        if g_units and (self.acc_dev_gain > 0.0 or self.acc_reject_dev > 0.0):
+            dev = abs(g_units - 1.0)
             if self.acc_reject_dev > 0.0 and dev > self.acc_reject_dev:
                 a = None      # |a| far from 1 g: a failed read (zero-valued axis) or a shock
                 self.acc_rejected += 1
-        if a is not None and self.acc_vector_mean and self.gravity_norm and self.acc_lp_tau_s <= 0.0:
+        if a is not None and g_units and self.acc_vector_mean and self.acc_lp_tau_s <= 0.0:
             # residual from a/g, not a/|a| (the low-passed direction is a vector mean already)
-            s = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2) / self.gravity_norm
-            a = (a[0] * s, a[1] * s, a[2] * s)
+            a = (a[0] * g_units, a[1] * g_units, a[2] * g_units)
         if a is not None:
             g = self._g
             sa = self.acc_noise * (1.0 + self.acc_dev_gain * dev)
