@@ -42,7 +42,7 @@ def test_fusion_follows_the_physics_torso_standing_and_walking():
     """Standing: the mounting correction is in the lockstep's calibration (without it the
     VS-IX001 misalignment quirk read -0.8° pitch / +1.15° roll). Walking: the leaky
     integration (bias.walking_leak_tau_s) keeps the dropouts' lost Δω from piling up
-    (without it 4.6° / 5.8° rms on this seed)."""
+    (without it 5.9° / 6.3° rms pitch / roll in this window, measured)."""
     s = run_lockstep("flat", 0, corrections=False, duration_s=10.0, stand_s=3.0, blend_s=0.5, trace=True)
     assert not s.fell
     tr = s.extra["trace"]
