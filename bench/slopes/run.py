@@ -9,6 +9,11 @@ evaluated is kept and plotted).  Success = no fall and >= min_progress_m in dura
 
     .venv/bin/python bench/slopes/run.py [--modes off,on] [--families ...] [--seeds 0,1,2,3]
         [--out bench/results/slopes] [--config bench/slopes/config.toml]
+        [--set corrector.gains.c_walking=0.02 ...]
+
+``--set STAGE.SECTION.KEY=VALUE`` (repeatable; STAGE = fusion, slope or corrector) runs
+the sweep with that stage default changed, checked against the shipped keys; the report
+lists the overrides it ran with.
 
 Writes <out>.md, <out>.json, <out>.png.  Runs on ``workers`` processes (both cores).
 """
@@ -32,14 +37,36 @@ THESIS_KEY = {"incline_uphill": "incline", "incline_downhill": "incline", "incli
               "hand_tilt": "hand_tilt", "flat_then_incline": "flat_then_incline"}
 
 
+STAGES = ("fusion", "slope", "corrector")
+
+
+def stage_configs(overrides: list[str]) -> dict:
+    """``{stage: full config}`` from ``--set STAGE.SECTION.KEY=VALUE`` texts; an unknown
+    stage or key raises ``robovie.config.ConfigError`` (nothing runs on a typo)."""
+    from robovie.config import ConfigError, deep_merge, merge, parse_override
+    from robovie.corrector import load_corrector_config
+    from robovie.fusion import load_fusion_config
+    from robovie.slope import load_slope_config
+    loaders = {"fusion": load_fusion_config, "slope": load_slope_config, "corrector": load_corrector_config}
+    layers: dict = {}
+    for text in overrides:
+        layers = deep_merge(layers, parse_override(text))
+    for stage in layers:
+        if stage not in loaders:
+            raise ConfigError(stage, f"unknown stage; --set takes one of {', '.join(STAGES)}")
+    return {st: merge(loaders[st](), layers[st], st + ".") for st in layers}
+
+
 def _job(args):
-    family, mode, slope, seed, run_cfg = args
+    family, mode, slope, seed, run_cfg, stage_cfg = args
     from robovie.physics.lockstep import run_lockstep
     corr, oracle = MODES[mode]
     t0 = time.perf_counter()
     s = run_lockstep("flat" if slope == 0 else family, seed, slope_deg=None if slope == 0 else slope,
                      corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"],
-                     stand_s=run_cfg["stand_s"], blend_s=run_cfg["blend_s"], bus_delay_s=run_cfg["bus_delay_s"])
+                     stand_s=run_cfg["stand_s"], blend_s=run_cfg["blend_s"], bus_delay_s=run_cfg["bus_delay_s"],
+                     fusion_config=stage_cfg.get("fusion"), slope_config=stage_cfg.get("slope"),
+                     corrector_config=stage_cfg.get("corrector"))
     d = s.as_dict()
     d.pop("extra")
     d.update({k: v for k, v in s.extra.items() if k != "trace"})
@@ -99,7 +126,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default=None)
     ap.add_argument("--out", default=str(REPO / "bench/results/slopes"))
     ap.add_argument("--max-deg", type=float, default=None)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.SECTION.KEY=VALUE",
+                    help="change a stage default for this sweep (fusion, slope, corrector)")
     args = ap.parse_args(argv)
+    from robovie.config import ConfigError
+    try:
+        stage_cfg = stage_configs(args.overrides)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
     cfg = tomllib.loads(Path(args.config).read_text())
     run_cfg = dict(cfg["run"])
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else list(run_cfg["seeds"])
@@ -129,7 +163,7 @@ def main(argv=None) -> int:
             if not want:
                 break
             rnd += 1
-            jobs = [(k[0] if k[0] != "flat" else "incline_uphill", k[1], k[2] * step, seed, run_cfg)
+            jobs = [(k[0] if k[0] != "flat" else "incline_uphill", k[1], k[2] * step, seed, run_cfg, stage_cfg)
                     for k in pending for seed in seeds]
             print(f"round {rnd}: {len(pending)} levels, {len(jobs)} runs", file=sys.stderr, flush=True)
             results = defaultdict(list)
@@ -189,6 +223,8 @@ def _limits(family, mode, runs, level_half, step):
 
 
 def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
+    stages = ("shipped defaults" if not args.overrides
+              else "shipped defaults except " + ", ".join(f"`{o}`" for o in args.overrides))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     thesis = cfg["thesis"]
@@ -204,7 +240,7 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
             "ceiling": s.done["half"] is not None and s.done["half"] >= s.max_level,
             "curve": dict(sorted(curve.items())),
             "limits": _limits(s.family, s.mode, runs, s.done["half"], step)}
-    data = {"config": cfg, "seeds": seeds, "wall_s": wall, "command": " ".join(sys.argv),
+    data = {"config": cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall, "command": " ".join(sys.argv),
             "table": table, "runs": runs}
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 
@@ -213,7 +249,7 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
              f"Command: `{' '.join(['.venv/bin/python', 'bench/slopes/run.py'] + (sys.argv[1:]))}` "
              f"— {len(runs)} runs, {wall / 60:.1f} min on {cfg['run']['workers']} processes.", "",
              f"MuJoCo model `robovie.physics` (defaults.toml), lockstep cores (FusionCore → SlopeEstimator → "
-             f"Corrector, shipped defaults), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
+             f"Corrector, {stages}), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
              f"±5 %, IMU noise/quirks). Success: no fall and ≥ {cfg['run']['min_progress_m']} m in "
              f"{cfg['run']['duration_s']:.0f} s of walking (after {cfg['run']['stand_s']} s erect). Largest slope "
              f"passed by **every** seed / by **half** of them, bisection at {step}° (monotone success assumed).",

@@ -241,6 +241,51 @@ def test_walking_time_variant_raise_fk_of_commanded_plus_offsets(phase):
     assert o["right_ankle_roll"] == pytest.approx(sr, abs=1e-9)
 
 
+@pytest.mark.parametrize("phase", [0.05, 0.2, 0.55, 0.7])
+@pytest.mark.parametrize("pitch", [-8.0, 6.0])
+def test_walking_feet_follow_the_pitched_plane(phase, pitch):
+    """Walking on slope pitch p, each foot dx ahead of its hip goes −dx·tan(p) up along torso z
+    (uphill, p < 0: the leading foot raised, the trailing one lowered), its orientation kept."""
+    walk = synthetic_walk()
+    c = Corrector(MODEL, walk)
+    pose = walk.pose_at(phase)
+    out, _ = run(c, 400, slope=est(pitch=pitch), pose=pose)
+    assert out.active and out.mode == "walking"
+    cmd = walk.joints_deg_at(walk.time_of(*pose))
+    sp = c._smooth.y[0]                                  # the smoothed pitch the correction used
+    o = out.offsets_deg
+    moved = 0
+    for side in ("left", "right"):
+        tv = dict(o)                                     # remove the time-invariant ankle pitch
+        tv[f"{side}_ankle_pitch"] -= kinematics.motor_axis_in_torso(side, "ankle_pitch")[1] * sp
+        q_cmd = kinematics.leg_joints_rad(MODEL, side, cmd)
+        f_cmd = kinematics.leg_fk(MODEL.leg, side, q_cmd)
+        f_new = kinematics.leg_fk(MODEL.leg, side, kinematics.leg_joints_rad(MODEL, side, applied(tv, cmd)))
+        dz = -f_cmd.dx_m * math.tan(math.radians(sp))
+        assert f_new.as_array() == pytest.approx(
+            np.array([f_cmd.dx_m, f_cmd.dy_m, f_cmd.dz_m + dz, f_cmd.alpha_rad, f_cmd.beta_rad]), abs=1e-9)
+        if abs(f_cmd.dx_m) > 1e-3:
+            moved += 1
+            # uphill (p < 0): a leading foot (dx > 0) goes up; downhill it goes down
+            assert np.sign(f_new.dz_m - f_cmd.dz_m) == np.sign(f_cmd.dx_m) * -np.sign(pitch)
+    assert moved >= 1                                    # the phase has a foot off the hip line
+
+
+def test_foot_follow_pitch_zero_is_the_thesis_ankles_only():
+    walk = synthetic_walk()
+    cfg = load_corrector_config(overrides={"gains": {"foot_follow_pitch": 0.0}})
+    c = Corrector(MODEL, walk, cfg)
+    out, _ = run(c, 400, slope=est(pitch=-8.0), pose=walk.pose_at(0.2))
+    o = out.offsets_deg
+    for n in ("left_hip_pitch", "left_knee", "right_hip_pitch", "right_knee"):
+        assert o[n] == pytest.approx(0.0, abs=1e-9)
+    assert abs(o["left_ankle_pitch"]) > 5.0
+    # the shipped default follows: hips and knees move on the same input
+    c1 = Corrector(MODEL, walk)
+    out1, _ = run(c1, 400, slope=est(pitch=-8.0), pose=walk.pose_at(0.2))
+    assert max(abs(out1.offsets_deg[n]) for n in ("left_knee", "right_knee")) > 0.1
+
+
 def test_walking_offsets_depend_on_phase():
     walk = synthetic_walk()
     knees = []

@@ -12,6 +12,9 @@ Sign conventions (robovie.frames; motor senses from the robot model / robovie.ki
 * Uphill leg (§7.1.4 "alzare il piede a monte", time-variant §8.5): slope roll > 0 → the left
   leg is raised by hip_spacing·tan|roll|/cos(pitch) along torso z (FK of the commanded leg → dz += Δh →
   IK → offsets = IK − commanded); the downhill leg is never lowered.
+* Feet on a pitched plane (ours, the same FK → dz → IK; walking only): each foot, dx ahead of its
+  hip, also gets dz += −foot_follow_pitch·dx·tan(slope pitch), so the level walk's feet land on
+  the incline (uphill: leading foot raised, trailing lowered).
 * Arms: both shoulder pitches turn about torso +y by arm_pitch_deg(θ) (eq. 7.2: backward,
   i.e. uphill, when falling forward); the uphill arm's shoulder roll is raised sideways by
   eq. 7.3 (right arm, φ > 0) or eq. 7.4 (left arm, φ < 0), the downhill arm stays at the side.
@@ -39,7 +42,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, raise_height_m)
 
 SIDES = ("left", "right")
-_NUMERIC = ("c_b", "c_r", "c", "c_walking", "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg",
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg",
             "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s")
 
@@ -238,7 +241,7 @@ class Corrector:
         return cmd, ""
 
     # -- corrections ----------------------------------------------------------------------
-    def _corrections(self, cmd, sp, sr, theta, phi):
+    def _corrections(self, cmd, sp, sr, theta, phi, walking=False):
         """Target offsets (deg) for all joints, the raised side and Δh."""
         p, kin, off = self.params, self._kin, {n: 0.0 for n in self.names}
         for s in SIDES:  # time-invariant: ankles follow the slope (§7.1.4, §8.4)
@@ -247,18 +250,31 @@ class Corrector:
             off[ar] += self._s_ar[s] * sr
         side = "left" if sr > 0 else "right" if sr < 0 else None
         dh = raise_height_m(self.hip_spacing_m, sr, sp) if side else 0.0
-        note = ""
-        if side and dh > 0:  # time-variant: raise the uphill leg through FK/IK (§8.5)
-            q_cmd = kin.leg_joints_rad(self.model, side, cmd)
-            foot = kin.leg_fk(self.model.leg, side, q_cmd)
-            target = replace(foot, dz_m=foot.dz_m + dh)
+        # Walking only: the level walk puts the swing foot down where flat ground would be; on
+        # the pitched plane the ground dx ahead of the hip is −dx·tan(pitch) higher (uphill =
+        # pitch < 0: the leading foot is raised, the trailing one lowered). Without it the swing
+        # foot struck the incline early (downhill: late) and the walk lost its lateral balance
+        # (bench/results/slopes.md). Standing, both feet are under the hips (§7.1.4 unchanged).
+        follow = p["foot_follow_pitch"] * math.tan(math.radians(sp)) if walking else 0.0
+        notes = []
+        for s in SIDES:  # time-variant: FK of the commanded leg → dz → IK (§8.5)
+            raise_m = dh if s == side else 0.0
+            if raise_m <= 0.0 and follow == 0.0:
+                continue
+            q_cmd = kin.leg_joints_rad(self.model, s, cmd)
+            foot = kin.leg_fk(self.model.leg, s, q_cmd)
+            dz = raise_m - foot.dx_m * follow
+            if dz == 0.0:
+                continue
+            target = replace(foot, dz_m=foot.dz_m + dz)
             try:
-                q = kin.leg_ik(self.model.leg, side, target)
+                q = kin.leg_ik(self.model.leg, s, target)
             except kin.UnreachableError:
-                q = kin.leg_ik(self.model.leg, side, target, clamp=True)
-                note = f"{side} leg raise clamped to reach"
-            for short, name in zip(kin.LEG_JOINTS, self._leg[side]):
+                q = kin.leg_ik(self.model.leg, s, target, clamp=True)
+                notes.append(f"{s} leg {'raise' if s == side else 'pitch follow'} clamped to reach")
+            for short, name in zip(kin.LEG_JOINTS, self._leg[s]):
                 off[name] += _wrap_deg(math.degrees(q[short] - q_cmd[short]))
+        note = "; ".join(notes)
         th_arm = arm_pitch_deg(theta, p["c_b"])  # eq. 7.2, about torso +y
         for s in SIDES:
             off[f"{s}_shoulder_pitch"] += self._s_sp[s] * th_arm
@@ -320,7 +336,7 @@ class Corrector:
             self._smooth.c = p["c_walking"] if gait else p["c"]
             sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
             try:
-                raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi)
+                raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi, walking=gait)
                 if not all(math.isfinite(v) for v in raw.values()):
                     raise ValueError("non-finite offsets")
             except Exception as e:  # noqa: BLE001 - kinematics failure: stop correcting
