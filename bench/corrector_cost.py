@@ -36,8 +36,8 @@ def main(n=3000):
     rows = []
     cases = [("standing, pitch only (no IK)", None, 5.0, 0.0),
              ("standing, pitch + roll (uphill leg FK+IK)", None, 5.0, 8.0),
-             ("walking, pitch only (no spline-dependent IK)", walk, 5.0, 0.0),
-             ("walking, pitch + roll (walk spline + FK + IK)", walk, 5.0, 8.0)]
+             ("walking, pitch only (both feet follow the pitch: FK + IK per leg)", walk, 5.0, 0.0),
+             ("walking, pitch + roll (FK + IK per leg, uphill leg raised)", walk, 5.0, 8.0)]
     for name, w, pitch, roll in cases:
         c = Corrector(model, w)
         est = SimpleNamespace(slope_pitch_deg=pitch, slope_roll_deg=roll, ready=True)

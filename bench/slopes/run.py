@@ -206,9 +206,12 @@ def _limits(family, mode, runs, level_half, step):
         if abs(p) >= abs(rl):
             c["fell forward" if p > 0 else "fell backward"] += 1
         else:
-            c["fell to the left" if rl > 0 else "fell to the right"] += 1
-        if r["fall_t_s"] < 3.0:
-            c["at the walk start (< 3 s)"] += 1
+            # roll + = left side up (robovie.frames): the torso's top goes to the right
+            c["fell to the right" if rl > 0 else "fell to the left"] += 1
+        if r["fall_t_s"] < 0.0:    # walk time < 0: standing erect on the plane, before the walk
+            c["before the walk, standing erect"] += 1
+        elif r["fall_t_s"] < 3.0:
+            c["at the walk start (0-3 s)"] += 1
     spin = sum(1 for r in fails if r["heading_max_deg"] > 30.0)
     if spin:
         c["yaw spin > 30°"] = spin
@@ -290,7 +293,10 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
             e = table[fam].get(m)
             if e:
                 lines.append(f"| {fam} | {m} | " + ", ".join(f"{k:.1f}°: {v:.2f}" for k, v in e["curve"].items()) + " |")
-    lines += ["", "Plot: `slopes.png`. Raw runs: `slopes.json`."]
+    lines += ["", f"Plot: `{out.name}.png`. Raw runs: `{out.name}.json`."]
+    diagnosis = out.parent / f"{out.name}_diagnosis.md"   # hand-written, kept across re-runs
+    if diagnosis.exists():
+        lines.append(f"What limits each scenario, from separate measured runs: `{diagnosis.name}`.")
     Path(f"{out}.md").write_text("\n".join(lines) + "\n")
 
     import matplotlib

@@ -211,13 +211,26 @@ def run_gyro(args, session, feed, prev: C.Calibration, plot_prefix: str):
             t0, t1 = t_start + 0.05, t_start + args.still_s
             t2 = t1 + args.rotate_s + 0.3 * args.after_s
             t3 = t_start + total - 0.05
+            # the marks follow the turn seen in the data: one started late (a VM pause delayed
+            # the simulated hand by > 0.3 s and cut c_p by 12 %) or early must not be cut off
+            seen = C.turn_extent(t, rows[:, 3 + j], t0, t1) if t.size else None
+            if seen is not None:
+                t1, t2 = min(t1, seen[0] - 0.02), max(t2, seen[1] + 0.05)
             still1 = (t >= t0) & (t <= t1)
             still2 = (t >= t2) & (t <= t3)
             s1 = C.check_still(rows[still1][:, 3:], 6.0 * 2, args.still_max_drift_counts, ["gyro x", "gyro y"])
             s2 = C.check_still(rows[still2][:, :3], args.still_max_std_counts, args.still_max_drift_counts)
-            if s1.ok and s2.ok and t.size and t[0] <= t0 + 0.1 and t[-1] >= t3 - 0.1:
+            if seen is None:
+                why = "no turn seen"
+            elif t1 < t0 + 0.5 * args.still_s:
+                why = f"turned {t_start + args.still_s - t1:.2f} s before NOW"
+            elif t2 > t3 - 0.3 * args.after_s:
+                why = "still turning at the end of the phase"
+            elif not (s1.ok and s2.ok and t[0] <= t0 + 0.1 and t[-1] >= t3 - 0.1):
+                why = s1.reason if not s1.ok else s2.reason if not s2.ok else "samples missing"
+            else:
                 break
-            print(f"  rejected: {s1.reason if not s1.ok else s2.reason if not s2.ok else 'samples missing'}; repeat")
+            print(f"  rejected: {why}; repeat")
         else:
             raise SystemExit(f"gyro {axis} rejected {args.retries + 1} times")
         res = C.gyro_axis_constants(t, rows[:, 3 + j], t0, t1, t2, t3, 90.0,

@@ -214,6 +214,30 @@ def gyro_axis_constants(t_s, counts, t0, t1, t2, t3=None, angle_deg: float = 90.
     return GyroAxisCalibration(offset, angle_deg / x_t2, v_raw, v, x)
 
 
+def turn_extent(t_s, counts, t0, t1, k_sigma: float = 8.0, min_counts: float = 10.0):
+    """``(start, end)`` (s) of the turn seen in one gyro axis after the still phase that
+    starts at ``t0``, or None if none is seen.
+
+    The baseline is the first half of the nominal still phase [t0, t1] (a turn that starts
+    early cannot pollute it); a sample counts as turning when it leaves the baseline mean
+    by more than max(k_sigma × its std, min_counts). The gyro reads angular acceleration,
+    which jumps at both ends of a turn, so the ends are sharp. The wizard widens its phase
+    marks to this extent: a turn started late (a busy PC, a person's reaction) or early
+    must not be cut out of the integral that gives c_p (§6.1.3).
+    """
+    t = np.asarray(t_s, float)
+    g = np.asarray(counts, float)
+    base = (t >= t0) & (t <= t0 + 0.5 * (t1 - t0))
+    if base.sum() < 4:
+        return None
+    mean, sd = float(np.mean(g[base])), float(np.std(g[base]))
+    moving = (t > t0) & (np.abs(g - mean) > max(k_sigma * sd, min_counts))
+    if not moving.any():
+        return None
+    idx = np.flatnonzero(moving)
+    return float(t[idx[0]]), float(t[idx[-1]])
+
+
 # ---- checks -----------------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -47,7 +47,9 @@ def test_accel_wizard_recovers_zeros_scales_and_mounting(procs, probe, tmp_path)
 
 def test_gyro_wizard_recovers_offsets_and_scales_and_plots(procs, probe, tmp_path):
     rig(procs, probe, tmp_path)
-    cal, log = wizard(tmp_path, "gyro", "--move-s", "1.0", "--still-s", "1.5", "--rotate-s", "1.0",
+    # 3 s still: the offset is a mean of ~600 samples of 2 counts of noise (σ 0.08 count), so
+    # 0.3 is 3.6σ; with 1.5 s (σ 0.12) a plain noise outlier failed it now and then
+    cal, log = wizard(tmp_path, "gyro", "--move-s", "1.0", "--still-s", "3.0", "--rotate-s", "1.0",
                       "--after-s", "1.0")
     np.testing.assert_allclose(cal.gyro_offset_counts, TRUE["gyro"]["offset_counts"], atol=0.3)
     np.testing.assert_allclose(cal.gyro_scale_deg_per_count_s2, TRUE["gyro"]["scale_deg_per_count_s2"], rtol=0.08)

@@ -27,12 +27,31 @@ def inclination_error_deg(q_est, q_true) -> float:
     return math.degrees(2.0 * math.atan2(math.hypot(e[1], e[2]), abs(e[0])))
 
 
-def rmse_against_truth(orient: list[dict], truth: list[dict]) -> tuple[float, int]:
+GAP_S, AFTER_GAP_S = 0.05, 0.5
+
+
+def after_gaps(orient: list[dict]) -> tuple[set, int]:
+    """Indices of the orientations within AFTER_GAP_S of a gap > GAP_S in the samples' own
+    times (the VM paused the bridge or the sim: the lost gyro samples are lost angular
+    velocity, which the walking filter sheds with its 0.1 s leak), and the number of gaps."""
+    skip, gaps, until = set(), 0, -math.inf
+    for i in range(1, len(orient)):
+        if orient[i]["t"] - orient[i - 1]["t"] > GAP_S:
+            gaps += 1
+            until = orient[i]["t"] + AFTER_GAP_S
+        if orient[i]["t"] <= until:
+            skip.add(i)
+    return skip, gaps
+
+
+def rmse_against_truth(orient: list[dict], truth: list[dict], skip=frozenset()) -> tuple[float, int]:
     offset = min(o["_recv"] - o["t"] for o in orient)
     tt = np.array([m["t"] for m in truth])
     tq = np.array([m["torso_quat_wxyz"] for m in truth])
     errs = []
-    for o in orient:
+    for k, o in enumerate(orient):
+        if k in skip:
+            continue
         tw = o["t"] + offset
         if not tt[0] <= tw <= tt[-1]:
             continue
@@ -60,13 +79,23 @@ def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, 
         raise AssertionError("no orient; fusion log:\n" + procs.log_of("fusion")[-2000:]
                              + "\nbridge log:\n" + procs.log_of("usb-bridge")[-2000:]) from None
     time.sleep(11.0)   # standing on the tilting plane, then ~8 s of walking on it
-    orient = [o for o in probe.drain(bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
-    truth = probe.drain(bus.SIM_TRUTH)
-    assert len(orient) > 1000 and len(truth) > 300, (len(orient), len(truth))
+    orient, truth = [], []
+    # A run here had 4 input gaps of 50-80 ms (the VM stalls every process): RMSE 1.16° over
+    # all samples, 0.50° without the time after each gap (0.56-0.59° in runs with none). So
+    # the samples after a gap are left out, and while fewer than 1000 remain the robot walks on.
+    for extra in range(4):
+        orient += [o for o in probe.drain(bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
+        truth += probe.drain(bus.SIM_TRUTH)
+        skip, gaps = after_gaps(orient)
+        rmse, n = rmse_against_truth(orient, truth, skip)
+        if n > 1000:
+            break
+        time.sleep(5.0)
+    assert len(truth) > 300, len(truth)
     walking = [m for m in truth if m["pose_index"] not in (0, -1)]
     assert walking, "the walk never started"
-    rmse, n = rmse_against_truth(orient, truth)
-    assert n > 1000
+    assert n > 1000, f"only {n} samples outside the {gaps} input gaps: the machine was too busy to judge"
     assert max(abs(m["torso_roll_deg"]) for m in truth) > 8.0   # the plane did tilt the robot
-    print(f"inclination RMSE {rmse:.2f} deg over {n} samples")
+    print(f"inclination RMSE {rmse:.2f} deg over {n} samples ({gaps} input gaps > {GAP_S} s, "
+          f"{len(skip)} samples after them left out)")
     assert rmse <= 1.5, f"inclination RMSE {rmse:.2f} deg over {n} samples"

@@ -41,3 +41,17 @@ def test_a_bad_set_exits_before_any_run(bench, capsys):
         bench.main(["--set", "corrector.gains.nope=1", "--out", "/nonexistent/never-written"])
     assert e.value.code == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_limits_tell_a_fall_while_standing_from_one_at_the_walk_start(bench):
+    def run(slope, t, pitch, roll):
+        return {"family": "incline_uphill", "mode": "on", "slope_deg": slope, "success": t is None,
+                "fall_t_s": t, "fall_pitch_deg": pitch, "fall_roll_deg": roll, "heading_max_deg": 3.0,
+                "slope_err_pitch_deg": 1.0, "slope_err_roll_deg": 0.5, "progress_m": 0.0 if t else 0.8}
+    runs = [run(10.5, -4.4, -54.0, 2.0), run(10.5, 2.5, -3.0, 52.0), run(11.0, -4.3, 1.0, 50.0),
+            run(11.0, 12.0, 1.0, -50.0), run(10.5, None, 0.0, 0.0), run(14.0, 1.0, -50.0, 0.0)]
+    text = bench._limits("incline_uphill", "on", runs, level_half=20, step=0.5)   # above 10°, ≤ 12°
+    assert "before the walk, standing erect 2/4" in text
+    assert "at the walk start (0-3 s) 1/4" in text
+    # roll + = left side up (robovie.frames): the robot went over to its right
+    assert "fell to the right 2/4" in text and "fell to the left 1/4" in text and "fell backward 1/4" in text

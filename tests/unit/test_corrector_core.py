@@ -286,6 +286,19 @@ def test_foot_follow_pitch_zero_is_the_thesis_ankles_only():
     assert max(abs(out1.offsets_deg[n]) for n in ("left_knee", "right_knee")) > 0.1
 
 
+def test_foot_follow_pitch_is_a_run_time_parameter_of_the_stage():
+    from robovie.stages.common import stage_config
+    from robovie.stages.corrector import CorrectorStage
+    walk = synthetic_walk()
+    stage = CorrectorStage(stage_config("corrector"), model=MODEL, walk=walk)
+    assert stage.set_params({"foot_follow_pitch": 0.0})["params"]["foot_follow_pitch"] == 0.0
+    out, _ = run(stage.core, 400, slope=est(pitch=-8.0), pose=walk.pose_at(0.2))
+    assert out.offsets_deg["left_knee"] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="foot_follow_pitch"):
+        stage.set_params({"foot_follow_pitch": 2.0})          # outside the bounds [0, 1.5]
+    assert stage.core.params["foot_follow_pitch"] == 0.0
+
+
 def test_walking_offsets_depend_on_phase():
     walk = synthetic_walk()
     knees = []

@@ -6,7 +6,7 @@ import pytest
 
 from robovie.calibration import (Calibration, accel_constants, check_still, compare_calibrations,
                                  gyro_axis_constants, load_calibration, plot_gyro_calibration,
-                                 save_calibration)
+                                 save_calibration, turn_extent)
 from robovie.fusion import load_fusion_config
 
 CFG = load_fusion_config()["calibration"]
@@ -64,6 +64,38 @@ def test_gyro_axis_constants_recover_offset_and_scale():
     assert r.scale_deg_per_count_s2 == pytest.approx(4.8, rel=0.02)
     with pytest.raises(ValueError):
         gyro_axis_constants(t, counts, 2.0, 1.0, 3.0)
+
+
+def _late_turn(delay_s, offset=2.6, c_p=4.8, fs=200.0, seed=0):
+    """The sim's held turn (smoothstep, 90° in 1 s; the acceleration jumps at both ends),
+    started ``delay_s`` after its mark at 1.5 s, with 2 counts of noise."""
+    t = np.arange(0, 4.5, 1 / fs)
+    t_on, T = 1.5 + delay_s, 1.0
+    x = np.clip((t - t_on) / T, 0, 1)
+    inside = (x > 0) & (x < 1)
+    alpha = np.where(inside, 90.0 * (6 - 12 * x) / T ** 2, 0.0)
+    return t, offset + alpha / c_p + np.random.default_rng(seed).normal(0, 2.0, t.size)
+
+
+def test_turn_extent_finds_a_late_turn_and_its_marks_keep_c_p():
+    t0, t1, t3 = 0.05, 1.5, 4.45
+    t2 = t1 + 1.0 + 0.3                        # the wizard's nominal marks (1.5 s still, 1 s turn)
+    t, g = _late_turn(0.5)                     # the hand started 0.5 s late
+    start, end = turn_extent(t, g, t0, t1)
+    assert start == pytest.approx(2.0, abs=0.01) and end == pytest.approx(3.0, abs=0.01)
+    cut = gyro_axis_constants(t, g, t0, t1, t2, t3, shift_correction=True)
+    kept = gyro_axis_constants(t, g, t0, min(t1, start - 0.02), max(t2, end + 0.05), t3, shift_correction=True)
+    assert abs(cut.scale_deg_per_count_s2 / 4.8 - 1) > 0.04     # the nominal marks cut the turn's end
+    assert kept.scale_deg_per_count_s2 == pytest.approx(4.8, rel=0.02)
+    assert kept.offset_counts == pytest.approx(2.6, abs=0.4)
+
+
+def test_turn_extent_none_when_still_and_ignores_a_zero_dropout():
+    t = np.arange(0, 3.0, 1 / 200.0)
+    g = 2.6 + np.random.default_rng(1).normal(0, 2.0, t.size)
+    assert turn_extent(t, g, 0.05, 1.5) is None
+    g[300] = 0.0                               # a failed read (§6.1.3) is not a turn
+    assert turn_extent(t, g, 0.05, 1.5) is None
 
 
 def test_stillness_check_rejects_motion_with_a_reason():

@@ -42,8 +42,8 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, raise_height_m)
 
 SIDES = ("left", "right")
-_NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg",
-            "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
+            "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s")
 
 

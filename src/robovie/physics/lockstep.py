@@ -41,7 +41,7 @@ class RunSummary:
     corrections: bool
     duration_s: float              # walk time simulated (after the stand and blend)
     fell: bool
-    fall_t_s: float | None         # walk time of the fall (None if it did not fall)
+    fall_t_s: float | None         # walk time of the fall (None if it did not fall; < 0: fell standing, before the walk)
     progress_m: float              # forward progress along the ground since the start
     tilt_mean_deg: float           # torso inclination from vertical while walking
     tilt_rms_deg: float
