@@ -80,6 +80,42 @@ def wait_for(predicate, timeout: float = 10.0, interval: float = 0.05, what: str
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+class StallWatch:
+    """The machine's own stalls while a test measures timing: a thread sleeps 5 ms at a time
+    and records each wake-up later than ``min_s`` as a (start, end) ``time.time()`` window.
+
+    The shared VM pauses every process at once (an idle 5 ms sleep here has waited 47 ms,
+    15 times in 5 s), so a gap in a service's stream that overlaps one of these windows is
+    the machine's, not the service's."""
+
+    def __init__(self, min_s: float = 0.05):
+        import threading
+        self.min_s, self.windows = min_s, []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        last = time.time()
+        while not self._stop.is_set():
+            time.sleep(0.005)
+            now = time.time()
+            if now - last > self.min_s:
+                self.windows.append((last, now))
+            last = now
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+    def explains(self, start: float, end: float, slack_s: float = 0.02) -> bool:
+        """True if a machine stall overlaps the gap [start, end] (± slack)."""
+        return any(a - slack_s <= end and start <= b + slack_s for a, b in self.windows)
+
+
 class BusProbe:
     """A test's own Zenoh peer: collect samples, query status, send commands."""
 

@@ -243,8 +243,8 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
             "ceiling": s.done["half"] is not None and s.done["half"] >= s.max_level,
             "curve": dict(sorted(curve.items())),
             "limits": _limits(s.family, s.mode, runs, s.done["half"], step)}
-    data = {"config": cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall, "command": " ".join(sys.argv),
-            "table": table, "runs": runs}
+    data = {"config": cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall,
+            "command": " ".join(sys.argv), "table": table, "runs": runs}
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 
     modes = [m for m in ("off", "on", "oracle") if any(m in v for v in table.values())]

@@ -211,8 +211,9 @@ def run_gyro(args, session, feed, prev: C.Calibration, plot_prefix: str):
             t0, t1 = t_start + 0.05, t_start + args.still_s
             t2 = t1 + args.rotate_s + 0.3 * args.after_s
             t3 = t_start + total - 0.05
-            # the marks follow the turn seen in the data: one started late (a VM pause delayed
-            # the simulated hand by > 0.3 s and cut c_p by 12 %) or early must not be cut off
+            # the marks follow the turn seen in the data, so a turn started late (a busy PC, a
+            # person's reaction) or early is not cut out of c_p's integrals (a CI run had c_p
+            # 12 % off; a synthetic turn 0.5-0.8 s late gives -5 % to +30 % with fixed marks)
             seen = C.turn_extent(t, rows[:, 3 + j], t0, t1) if t.size else None
             if seen is not None:
                 t1, t2 = min(t1, seen[0] - 0.02), max(t2, seen[1] + 0.05)

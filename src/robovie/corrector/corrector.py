@@ -254,7 +254,7 @@ class Corrector:
         # the pitched plane the ground dx ahead of the hip is −dx·tan(pitch) higher (uphill =
         # pitch < 0: the leading foot is raised, the trailing one lowered). Without it the swing
         # foot struck the incline early (downhill: late) and the walk lost its lateral balance
-        # (bench/results/slopes.md). Standing, both feet are under the hips (§7.1.4 unchanged).
+        # (bench/results/slopes_diagnosis.md). Standing, both feet are under the hips (§7.1.4 unchanged).
         follow = p["foot_follow_pitch"] * math.tan(math.radians(sp)) if walking else 0.0
         notes = []
         for s in SIDES:  # time-variant: FK of the commanded leg → dz → IK (§8.5)
