@@ -80,10 +80,10 @@ def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, 
                              + "\nbridge log:\n" + procs.log_of("usb-bridge")[-2000:]) from None
     time.sleep(11.0)   # standing on the tilting plane, then ~8 s of walking on it
     orient, truth = [], []
-    # A run here had 4 input gaps of 50-80 ms (the VM stalls every process): RMSE 1.16° over
+    # A run here had 4 input gaps of 50-80 ms (the shared VM stalled the rig): RMSE 1.16° over
     # all samples, 0.50° without the time after each gap (0.56-0.59° in runs with none). So
     # the samples after a gap are left out, and while fewer than 1000 remain the robot walks on.
-    for extra in range(4):
+    for _ in range(4):
         orient += [o for o in probe.drain(bus.ORIENT) if o["quality"] not in ("initialising", "rejected")]
         truth += probe.drain(bus.SIM_TRUTH)
         skip, gaps = after_gaps(orient)
