@@ -1,5 +1,5 @@
-"""Issue 9 faults, on the whole pipeline (`robovie up`, the simulated robot walking on
-flat ground, shipped defaults), real processes on a real
+"""Issue 9 faults, on the whole pipeline (`robovie up`, the simulated robot walking uphill on
+a 5° plane, shipped defaults), real processes on a real
 Zenoh bus. Each test measures what was lost and how long recovery took, prints it, and
 (with ROBOVIE_WRITE_RESULTS=1) the module writes bench/results/faults.md.
 
@@ -73,8 +73,12 @@ def pipeline(tmp_path_factory):
     base = free_port_base()
     mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     procs = Procs(tmp)
+    # uphill 5°, not flat: on flat ground the offsets are noise (median 0.09°, over 0.2° in 14 %
+    # of the ticks), so "correcting" (5 ticks in a row over 0.2°) came and went by chance and
+    # the fixture timed out in CI runs; on the plane the ankles alone take ~5°
     up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
-                            "--record-dir", str(rec_dir), "--status-every", "0"])
+                            "--scenario", "fixed:pitch_deg=-5", "--record-dir", str(rec_dir),
+                            "--status-every", "0"])
     probe = BusProbe()
     tape = Tape(probe.session)
     try:
