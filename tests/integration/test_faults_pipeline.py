@@ -104,9 +104,9 @@ def _write_results():
         (REPO / "bench" / "results" / "faults.md").write_text(
             "# Faults on the whole pipeline (issue 9)\n\n"
             "`ROBOVIE_WRITE_RESULTS=1 .venv/bin/pytest tests/integration/test_faults_pipeline.py -s`: "
-            "`robovie up` on the simulated robot (kinematic body, flat ground, bridge 200 Hz, "
-            f"shipped defaults), {time.strftime('%Y-%m-%d %H:%M')}, on the shared 2-core dev box (other "
-            "engineers' jobs running: times include their load). *Outage*: the last sample before "
+            "`robovie up` on the simulated robot (kinematic body, 5° uphill plane `fixed:pitch_deg=-5`, bridge 200 Hz, "
+            f"shipped defaults), {time.strftime('%Y-%m-%d %H:%M')}, on the shared 2-core dev box (times "
+            "include whatever else ran on it). *Outage*: the last sample before "
             "the fault to the first from the restarted/recovered publisher, at the test's own "
             "subscriber; *lost* = samples not published in that time at the nominal rate.\n\n"
             + text + "\n")
