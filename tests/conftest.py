@@ -62,6 +62,20 @@ class Procs:
                 p.wait()
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A failed test that started processes shows the end of each one's log in its report,
+    so a CI failure says what the process said (not only what the test waited for)."""
+    outcome = yield
+    rep = outcome.get_result()
+    group = getattr(item, "funcargs", {}).get("procs")
+    if rep.when == "call" and rep.failed and isinstance(group, Procs):
+        for name, p, log in group.procs:
+            text = log.read_text(errors="replace") if log.exists() else "(no log)"
+            rep.sections.append((f"log of {name} (pid {p.pid}, exit code {p.poll()}), last 3000 characters",
+                                 text[-3000:]))
+
+
 @pytest.fixture
 def procs(tmp_path, port_base):
     group = Procs(tmp_path)

@@ -70,15 +70,19 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     return c
 
 
-def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 60000) -> int:
-    """A ``ROBOVIE_ZENOH_PORT_BASE`` whose slots (``base + 1`` … ``base + span - 1``) are free
-    on loopback now: tests and benchmarks run a private bus there, never another run's."""
+def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 32768) -> int:
+    """A ``ROBOVIE_ZENOH_PORT_BASE`` whose ports ``base`` … ``base + span - 1`` are free on
+    loopback now: tests and benchmarks run a private bus there, never another run's.
+
+    ``base`` itself is the secure router's (``router_slot`` 0). The range stays below Linux's
+    ephemeral ports (32768–60999), so an outgoing connection cannot take one of the ports
+    between this check and the bind."""
     import random
     import socket
     for _ in range(tries):
-        base = random.randrange(low, high, span)
+        base = random.randrange(low, high - span + 1, span)
         try:
-            for port in range(base + 1, base + span):
+            for port in range(base, base + span):
                 with socket.socket() as s:
                     s.bind(("127.0.0.1", port))
             return base
@@ -120,7 +124,14 @@ def run_router_session(args) -> int:
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
-    with zenoh.open(cfg) as s:
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as e:  # mostly: the port is taken (another router, another `robovie up`)
+        print(f"robovie router: cannot listen on {', '.join(listen)}: {e}\n"
+              "Is another router or `robovie up --secure` running? ROBOVIE_ZENOH_PORT_BASE moves the ports.",
+              file=sys.stderr)
+        return 3
+    with session as s:
         print(f"robovie router {s.zid()} listening on {', '.join(listen)}; usrpwd {dic}; "
               f"access control {'OFF' if acl is None else 'on'}", file=sys.stderr, flush=True)
         while not stop["flag"]:

@@ -242,6 +242,17 @@ def test_vgyro_only_from_trusted_sources_and_every_key_only_from_its_writer(proc
         assert seen == {f"from-{w}" for w in allowed}, (key, seen)
 
 
+def test_router_on_a_taken_port_exits_with_a_clear_error(procs, port_base, secure):
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", _router_port(port_base)))
+        held.listen()
+        p = procs.robovie("router", "router", "--secrets-dir", str(secure))
+        assert p.wait(30) == 3
+    log = procs.log_of("router")
+    assert f"cannot listen on tcp/127.0.0.1:{_router_port(port_base)}" in log and "ROBOVIE_ZENOH_PORT_BASE" in log
+    assert "Traceback" not in log, log
+
+
 def test_robovie_up_secure_runs_the_pipeline_through_the_router(procs, port_base, secure, tmp_path,
                                                                 clients):
     up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--secure", "--secrets-dir", str(secure),

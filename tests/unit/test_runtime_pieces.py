@@ -8,7 +8,7 @@ import time
 from robovie.bustools import HzStats
 from robovie.config import common_defaults
 from robovie.launcher import Child, Launcher
-from robovie.runtime import RateLimitedLog, RateMeter, zenoh_config
+from robovie.runtime import RateLimitedLog, RateMeter, free_port_base, zenoh_config
 
 
 def _endpoints(cfg):
@@ -25,6 +25,35 @@ def test_peer_mode_listens_on_own_slot_and_connects_to_the_others(monkeypatch):
     assert json.loads(zenoh_config(z, "fusion").get_json("scouting/multicast/enabled")) is False
     tool_listen, tool_connect = _endpoints(zenoh_config(z, None))
     assert tool_listen == [] and len(tool_connect) == len(z["slots"])
+
+
+def test_free_port_base_skips_a_range_whose_base_port_is_taken(monkeypatch):
+    """The base port itself is the secure router's (router_slot 0): a range whose base port
+    is held is not handed out, and no range reaches into the kernel's ephemeral ports."""
+    import random
+    import socket
+    assert common_defaults()["zenoh"]["router_slot"] == 0
+    held = socket.socket()
+    for base in range(20000, 32768, 16):  # the first base whose own port we can hold
+        try:
+            held.bind(("127.0.0.1", base))
+            break
+        except OSError:
+            continue
+    held.listen()
+    asked, picks = [], iter([base, base + 16])
+
+    def randrange(lo, hi, step):
+        asked.append((lo, hi, step))
+        return next(picks)
+    monkeypatch.setattr(random, "randrange", randrange)
+    try:
+        got = free_port_base()
+    finally:
+        held.close()
+    assert got == base + 16 and len(asked) == 2
+    lo, hi, step = asked[0]
+    assert step == 16 and lo >= 1024 and hi - 1 + step <= 32768
 
 
 def test_explicit_endpoints_replace_derived_ones():
