@@ -24,14 +24,14 @@ SIZE = 100
 
 def _session(listen: list[str], connect: list[str]):
     from robovie.config import common_defaults
-    from robovie.runtime import open_session
+    from robovie.bus.session import open_session
     cfg = common_defaults()
     cfg["zenoh"].update(listen=listen, connect=connect)
     return open_session(cfg, None)
 
 
 def publisher(port: int, rate_hz: float, seconds: float) -> None:
-    from robovie.runtime import raw_publisher
+    from robovie.bus.tools import raw_publisher
     with _session([f"tcp/127.0.0.1:{port}"], []) as s:
         put = raw_publisher(s, KEY, block=True)
         time.sleep(1.0)  # let the subscriber connect
@@ -53,7 +53,7 @@ def publisher(port: int, rate_hz: float, seconds: float) -> None:
 
 
 def subscriber(port: int, out: str) -> None:
-    from robovie.runtime import subscribe_queue
+    from robovie.bus.tools import subscribe_queue
     with _session([], [f"tcp/127.0.0.1:{port}"]) as s:
         _sub, q = subscribe_queue(s, KEY)
         seqs, lat = [], []

@@ -1,10 +1,10 @@
 """Fusion accuracy on the simulated robot (issue acceptance): torso inclination RMSE vs truth.
 
-In-process, lockstep: the simulated board (`robovie.simproc.build_board`, every VS-IX001
+In-process, lockstep: the simulated board (`robovie.sim.factory.build_board`, every VS-IX001
 quirk on) → FusionStage (what the fusion service runs) at 200 Hz, compared with the
-board's truth; `vgyro` variants feed `robovie.simproc.VisualGyroSim` (what `robovie
+board's truth; `vgyro` variants feed `robovie.sim.vgyro.VisualGyroSim` (what `robovie
 vgyro-sim` publishes) from the truth. Scenarios as `robovie sim --scenario`; the walk
-starts after `walk_start_s` of rest (sim.toml). Writes bench/results/fusion_robot.md.
+starts after `stand_s` + `blend_s` (sim.toml). Writes bench/results/fusion_robot.md.
 
     .venv/bin/python bench/fusion_robot.py [--seconds 15] [--quick] [--set KEY=VALUE ...]
 """
@@ -23,7 +23,8 @@ from robovie.config import load_toml
 from robovie.frames import quat_conjugate, quat_multiply, remove_heading
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
-from robovie.simproc import VisualGyroSim, build_board
+from robovie.sim.factory import build_board, default_spec
+from robovie.sim.vgyro import VisualGyroSim
 from robovie.stages.common import stage_config
 from robovie.stages.fusion import FusionStage
 
@@ -60,16 +61,8 @@ def inclination_error_deg(q_est, q_true) -> float:
 
 def run(scenario: str, sets: list[str], seconds: float, seed: int = 0, mounting: bool = True,
         start_error_deg: float = 0.0, skip_s: float = 0.0):
-    import robovie.sim.factory as F
     clock = ManualClock()
-    orig = F.build_sim_board
-    F.build_sim_board = lambda **kw: orig(clock=clock, **kw)
-    try:
-        s = dict(load_toml(ROOT / "src/robovie/config/sim.toml")["sim"])
-        s["scenario"], s["seed"] = scenario, seed
-        board = build_board(s)
-    finally:
-        F.build_sim_board = orig
+    board = build_board(default_spec(scenario=scenario, seed=seed), clock)
     cfg = stage_config("fusion", ["fusion.use_vgyro=false", *sets])
     fs = FusionStage(cfg)
     if not mounting:
@@ -148,7 +141,7 @@ def main(argv=None) -> int:
              f"`bench/fusion_robot.py`, {a.seconds:g} s per run at 200 Hz, lockstep, board `sim_default` with every "
              "VS-IX001 quirk on (misalignment, zeros, scales, noise, gyro offset and its shift under tilt, "
              "dropouts, 12-bit clip), seed 0, kinematic body; the walk starts after 3 s of rest "
-             "(`sim.walk_start_s`). Cell: RMSE (max). Error = angle of the heading-free "
+             "(`sim.stand_s` + `sim.blend_s`). Cell: RMSE (max). Error = angle of the heading-free "
              "error rotation. Acceptance: ≤ 1.5°.", "",
              "| variant | " + " | ".join(f"`{s}`" for s in scenarios) + " |",
              "|---|" + "---|" * len(scenarios)]

@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main(seconds: float = 10.0) -> None:
     from robovie import bus
-    from robovie.runtime import subscribe_queue, tool_session
+    from robovie.bus.tools import subscribe_queue
+    from robovie.bus.session import tool_session
     base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
     tmp = tempfile.mkdtemp()

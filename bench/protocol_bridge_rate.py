@@ -27,14 +27,12 @@ from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
 from robovie.robot_model import load_robot_model
 from robovie.sim.config import load_usb_config
 from robovie.stages.common import stage_defaults
-from robovie.sim.factory import build_sim_board
+from robovie.sim.factory import build_board, default_spec
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
-from robovie.runtime import free_port_base
-
-
+from robovie.bus.session import free_port_base
 def run(rate_hz, seconds, path, usb, model):
-    board = build_sim_board(walk="default", scenario="hand_tilt", seed=0)
+    board = build_board(default_spec(walk="default", scenario="hand_tilt", seed=0))
     server = SimServer(board, path).start()
     try:
         link = UsbLink(usb["usb"], backend=get_backend(path, usb["usb"]))
@@ -74,7 +72,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def run_service(rate_hz, seconds, tmp):
     """robovie sim + the usb-bridge service at ``rate_hz``; samples seen over ``seconds``."""
-    from robovie.runtime import query_json, raw_publisher, subscribe_queue, tool_session
+    from robovie.bus.tools import query_json, raw_publisher, subscribe_queue
+    from robovie.bus.session import tool_session
     base = free_port_base()
     env = {**os.environ, "ROBOVIE_ZENOH_PORT_BASE": str(base)}
     sock = str(Path(tmp) / f"sim-{rate_hz:.0f}.sock")

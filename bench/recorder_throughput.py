@@ -23,8 +23,7 @@ from pathlib import Path
 from robovie import bus
 from robovie.recorder import McapRecorder, rec_info, read_messages
 from robovie.recorder.synth import sample_message
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 _ARGS = [a for a in sys.argv[1:] if not a.startswith("--")]
 N = int(_ARGS[0]) if _ARGS and _ARGS[0].isdigit() else 20_000
 QUICK = "--quick" in sys.argv
@@ -59,7 +58,8 @@ def bench_write(path, data, compression):
 
 def publisher_main(rate: float, seconds: float) -> None:
     """Child process: publish imu/raw at ``rate`` for ``seconds``; print JSON stats."""
-    from robovie.runtime import raw_publisher, tool_session
+    from robovie.bus.tools import raw_publisher
+    from robovie.bus.session import tool_session
     data = payloads(2000)
     n_total = int(rate * seconds)
     with tool_session() as s:
@@ -80,7 +80,7 @@ def publisher_main(rate: float, seconds: float) -> None:
 
 
 def _status(session, name):
-    from robovie.runtime import query_json
+    from robovie.bus.tools import query_json
     r = query_json(session, bus.status_key(name), timeout_s=1.0)
     return r[0] if r else None
 
@@ -89,7 +89,7 @@ def bench_service(tmp: Path) -> list[dict]:
     import os
     import signal
     import subprocess
-    from robovie.runtime import tool_session
+    from robovie.bus.session import tool_session
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(free_port_base()))
     os.environ["ROBOVIE_ZENOH_PORT_BASE"] = env["ROBOVIE_ZENOH_PORT_BASE"]
     rows = []
@@ -175,7 +175,8 @@ def bench_replay(src: Path) -> dict:
 
     from robovie.config import common_defaults
     from robovie.recorder import iter_decoded
-    from robovie.runtime import open_session, subscribe_queue, tool_session
+    from robovie.bus.session import open_session, tool_session
+    from robovie.bus.tools import subscribe_queue
     base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))
     os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(base)

@@ -21,8 +21,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 REPO = Path(__file__).resolve().parents[1]
 SERVICES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder", "sim")
 
@@ -67,8 +66,8 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(REPO / "src"))
     from robovie import bus
     from robovie.recorder import rec_info
-    from robovie.runtime import query_json, tool_session
-
+    from robovie.bus.tools import query_json
+    from robovie.bus.session import tool_session
     tmp = Path(tempfile.mkdtemp(prefix="robovie-soak-"))
     base = free_port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base))

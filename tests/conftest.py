@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def port_base(monkeypatch) -> int:
     """A Zenoh port range of our own, so tests never see another run's processes."""
-    from robovie.runtime import free_port_base
+    from robovie.bus.session import free_port_base
     base = free_port_base()
     monkeypatch.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
     return base
@@ -134,12 +134,12 @@ class BusProbe:
     """A test's own Zenoh peer: collect samples, query status, send commands."""
 
     def __init__(self):
-        from robovie.runtime import tool_session
+        from robovie.bus.session import tool_session
         self.session = tool_session()
         self._subs = {}
 
     def listen(self, pattern: str):
-        from robovie.runtime import subscribe_queue
+        from robovie.bus.tools import subscribe_queue
         sub, q = subscribe_queue(self.session, pattern)
         self._subs[pattern] = (sub, q)
         return q
@@ -186,20 +186,20 @@ class BusProbe:
 
     def status(self, service: str, timeout: float = 1.0) -> dict | None:
         from robovie import bus
-        from robovie.runtime import query_json
+        from robovie.bus.tools import query_json
         r = query_json(self.session, bus.status_key(service), timeout_s=timeout)
         return r[0] if r else None
 
     def command(self, service: str, command: str, payload: dict | None = None, timeout: float = 2.0) -> dict:
         from robovie import bus
-        from robovie.runtime import query_json
+        from robovie.bus.tools import query_json
         r = query_json(self.session, bus.cmd_key(service, command), payload or {}, timeout_s=timeout)
         if not r:
             raise AssertionError(f"no reply to {service} {command}")
         return r[0]
 
     def publisher(self, key: str):
-        from robovie.runtime import raw_publisher
+        from robovie.bus.tools import raw_publisher
         return raw_publisher(self.session, key)
 
     def close(self):

@@ -7,7 +7,7 @@ set (run-time gains within validated bounds).
 """
 from robovie import bus
 from robovie.config import require
-from robovie.runtime import Service, exit_now
+from robovie.bus.service import Service, exit_now
 from robovie.stages.common import stage_defaults
 from robovie.stages.corrector import CorrectorStage
 

@@ -5,7 +5,7 @@ sample. The algorithm is robovie.fusion.FusionCore; this file only wires it to t
 """
 from robovie import bus
 from robovie.stages.fusion import FusionStage
-from robovie.runtime import Service, exit_now
+from robovie.bus.service import Service, exit_now
 from robovie.stages.common import stage_defaults
 
 

@@ -6,7 +6,7 @@ what was written; a SIGKILL loses at most the last second.
 """
 from pathlib import Path
 
-from robovie.runtime import Service, exit_now
+from robovie.bus.service import Service, exit_now
 from robovie.stages.recorder import run_recorder
 
 HERE = Path(__file__).resolve().parent

@@ -6,7 +6,7 @@ Command: robovie slope reset (robovie/@cmd/slope-estimator/reset) re-runs the re
 initialisation.
 """
 from robovie import bus
-from robovie.runtime import Service, exit_now
+from robovie.bus.service import Service, exit_now
 from robovie.stages.common import stage_defaults
 from robovie.stages.slope import SlopeStage
 

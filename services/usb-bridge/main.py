@@ -6,7 +6,7 @@ in its status, retries every second. On exit every offset goes back to zero.
 """
 from robovie import bus
 from robovie.config import ConfigError, require
-from robovie.runtime import Service, exit_now
+from robovie.bus.service import Service, exit_now
 from robovie.stages.bridge import BridgeStage
 from robovie.stages.common import stage_defaults
 

@@ -45,14 +45,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping
+from typing import Mapping
 
 import numpy as np
 
 from robovie.frames import rot_x, rot_y
 
-if TYPE_CHECKING:  # robot_model imports this module (erect pose from the IK)
-    from robovie.robot_model import LegGeometry, RobotModel
+
+@dataclass(frozen=True)
+class LegGeometry:
+    hip_roll_to_pitch_m: float
+    thigh_m: float
+    shank_m: float
+    ankle_to_sole_m: float
+    hip_spacing_m: float
+
+    @property
+    def full_length_m(self) -> float:
+        """Hip-roll joint to sole with the leg straight."""
+        return self.hip_roll_to_pitch_m + self.thigh_m + self.shank_m + self.ankle_to_sole_m
+
+
 
 LEG_JOINTS = ("hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
 SIDES = ("left", "right")
@@ -197,7 +210,7 @@ def leg_fk(geom: "LegGeometry", side: str, joints_rad: Mapping[str, float]) -> F
                     _wrap_rad(q1 + g["ankle_roll"]), _wrap_rad(beta))
 
 
-def sole_in_torso(model: "RobotModel", side: str, joints_rad: Mapping[str, float]):
+def sole_in_torso(model: "robovie.robot_model.RobotModel", side: str, joints_rad: Mapping[str, float]):
     """``(R, p)``: rotation sole -> torso and position (m) of the sole point G relative
     to the torso origin (the IMU), for motor angles (rad) of that leg.
 
@@ -218,13 +231,13 @@ def sole_in_torso(model: "RobotModel", side: str, joints_rad: Mapping[str, float
     return R, p
 
 
-def leg_joints_rad(model: "RobotModel", side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:
+def leg_joints_rad(model: "robovie.robot_model.RobotModel", side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:
     """One leg's motor angles in rad (short keys) from a full joints dict in degrees."""
     names = model.leg_joint_names(side)
     return {short: math.radians(float(joints_deg[name])) for short, name in zip(LEG_JOINTS, names)}
 
 
-def with_leg_joints_deg(model: "RobotModel", side: str, joints_deg: Mapping[str, float],
+def with_leg_joints_deg(model: "robovie.robot_model.RobotModel", side: str, joints_deg: Mapping[str, float],
                         leg_rad: Mapping[str, float]) -> dict[str, float]:
     """Copy of a full joints dict (deg) with one leg replaced by ``leg_rad`` (rad)."""
     out = dict(joints_deg)

@@ -17,6 +17,7 @@ from typing import Mapping
 import numpy as np
 
 from robovie import kinematics
+from robovie.kinematics import LegGeometry  # noqa: F401  (re-exported: the model's leg)
 
 JOINT_NAMES = (
     "head_yaw",
@@ -47,20 +48,6 @@ class Joint:
 
     def clamp_deg(self, value_deg: float) -> float:
         return min(self.max_deg, max(self.min_deg, float(value_deg)))
-
-
-@dataclass(frozen=True)
-class LegGeometry:
-    hip_roll_to_pitch_m: float
-    thigh_m: float
-    shank_m: float
-    ankle_to_sole_m: float
-    hip_spacing_m: float
-
-    @property
-    def full_length_m(self) -> float:
-        """Hip-roll joint to sole with the leg straight."""
-        return self.hip_roll_to_pitch_m + self.thigh_m + self.shank_m + self.ankle_to_sole_m
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: identity equality

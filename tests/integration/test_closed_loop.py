@@ -96,7 +96,7 @@ def settle_time(truth: list[dict], t0: float, limit_deg: float) -> float | None:
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
     from conftest import BusProbe, Procs
-    from robovie.runtime import free_port_base
+    from robovie.bus.session import free_port_base
     tmp = tmp_path_factory.mktemp("closed_loop")
     mp = pytest.MonkeyPatch()
     base = free_port_base()

@@ -21,7 +21,7 @@ import pytest
 
 from conftest import BusProbe, Procs, wait_for
 from robovie import bus
-from robovie.runtime import free_port_base
+from robovie.bus.session import free_port_base
 from test_closed_loop import Loop
 
 pytestmark = pytest.mark.integration

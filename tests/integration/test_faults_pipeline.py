@@ -25,8 +25,7 @@ import pytest
 
 from conftest import REPO, BusProbe, Procs, wait_for
 from robovie import bus
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 RESULTS: list[tuple[str, str]] = []
 RATES = {bus.IMU_RAW: 200.0, bus.ORIENT: 200.0, bus.SLOPE: 200.0, bus.OFFSETS: 50.0}

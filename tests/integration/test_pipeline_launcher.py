@@ -14,8 +14,7 @@ import pytest
 
 from conftest import BusProbe, Procs, wait_for
 from robovie import bus
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 

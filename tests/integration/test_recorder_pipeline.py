@@ -25,8 +25,7 @@ import pytest
 
 from conftest import BusProbe, Procs, wait_for
 from robovie import bus
-from robovie.runtime import free_port_base
-
+from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 RECORD_S = 30.0
 STAGES = ("fusion", "slope-estimator", "corrector")
@@ -206,7 +205,7 @@ def _listening_session():
     """A peer of the test that *listens* (slot user-2), so a tool like `robovie play`
     (which only connects) reaches it."""
     from robovie.config import common_defaults
-    from robovie.runtime import open_session
+    from robovie.bus.session import open_session
     return open_session(common_defaults(), "user-2")
 
 
@@ -214,7 +213,7 @@ PLAY_WINDOW = (10.0, 25.0)  # s from the recording's start: 15 s of the middle o
 
 
 def test_play_at_rate_1_reproduces_counts_and_timing(recording, procs, port_base):
-    from robovie.runtime import subscribe_queue
+    from robovie.bus.tools import subscribe_queue
     everything = _raw_messages(recording["path"])
     t_first = min(v[0][0] for v in everything.values())
     lo, hi = (t_first + int(x * 1e9) for x in PLAY_WINDOW)

@@ -45,7 +45,7 @@ def test_bad_config_is_refused_at_start_naming_the_key(name, tmp_path):
 
 @pytest.mark.parametrize("name", SERVICES)
 def test_status_liveliness_and_graceful_stop(name, procs, probe, tmp_path):
-    from robovie.runtime import alive_services
+    from robovie.bus.tools import alive_services
     extra = ["--set", f'recorder.directory="{tmp_path}"', "--set", "recorder.status_wait_s=0.1"] if name == "recorder" else []
     if name == "usb-bridge":  # no robot: it must still run and say so
         extra = ["--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{tmp_path}/none.sock"']

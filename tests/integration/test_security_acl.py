@@ -24,8 +24,8 @@ import zenoh
 from conftest import REPO, wait_for
 from robovie import bus, security
 from robovie.config import common_defaults
-from robovie.runtime import open_session, query_json, raw_publisher, subscribe_queue
-
+from robovie.bus.session import open_session
+from robovie.bus.tools import query_json, raw_publisher, subscribe_queue
 pytestmark = pytest.mark.integration
 MARKER = "attacker-marker"
 
@@ -354,7 +354,7 @@ def test_tls_with_mutual_certificates_and_acl_subjects_by_common_name(tmp_path, 
     router-mode session in the test process: a config check of Zenoh's TLS + ACL.)"""
     import shutil
     import subprocess
-    from robovie.runtime import router_config
+    from robovie.bus.router import router_config
     if not shutil.which("openssl"):
         pytest.skip("no openssl to make test certificates")
     d = tmp_path / "pki"

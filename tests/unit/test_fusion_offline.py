@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from robovie.calibration import Calibration, save_calibration
-from robovie.fusion.offline import add_orient_arguments, orient_csv, run_orient
+from robovie.cli.orient import add_orient_arguments, run_orient
+from robovie.fusion.offline import orient_csv
 
 
 def write_phys(path, n=400, roll=0.3, pitch=-0.2, gz=0.0):

@@ -8,10 +8,10 @@ import pytest
 from robovie import kinematics as kin
 from robovie import protocol as proto
 from robovie.frames import quat_to_matrix
-from robovie.physics import build_physics_board
+from robovie.sim.factory import build_board, default_spec
 from robovie.physics.body import PhysicsBody
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
-from robovie.physics.motion import STANDING_STATUS
+from robovie.sim.motion import STANDING_STATUS
 from robovie.physics.scenarios import scenario_dict
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
@@ -101,7 +101,8 @@ def test_servo_options_deadband_and_backlash_run():
 
 
 def test_moving_floor_follows_the_hand_tilt_profile():
-    board = build_physics_board("hand_tilt", 0, clock=ManualClock(), slope_deg=6.0, stand_s=0.1, blend_s=0.1)
+    board = build_board(default_spec(body="physics", scenario="hand_tilt", seed=0, slope_deg=6.0, stand_s=0.1, blend_s=0.1),
+                        ManualClock())
     sc = board.scenario
     assert sc["kind"] == "hand_tilt" and sc["pitch_deg"] == -6.0 and sc["start_s"] == pytest.approx(1.2)
     body = board.physics
@@ -137,7 +138,7 @@ def test_scenario_presets():
 
 def test_board_plays_stand_then_walk_and_the_offsets_reach_the_motors():
     clock = ManualClock()
-    board = build_physics_board("flat", 0, clock=clock, stand_s=0.2, blend_s=0.1)
+    board = build_board(default_spec(body="physics", scenario="flat", seed=0, stand_s=0.2, blend_s=0.1), clock)
     status = lambda: proto.parse_var_reply(board.handle(proto.read_var_packet(MODEL.status_var))[0])[1]  # noqa: E731
     assert status() == STANDING_STATUS
     var = MODEL.joints["left_ankle_pitch"].offset_var

@@ -5,12 +5,11 @@ import logging
 import sys
 import time
 
-from robovie.bustools import HzStats
+from robovie.cli.bus_tools import HzStats
 from robovie.config import common_defaults
-from robovie.launcher import Child, Launcher
-from robovie.runtime import RateLimitedLog, RateMeter, free_port_base, zenoh_config
-
-
+from robovie.cli.up import Child, Launcher
+from robovie.bus.metrics import RateLimitedLog, RateMeter
+from robovie.bus.session import free_port_base, zenoh_config
 def _endpoints(cfg):
     return json.loads(cfg.get_json("listen/endpoints")), json.loads(cfg.get_json("connect/endpoints"))
 

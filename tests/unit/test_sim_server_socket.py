@@ -12,7 +12,7 @@ from robovie.stages.common import stage_defaults
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
 from robovie.sim.config import load_usb_config
-from robovie.sim.factory import build_sim_board
+from robovie.sim.factory import build_board, default_spec
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
 
@@ -23,7 +23,7 @@ IDS = dict(idVendor=USB["usb"]["vendor_id"], idProduct=USB["usb"]["product_id"])
 @pytest.fixture
 def served(tmp_path):
     clock = ManualClock()
-    board = build_sim_board(walk="default", scenario={"kind": "fixed", "roll_deg": 5}, seed=1, clock=clock)
+    board = build_board(default_spec(walk="default", scenario="fixed:roll_deg=5", seed=1, stand_s=0.0, blend_s=0.0), clock)
     path = str(tmp_path / "board.sock")
     server = SimServer(board, path).start()
     yield server, board, path, clock

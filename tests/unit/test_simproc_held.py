@@ -1,4 +1,4 @@
-"""simproc.HeldBody: the robot held in someone's hands (calibration wizard, `hold` command)."""
+"""robovie.sim.held.HeldBody: the robot held in someone's hands (calibration wizard, `hold` command)."""
 import math
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from robovie.frames import (GRAVITY_M_S2, quat_conjugate, quat_from_roll_pitch, quat_multiply,
                             quat_to_matrix, roll_pitch_from_quat)
-from robovie.simproc import HeldBody
+from robovie.sim.held import HeldBody
 
 
 class FakeBody:

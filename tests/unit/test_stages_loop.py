@@ -151,7 +151,7 @@ def test_fusion_follows_a_hand_tilt_through_usb_stalls():
     import random
 
     from robovie.sim.scenarios import make_scenario
-    from robovie.simproc import BlendedScenario, parse_scenario
+    from robovie.sim.scenarios import BlendedScenario, parse_scenario
     rnd = random.Random(4)
     loop = ClosedLoop(scenario="fixed:pitch_deg=-10", walk="standing", seed=4, corrections=False)
     loop.run(5.0)

@@ -14,7 +14,7 @@ Same cores and the same timing as the processes (SPEC §1, thesis §7.1.3), no b
   force) one hop later;
 * pose: the bridge notes when ``status`` changed (sampled at the IMU rate, §8.5), so each
   sample carries ``(pose index, time since the pose began)``; status 0 = standing
-  (``robovie.physics.motion``).
+  (``robovie.sim.motion``).
 
 Deterministic per seed: events are ordered by (time, sequence number); all randomness
 comes from the seed (IMU noise, robot spread).  ``run_lockstep`` returns a
@@ -30,7 +30,7 @@ import numpy as np
 
 from robovie import protocol as proto
 from robovie.frames import inclination_rad, roll_pitch_from_quat
-from robovie.physics.motion import STANDING_STATUS
+from robovie.sim.motion import STANDING_STATUS
 from robovie.sim.clock import ManualClock
 
 
@@ -92,25 +92,26 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     from robovie.calibration import calibration_from_dict
     from robovie.corrector import Corrector
     from robovie.fusion.pipeline import FusionCore
-    from robovie.physics.factory import build_physics_board
+    from robovie.physics.mjcf import load_physics_config
+    from robovie.sim.factory import build_board, default_spec
     from robovie.robot_model import load_robot_model
     from robovie.sim.config import load_calibration
     from robovie.slope import SlopeEstimator
-    from robovie.walk import load_walk
+    from robovie.corrector import Corrector
+    from robovie.fusion.pipeline import FusionCore
+    from robovie.bridge import OffsetWriter
+    from robovie.calibration import calibration_from_dict
 
     wall0 = _time.perf_counter()
     model = load_robot_model()
-    w = load_walk(walk, model)
     clock = ManualClock()
-    from robovie.physics.mjcf import load_physics_config
-    from robovie.physics.motion import StandThenWalk
     pcfg = physics_cfg or load_physics_config()
-    motion = StandThenWalk(w, model.erect_pose_deg,
-                           float(pcfg["start"]["stand_s"] if stand_s is None else stand_s),
-                           float(pcfg["start"]["blend_s"] if blend_s is None else blend_s))
-    board = build_physics_board(scenario, seed, walk=motion, clock=clock, physics_cfg=pcfg,
-                                slope_deg=slope_deg, perturb=perturb, model=model,
-                                quirks=quirks)
+    kw = {k: v for k, v in (("stand_s", stand_s), ("blend_s", blend_s)) if v is not None}
+    spec = default_spec(body="physics", scenario=scenario if isinstance(scenario, str) else scenario["kind"],
+                        seed=seed, slope_deg=slope_deg, perturb=perturb, walk=walk, **kw)
+    board = build_board(spec, clock, model=model)
+    motion = board.walk_motion
+    w = motion.walk
     body = board.physics
     # the whole calibration, the board's mounting correction included (without it the
     # VS-IX001 misalignment quirk, ~1°, went uncorrected into every physics run)

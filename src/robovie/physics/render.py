@@ -59,18 +59,18 @@ def render_run(out_dir, scenario="flat", seed=0, *, slope_deg=None, corrections=
     return summary, state["paths"]
 
 
-def view(scenario="flat", seed=0, *, slope_deg=None, duration_s=60.0, **board_kw):
+def view(scenario="flat", seed=0, *, slope_deg=None, duration_s=60.0):
     """The walk on the physics board in ``mujoco.viewer`` at real time (needs a display).
     Corrections are not in the loop here: run the services against the board for that."""
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         raise RuntimeError("no display (DISPLAY unset): use render_run() for PNG frames")
     import mujoco.viewer
 
-    from robovie.physics.factory import build_physics_board
     from robovie.sim.clock import ManualClock
+    from robovie.sim.factory import build_board, default_spec
 
     clock = ManualClock()
-    board = build_physics_board(scenario, seed, clock=clock, slope_deg=slope_deg, **board_kw)
+    board = build_board(default_spec(body="physics", scenario=scenario, seed=seed, slope_deg=slope_deg), clock)
     body = board.physics
     with mujoco.viewer.launch_passive(body.m, body.d) as v:
         t0 = time.monotonic()

@@ -22,6 +22,7 @@ from robovie.physics.mjcf import Floor
 from robovie.sim.scenarios import make_scenario
 
 BENCH_FAMILIES = ("incline_uphill", "incline_downhill", "incline_sideways", "hand_tilt", "flat_then_incline")
+PRESETS = ("incline_uphill", "incline_downhill", "incline_sideways")   # fixed planes by their slope_deg
 
 
 def scenario_dict(scenario, slope_deg: float | None = None, walk_start_s: float = 0.0) -> dict:

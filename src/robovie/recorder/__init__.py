@@ -1,5 +1,5 @@
 """Recorder core (issue 7): MCAP recording, inspection, export, replay, offline runs and
-plots. Pure file logic: no Zenoh here (the service and CLI live in robovie.runtime/cli).
+plots. Pure file logic: no Zenoh here (the service and CLI live in robovie.stages.recorder and robovie.cli.rec).
 
 Channel layout: :mod:`robovie.recorder.layout`.
 """

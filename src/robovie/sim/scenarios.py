@@ -107,3 +107,56 @@ def make_scenario(params: dict | str):
     except KeyError:
         raise ValueError(f"unknown scenario {params['kind']!r}; known: {sorted(SCENARIOS)}") from None
     return cls(params)
+
+
+def parse_scenario(spec: str) -> dict:
+    """``flat`` | ``KIND`` | ``KIND:key=value,key=value`` → a robovie.sim scenario dict."""
+    if spec == "flat":
+        return {"kind": "fixed", "pitch_deg": 0.0, "roll_deg": 0.0}
+    kind, _, rest = spec.partition(":")
+    out: dict = {"kind": kind}
+    for item in filter(None, rest.split(",")):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ValueError(f"scenario parameter {item!r} must be key=value")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ValueError(f"scenario parameter {k}: {v!r} is not a number") from None
+    return out
+
+
+class BlendedScenario:
+    """(slope/corrector owner, closed-loop tests) the `scenario` command's ``ramp_s``: the
+    plane goes from the old scenario's tilt to the new one's over ``ramp_s`` (smoothstep,
+    from body time ``t0_s``), as a plane tilted by hand does. A step of the plane instead
+    turns the kinematic torso within one body step: an angular-acceleration doublet far
+    past the IMU's range (the ADC clips it), which a real plane never produces."""
+
+    def __init__(self, old, new, t0_s: float, ramp_s: float):
+        self.old, self.new, self.t0_s, self.ramp_s = old, new, t0_s, ramp_s
+
+    def tilt_at(self, t_s: float) -> tuple[float, float]:
+        x = min(1.0, max(0.0, (t_s - self.t0_s) / self.ramp_s))
+        if x >= 1.0:
+            return self.new.tilt_at(t_s)
+        k = x * x * (3.0 - 2.0 * x)
+        (p0, r0), (p1, r1) = self.old.tilt_at(t_s), self.new.tilt_at(t_s)
+        return p0 + k * (p1 - p0), r0 + k * (r1 - r0)
+
+
+
+def describe_scenarios() -> str:
+    """``robovie sim --list-scenarios``: every kind with its parameters and defaults."""
+    lines = ["flat                      level ground (fixed, 0°, 0°)"]
+    for name, cls in SCENARIOS.items():
+        params = ", ".join(f"{k}={v:g}" for k, v in cls.DEFAULTS.items())
+        lines.append(f"{name:<25} {params}")
+    lines += ["incline_uphill            slope_deg=S: fixed plane, facing uphill (pitch −S)",
+              "incline_downhill          slope_deg=S: fixed plane, facing downhill (pitch +S)",
+              "incline_sideways          slope_deg=S: fixed plane, left side higher (roll +S)",
+              "",
+              "Spell one as KIND[:key=value,...], e.g. --scenario incline_uphill:slope_deg=6 or "
+              "--scenario hand_tilt:roll_deg=8,duration_s=5. With --body physics, hand_tilt and "
+              "flat_then_incline take the physics' own defaults (robovie.physics.scenarios)."]
+    return "\n".join(lines)

@@ -11,7 +11,6 @@ SOCK_SEQPACKET socket (one packet per message), one client at a time.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import select
 import socket
@@ -149,30 +148,3 @@ class SimServer:
                 self._client.send(reply)
         except OSError:
             self._drop_client()
-
-
-def main(argv=None) -> None:
-    """``python -m robovie.sim.server``: a board playing a walk on a scenario."""
-    from robovie.sim.config import load_usb_config
-    from robovie.sim.factory import build_sim_board
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--socket", default=load_usb_config()["sim"]["socket_path"])
-    ap.add_argument("--board", default="sim_default")
-    ap.add_argument("--walk", default=None, help="walk name (default: the board config's)")
-    ap.add_argument("--scenario", default="fixed")
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
-    board = build_sim_board(board=a.board, walk=a.walk, scenario=a.scenario, seed=a.seed)
-    server = SimServer(board, a.socket).start()
-    print(f"simulated Robovie-X board on {a.socket}", flush=True)
-    try:
-        server._thread.join()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
-
-
-if __name__ == "__main__":
-    main()

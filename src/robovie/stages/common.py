@@ -20,7 +20,7 @@ def stage_defaults(name: str) -> dict:
     """The shipped defaults of one pipeline service: its core's defaults.toml (the thesis'
     numbers) under its own services/<name>/config.toml. Services, the offline replay
     pipeline and lockstep simulation all configure a stage from here."""
-    from robovie.launcher import SERVICES_DIR
+    from robovie.cli.up import SERVICES_DIR
     own = SERVICES_DIR / name / "config.toml"
     if name == "fusion":
         from robovie.fusion import load_fusion_config

@@ -45,38 +45,26 @@ class Row:
     pose_index: int | None    # truth
 
 
-def build_sim_board(scenario="flat", walk="", clock=None, seed=0, quirks_off=(), walk_start_s=None,
+def build_sim_board(scenario="flat", walk="", clock=None, seed=0, quirks_off=(), stand_s=None,
                     sim_overrides=()):
-    """``robovie.simproc.build_board`` on a given clock (the kinematic body)."""
-    from robovie.config import layered, load_toml
-    from robovie.simproc import DEFAULTS, DelayedStart, imu_quirks, parse_scenario
-    from robovie.robot_model import load_robot_model
-    from robovie.sim.config import load_board_config
-    from robovie.sim.factory import build_sim_board as factory
-    from robovie.walk import load_walk
-
-    cfg = layered(load_toml(DEFAULTS), None, list(sim_overrides))
-    s = dict(cfg["sim"])
-    s.update(scenario=scenario, seed=seed, imu_quirks_off=list(quirks_off))
+    """The one board builder (:func:`robovie.sim.factory.build_board`) with the kinematic body."""
+    from robovie.sim.factory import board_spec_from_config, build_board, sim_config
+    s = sim_config(list(sim_overrides))["sim"]
+    kw = dict(body="kinematic", scenario=scenario, seed=seed, imu_quirks_off=tuple(quirks_off))
     if walk:
-        s["walk"] = walk
-    if walk_start_s is not None:
-        s["walk_start_s"] = walk_start_s
-    model = load_robot_model()
-    w = load_walk(s["walk"] or load_board_config(s["board"])["board"]["walk"], model=model)
-    if s["walk_start_s"] > 0:
-        w = DelayedStart(w, model.erect_pose_deg, s["walk_start_s"], s["walk_blend_s"])
-    board = factory(board=s["board"], walk=w, scenario=parse_scenario(s["scenario"]), seed=s["seed"],
-                    model=model, quirks=imu_quirks(s), clock=clock)
-    return board, model
+        kw["walk"] = walk
+    if stand_s is not None:
+        kw["stand_s"] = stand_s
+    board = build_board(board_spec_from_config(s, **kw), clock)
+    return board, board.model
 
 
 class ClosedLoop:
     def __init__(self, scenario="flat", walk="standing", overrides=(), *, imu_hz=200.0, motor_hz=50.0,
-                 seed=0, quirks_off=(), walk_start_s=None, corrections=True, offset_delay_steps=1,
+                 seed=0, quirks_off=(), stand_s=None, corrections=True, offset_delay_steps=1,
                  truth_orientation=False):
         self.clock = ManualClock()
-        self.board, self.model = build_sim_board(scenario, walk, self.clock, seed, quirks_off, walk_start_s)
+        self.board, self.model = build_sim_board(scenario, walk, self.clock, seed, quirks_off, stand_s)
         walk_name = walk or "default"
         ov = {"fusion": [], "slope-estimator": [], "corrector": []}
         for o in overrides:
@@ -170,6 +158,5 @@ class ClosedLoop:
         return [self.step() for _ in range(int(round(seconds / self.dt)))]
 
     def set_scenario(self, spec: str) -> None:
-        from robovie.simproc import parse_scenario
-        from robovie.sim.scenarios import make_scenario
+        from robovie.sim.scenarios import make_scenario, parse_scenario
         self.board.body.scenario = make_scenario(parse_scenario(spec))

@@ -93,8 +93,7 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
     import json
 
     from robovie import bus
-    from robovie.runtime import alive_services, query_json
-
+    from robovie.bus.tools import alive_services, query_json
     rc = cfg["recorder"]
     path = output_path(rc, out)
     session = svc._ensure_session()

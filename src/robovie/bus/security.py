@@ -1,6 +1,6 @@
 """Credentials and access control for a secure bus (issue 9). Pure: files and names, no
 Zenoh (the router session and each process's usrpwd config are built in
-:mod:`robovie.runtime`).
+:mod:`robovie.bus.session` and :mod:`robovie.bus.router`).
 
 * Every process has an **identity** (a Zenoh usrpwd username): the pipeline services, the
   simulator, the visual-gyro sources (``vgyro-sim``, ``camera``), and the operators'
@@ -67,7 +67,7 @@ def dictionary_path(secrets_dir: str | Path) -> Path:
 
 
 def _inside_repo(path: Path) -> bool:
-    repo = Path(__file__).resolve().parents[2]
+    repo = Path(__file__).resolve().parents[3]
     if not (repo / ".git").exists():
         return False
     try:
@@ -149,43 +149,3 @@ def secure_enabled(zcfg: dict) -> bool:
     if env:
         return env.lower() not in ("0", "false", "no", "")
     return bool(zcfg.get("secure", False))
-
-
-# ----------------------------------------------------------------------------- CLI
-
-def add_secrets_arguments(p) -> None:
-    sub = p.add_subparsers(dest="secrets_command", metavar="ACTION", required=True)
-    i = sub.add_parser("init", help="generate one random password per identity and the router's dictionary")
-    i.add_argument("--dir", help=f"where (default: $ROBOVIE_SECRETS_DIR or {default_secrets_dir()})")
-    i.add_argument("--force", action="store_true", help="regenerate every password (restart everything after)")
-    s = sub.add_parser("path", help="print the secrets directory in use")
-    s.add_argument("--dir")
-
-
-def run_secrets(args) -> int:
-    if args.secrets_command == "path":
-        print(Path(args.dir).expanduser() if args.dir else default_secrets_dir())
-        return 0
-    try:
-        r = init_secrets(args.dir, force=args.force)
-    except (SecretsError, OSError) as e:
-        print(f"robovie secrets: {e}", file=sys.stderr)
-        return 2
-    print(f"secrets in {r['dir']} (mode 0700): created {len(r['created'])}"
-          f"{' (' + ', '.join(r['created']) + ')' if r['created'] else ''}, kept {len(r['kept'])}; "
-          f"router dictionary {r['dictionary']}")
-    return 0
-
-
-def add_router_arguments(p) -> None:
-    p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="default: tcp/127.0.0.1:<port_base + router slot> (loopback only)")
-    p.add_argument("--secrets-dir", help="where the router's dictionary is (default: the secrets dir)")
-    p.add_argument("--acl", help="a JSON5 access_control object (default: robovie/config/acl.json5)")
-    p.add_argument("--no-acl", action="store_true", help="authenticate only (for debugging the rules)")
-    p.add_argument("--print-config", action="store_true", help="print the router's Zenoh config and exit")
-
-
-def run_router(args) -> int:
-    from .runtime import run_router_session
-    return run_router_session(args)

@@ -8,8 +8,8 @@ import tomllib
 
 def _send(args, service: str, command: str, payload: dict | None = None) -> int:
     from robovie import bus
-    from robovie.runtime import query_json, tool_session
-
+    from robovie.bus.tools import query_json
+    from robovie.bus.session import tool_session
     with tool_session(args) as s:
         replies = query_json(s, bus.cmd_key(service, command), payload or {}, timeout_s=args.timeout)
     if not replies:
@@ -22,7 +22,7 @@ def _send(args, service: str, command: str, payload: dict | None = None) -> int:
 
 
 def _common(p) -> None:
-    from robovie.runtime import add_zenoh_arguments
+    from robovie.bus.session import add_zenoh_arguments
     p.add_argument("--timeout", type=float, default=2.0)
     add_zenoh_arguments(p)
 

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 from pathlib import Path
 
-from . import bus
-from .config import common_defaults
+from robovie import bus
+from robovie.config import common_defaults
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 SERVICES_DIR = Path(os.environ.get("ROBOVIE_SERVICES_DIR", REPO_ROOT / "services"))
 PIPELINE = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 
@@ -196,7 +196,7 @@ def build_children(args) -> list[Child]:
 
 
 def _secure_env(args, z: dict, base: int) -> dict:
-    from .security import credentials_path, default_secrets_dir, dictionary_path
+    from robovie.bus.security import credentials_path, default_secrets_dir, dictionary_path
     sdir = Path(args.secrets_dir).expanduser() if args.secrets_dir else default_secrets_dir()
     if not dictionary_path(sdir).exists() or not credentials_path(sdir, "launcher").exists():
         raise SystemExit(f"--secure: no credentials in {sdir}; run `robovie secrets init` first")
@@ -221,7 +221,7 @@ def add_arguments(p) -> None:
                    help="simulated body (default: kinematic)")
     p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], KIND one of fixed, ramp, hand_tilt, "
                         "flat_then_incline (e.g. fixed:pitch_deg=-10)")
-    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key, e.g. sim.walk_start_s=5")
+    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key, e.g. sim.stand_s=5")
     p.add_argument("--sim-socket", default=os.environ.get("ROBOVIE_SIM_SOCKET", "/tmp/robovie-sim.sock"),
                    help="Unix socket of the simulated board")
     p.add_argument("--vgyro-sim", action="store_true",
@@ -240,8 +240,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from .runtime import alive_services, query_json, tool_session
-
+    from robovie.bus.tools import alive_services, query_json
+    from robovie.bus.session import tool_session
     children = build_children(args)
     if getattr(args, "secure", False):
         os.environ.update({k: children[0].env[k] for k in ("ROBOVIE_ZENOH_SECURE", "ROBOVIE_SECRETS_DIR")})

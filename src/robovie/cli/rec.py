@@ -32,15 +32,15 @@ def add_record_arguments(p) -> None:
     p.add_argument("--keys", nargs="+", metavar="PATTERN", help="key expressions (default: robovie/**)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    from robovie.runtime import add_zenoh_arguments
+    from robovie.bus.session import add_zenoh_arguments
     add_zenoh_arguments(p)
 
 
 def run_record(args) -> int:
     import threading
 
-    from robovie.launcher import SERVICES_DIR
-    from robovie.runtime import Service
+    from robovie.cli.up import SERVICES_DIR
+    from robovie.bus.service import Service
     from robovie.stages.recorder import run_recorder
 
     svc = Service("recorder", SERVICES_DIR / "recorder" / "config.toml", "robovie record")
@@ -97,7 +97,7 @@ def add_play_arguments(p) -> None:
     p.add_argument("--end", type=float, help="seconds from the recording's start")
     p.add_argument("--window", type=int, default=500,
                    help="--max: samples in flight per key before waiting for the subscribers")
-    from robovie.runtime import add_zenoh_arguments
+    from robovie.bus.session import add_zenoh_arguments
     add_zenoh_arguments(p)
 
 
@@ -165,8 +165,8 @@ class FlowControl:
 def run_play(args) -> int:
     from robovie.recorder import Player, run
     from robovie.recorder.replay import prefetch
-    from robovie.runtime import query_json, raw_publisher, tool_session
-
+    from robovie.bus.tools import query_json, raw_publisher
+    from robovie.bus.session import tool_session
     player = Player(args.file, rate=args.rate, max_speed=args.max, loop=args.loop, keys=args.keys,
                     start_s=args.start, end_s=args.end)
     with tool_session(args) as s:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bus, calibration as C
+from robovie import bus, calibration as C
 
 # (instruction, torso roll_deg, pitch_deg): the orientation a person holds the robot in
 ACCEL_PHASES = [
@@ -61,7 +61,7 @@ def add_arguments(p) -> None:
     p.add_argument("--plot", help="gyro plot path prefix (default: next to --out)")
     p.add_argument("--still-max-std-counts", type=float, default=25.0)
     p.add_argument("--still-max-drift-counts", type=float, default=25.0)
-    from .runtime import add_zenoh_arguments
+    from robovie.bus.session import add_zenoh_arguments
     add_zenoh_arguments(p)
 
 
@@ -69,7 +69,7 @@ class _Feed:
     """Live robovie/imu/raw samples: ``take(seconds)`` → (t, (N, 5) counts)."""
 
     def __init__(self, session):
-        from .runtime import subscribe_queue
+        from robovie.bus.tools import subscribe_queue
         self._sub, self.q = subscribe_queue(session, bus.IMU_RAW)
 
     def flush(self):
@@ -139,13 +139,13 @@ def _wait(args, text: str) -> None:
 
 
 def _sim_hold(session, roll_deg, pitch_deg, duration_s) -> None:
-    from .runtime import query_json
+    from robovie.bus.tools import query_json
     query_json(session, bus.cmd_key("sim", "hold"),
                {"roll_deg": roll_deg, "pitch_deg": pitch_deg, "duration_s": duration_s})
 
 
 def _load_previous(args) -> C.Calibration:
-    from .stages.fusion import default_calibration_path
+    from robovie.stages.fusion import default_calibration_path
     return C.load_calibration(args.calibration or default_calibration_path())
 
 
@@ -161,7 +161,7 @@ def run_accel(args, session, feed, prev: C.Calibration):
     caps = {}
     M = np.asarray(__import__("robovie.fusion", fromlist=["load_fusion_config"])
                    .load_fusion_config()["imu_to_torso"]["matrix"])
-    from .frames import quat_from_roll_pitch, quat_to_matrix
+    from robovie.frames import quat_from_roll_pitch, quat_to_matrix
     for text, roll, pitch in ACCEL_PHASES:
         up_imu = M.T @ quat_to_matrix(quat_from_roll_pitch(math.radians(roll), math.radians(pitch)))[2, :]
         i = int(np.argmax(np.abs(up_imu)))
@@ -249,7 +249,7 @@ def run_gyro(args, session, feed, prev: C.Calibration, plot_prefix: str):
 
 
 def run(args) -> int:
-    from .runtime import tool_session
+    from robovie.bus.session import tool_session
     prev = _load_previous(args)
     out = Path(args.out or args.calibration or "calibration.toml")
     plot_prefix = args.plot or str(out.with_suffix("")) + "_"

@@ -1,5 +1,5 @@
-"""The service runtime every robovie process shares, and the only code that imports Zenoh
-(with :mod:`robovie.bus` owning what the bytes mean).
+"""The service loop every robovie process shares. Only :mod:`robovie.bus`'s modules import
+Zenoh; its ``__init__`` owns what the bytes mean (the contract).
 
 A service is a short shell::
 
@@ -30,194 +30,12 @@ from typing import Any, Callable
 
 import zenoh
 
-from . import __version__, bus, security
-from .config import ConfigError, common_defaults, layered, load_toml, merge
+from robovie import __version__, bus
+from robovie.bus.metrics import RateLimitedLog, RateMeter
+from robovie.bus.session import add_zenoh_arguments, apply_zenoh_arguments, open_session
+from robovie.config import ConfigError, common_defaults, layered, load_toml, merge
 
 log = logging.getLogger("robovie")
-
-
-# ----------------------------------------------------------------------------- Zenoh config
-
-def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
-    """Build the session config from the ``[zenoh]`` section (see config/common.toml)."""
-    path = zcfg.get("config_file") or os.environ.get("ZENOH_CONFIG", "")
-    if path:
-        return zenoh.Config.from_file(path)
-    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
-    host = zcfg["host"]
-    slots = zcfg["slots"]
-    listen, connect = list(zcfg["listen"]), list(zcfg["connect"])
-    mode = zcfg["mode"]
-    creds = None
-    if security.secure_enabled(zcfg):  # issue 9: a client of the router, with our own password
-        creds = security.resolve_credentials(zcfg, slot_name)
-        mode, listen = "client", []
-        if not connect:
-            connect = [f"tcp/{host}:{base + zcfg.get('router_slot', 0)}"]
-    if mode == "peer":
-        if not listen and slot_name in slots:
-            listen = [f"tcp/{host}:{base + slots[slot_name]}"]
-        if not connect:
-            connect = [f"tcp/{host}:{base + s}" for n, s in slots.items() if n != slot_name]
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(connect))
-    if creds is not None:
-        c.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
-        c.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
-    return c
-
-
-def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 32768) -> int:
-    """A ``ROBOVIE_ZENOH_PORT_BASE`` whose ports ``base`` … ``base + span - 1`` are free on
-    loopback now: tests and benchmarks run a private bus there, never another run's.
-
-    ``base`` itself is the secure router's (``router_slot`` 0). The range stays below Linux's
-    ephemeral ports (32768–60999), so an outgoing connection cannot take one of the ports
-    between this check and the bind."""
-    import random
-    import socket
-    for _ in range(tries):
-        base = random.randrange(low, high - span + 1, span)
-        try:
-            for port in range(base, base + span):
-                with socket.socket() as s:
-                    s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-    raise RuntimeError(f"no free range of {span} loopback ports in {tries} tries")
-
-
-def router_config(listen: list[str], dictionary_file: str | None, acl_json5: str | None) -> zenoh.Config:
-    """A session in router mode (``robovie router``): usrpwd against ``dictionary_file``
-    and Zenoh's access control from ``acl_json5`` (issue 9; see robovie.security)."""
-    c = zenoh.Config()
-    c.insert_json5("mode", '"router"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", "[]")
-    if dictionary_file:
-        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary_file)))
-    if acl_json5:
-        c.insert_json5("access_control", acl_json5)
-    return c
-
-
-def run_router_session(args) -> int:
-    """``robovie router``: hold a router-mode session open until SIGINT/SIGTERM."""
-    zcfg = common_defaults()["zenoh"]
-    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
-    listen = args.listen or [f"tcp/{zcfg['host']}:{base + zcfg['router_slot']}"]
-    sdir = args.secrets_dir or zcfg.get("secrets_dir") or security.default_secrets_dir()
-    dic = security.dictionary_path(sdir)
-    if not dic.exists():
-        print(f"robovie router: no {dic}; run `robovie secrets init` first", file=sys.stderr)
-        return 2
-    acl = None if args.no_acl else (Path(args.acl).read_text() if args.acl else security.acl_text())
-    cfg = router_config(listen, str(dic), acl)
-    if args.print_config:
-        print(cfg.to_json5() if hasattr(cfg, "to_json5") else str(cfg))
-        return 0
-    stop = {"flag": False}
-    signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
-    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
-    try:
-        session = zenoh.open(cfg)
-    except zenoh.ZError as e:  # mostly: the port is taken (another router, another `robovie up`)
-        print(f"robovie router: cannot listen on {', '.join(listen)}: {e}\n"
-              "Is another router or `robovie up --secure` running? ROBOVIE_ZENOH_PORT_BASE moves the ports.",
-              file=sys.stderr)
-        return 3
-    with session as s:
-        print(f"robovie router {s.zid()} listening on {', '.join(listen)}; usrpwd {dic}; "
-              f"access control {'OFF' if acl is None else 'on'}", file=sys.stderr, flush=True)
-        while not stop["flag"]:
-            time.sleep(0.1)
-    return 0
-
-
-def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("bus")
-    g.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode (default: peer on loopback)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="connect to this Zenoh endpoint, e.g. tcp/192.168.1.10:7447 (repeatable)")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen on this endpoint")
-
-
-def apply_zenoh_arguments(cfg: dict, args: argparse.Namespace) -> dict:
-    z = dict(cfg["zenoh"])
-    if args.mode:
-        z["mode"] = args.mode
-    if args.connect:
-        z["connect"] = args.connect
-        if not args.mode and not args.listen:
-            z["mode"] = "client"  # connecting somewhere without listening: a router client
-    if args.listen:
-        z["listen"] = args.listen
-    return {**cfg, "zenoh": z}
-
-
-def open_session(cfg: dict, slot_name: str | None = None) -> zenoh.Session:
-    return zenoh.open(zenoh_config(cfg["zenoh"], slot_name))
-
-
-def tool_session(args: argparse.Namespace | None = None, identity: str | None = None) -> zenoh.Session:
-    """A session for CLI tools (echo, hz, status, launcher): a peer that listens nowhere
-    (in secure mode a client of the router, authenticated as ``identity`` or tools)."""
-    cfg = common_defaults()
-    if args is not None:
-        cfg = apply_zenoh_arguments(cfg, args)
-    if identity:
-        cfg = {**cfg, "zenoh": {**cfg["zenoh"], "user": identity}}
-    return open_session(cfg, None)
-
-
-def timestamp_s(sample) -> float | None:
-    """Zenoh timestamp of a sample in seconds since the epoch, or None."""
-    ts = sample.timestamp
-    if ts is None:
-        return None
-    return ts.get_time().timestamp()
-
-
-# ----------------------------------------------------------------------------- helpers
-
-class RateLimitedLog:
-    """At most one line per reason per ``period_s``; says how many were suppressed."""
-
-    def __init__(self, logger: logging.Logger, period_s: float):
-        self.logger, self.period_s = logger, period_s
-        self._last: dict[str, float] = {}
-        self._suppressed: collections.Counter = collections.Counter()
-
-    def __call__(self, level: int, reason: str, message: str) -> None:
-        now = time.monotonic()
-        if now - self._last.get(reason, -1e9) < self.period_s:
-            self._suppressed[reason] += 1
-            return
-        n = self._suppressed.pop(reason, 0)
-        self._last[reason] = now
-        self.logger.log(level, "%s%s", message, f" (+{n} similar suppressed)" if n else "")
-
-
-class RateMeter:
-    """Recent rate of events (Hz) over the last ``window_s``."""
-
-    def __init__(self, window_s: float = 2.0, maxlen: int = 2048):
-        self.window_s = window_s
-        self._times: collections.deque = collections.deque(maxlen=maxlen)
-
-    def mark(self, now: float) -> None:
-        self._times.append(now)
-
-    def rate(self, now: float) -> float:
-        ts = [t for t in self._times if now - t <= self.window_s]
-        if len(ts) < 2:
-            return 0.0
-        return (len(ts) - 1) / max(ts[-1] - ts[0], 1e-9)
 
 
 @dataclass
@@ -277,8 +95,6 @@ class Publisher:
         self.published += 1
         self.meter.mark(time.time())
 
-
-# ----------------------------------------------------------------------------- the service
 
 class Service:
     def __init__(self, name: str, defaults: str | Path | dict | None, description: str = "",
@@ -563,55 +379,3 @@ def exit_now(code: int) -> None:
     sys.stderr.flush()
     os._exit(int(code or 0))
 
-
-# ----------------------------------------------------------------------------- tool helpers
-
-def query_json(session: zenoh.Session, selector: str, payload: dict | None = None,
-               timeout_s: float = 2.0) -> list[dict]:
-    """All JSON replies to a query (status, commands), each with its ``_key``."""
-    kw = {"timeout": timeout_s}
-    if payload is not None:
-        kw["payload"] = json.dumps(payload)
-    out = []
-    kw["target"] = zenoh.QueryTarget.ALL  # every service answers, not the nearest one
-    for rep in session.get(selector, **kw):
-        if rep.ok is not None:
-            try:
-                d = json.loads(rep.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            d["_key"] = str(rep.ok.key_expr)
-            out.append(d)
-    return out
-
-
-def subscribe_queue(session: zenoh.Session, pattern: str) -> tuple[Any, queue.Queue]:
-    """Subscriber handing (key, payload, zenoh_time_s, recv_time) to a queue (for tools)."""
-    q: queue.Queue = queue.Queue()
-
-    def on_sample(sample):
-        q.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp,
-                      time.time()))
-
-    return session.declare_subscriber(pattern, on_sample), q
-
-
-def alive_services(session: zenoh.Session, timeout_s: float = 1.0) -> list[str]:
-    names = []
-    for rep in session.liveliness().get(f"{bus.ALIVE_PREFIX}/*", timeout=timeout_s):
-        if rep.ok is not None:
-            names.append(str(rep.ok.key_expr).rsplit("/", 1)[-1])
-    return sorted(names)
-
-
-def raw_publisher(session: zenoh.Session, key: str, block: bool = False):
-    """A bare publisher for tools and tests that must put arbitrary bytes (fuzzing,
-    replay): ``put(payload)`` with the bus encoding and a Zenoh timestamp."""
-    cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-    pub = session.declare_publisher(key, encoding=zenoh.Encoding(bus.ENCODING),
-                                    congestion_control=cc)
-
-    def put(payload: bytes) -> None:
-        pub.put(payload, timestamp=session.new_timestamp())
-
-    return put

@@ -9,7 +9,7 @@ import statistics
 import sys
 import time
 
-from . import bus
+from robovie import bus
 
 
 def _pattern(key: str) -> str:
@@ -24,8 +24,8 @@ def add_echo_arguments(p) -> None:
 
 
 def run_echo(args) -> int:
-    from .runtime import subscribe_queue, tool_session
-
+    from robovie.bus.tools import subscribe_queue
+    from robovie.bus.session import tool_session
     n = 0
     t_end = time.monotonic() + args.timeout if args.timeout else math.inf
     with tool_session(args) as s:
@@ -101,8 +101,8 @@ def add_hz_arguments(p) -> None:
 
 
 def run_hz(args) -> int:
-    from .runtime import subscribe_queue, tool_session
-
+    from robovie.bus.tools import subscribe_queue
+    from robovie.bus.session import tool_session
     t0 = time.monotonic()
     with tool_session(args) as s:
         _sub, q = subscribe_queue(s, _pattern(args.key))
@@ -139,8 +139,8 @@ def add_status_arguments(p) -> None:
 
 
 def run_status(args) -> int:
-    from .runtime import alive_services, query_json, tool_session
-
+    from robovie.bus.tools import alive_services, query_json
+    from robovie.bus.session import tool_session
     with tool_session(args) as s:
         alive = alive_services(s, args.timeout)
         replies = query_json(s, f"{bus.STATUS_PREFIX}/{args.service}", timeout_s=args.timeout)

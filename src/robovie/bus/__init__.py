@@ -12,7 +12,7 @@ conventions are stated once, in :mod:`robovie.frames`.
 
 Decoding is strict: size, type, shape, range and finiteness are checked and a bad
 payload raises :class:`DecodeError` with a short reason, so a service can drop it, count
-it and keep running. This module is pure (no Zenoh): :mod:`robovie.runtime` moves bytes.
+it and keep running. This module is pure (no Zenoh): its modules (:mod:`robovie.bus.service`, ...) move bytes.
 """
 from __future__ import annotations
 

@@ -1,0 +1,5 @@
+import sys
+
+from robovie.cli.main import main
+
+sys.exit(main())
