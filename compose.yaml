@@ -46,11 +46,9 @@ services:
     labels: {robovie.service: usb-bridge}
     secrets: [{source: usb-bridge, target: credentials}]
     depends_on: [zenoh-router, sim]
-    command: ["python", "/app/services/usb-bridge/main.py", "--config", "/etc/robovie/usb-bridge.toml",
-              "--connect", "tcp/zenoh-router:7447",
+    command: ["python", "/app/services/usb-bridge/main.py", "--connect", "tcp/zenoh-router:7447",
               "--set", "usb.backend=\"sim\"", "--set", "usb.sim_socket=\"/run/robovie/sim.sock\""]
     volumes:
-      - ./services/usb-bridge/config.toml:/etc/robovie/usb-bridge.toml:ro
       - sim-socket:/run/robovie
 
   usb-bridge:
@@ -58,10 +56,7 @@ services:
     profiles: [robot]
     labels: {robovie.service: usb-bridge}
     secrets: [{source: usb-bridge, target: credentials}]
-    command: ["python", "/app/services/usb-bridge/main.py", "--config", "/etc/robovie/usb-bridge.toml",
-              "--connect", "tcp/zenoh-router:7447"]
-    volumes:
-      - ./services/usb-bridge/config.toml:/etc/robovie/usb-bridge.toml:ro
+    command: ["python", "/app/services/usb-bridge/main.py", "--connect", "tcp/zenoh-router:7447"]
     devices:
       - /dev/bus/usb:/dev/bus/usb   # the only container that sees the robot
 
@@ -69,37 +64,26 @@ services:
     <<: *service
     labels: {robovie.service: fusion}
     secrets: [{source: fusion, target: credentials}]
-    command: ["python", "/app/services/fusion/main.py", "--config", "/etc/robovie/fusion.toml",
-              "--connect", "tcp/zenoh-router:7447"]
-    volumes:
-      - ./services/fusion/config.toml:/etc/robovie/fusion.toml:ro
+    command: ["python", "/app/services/fusion/main.py", "--connect", "tcp/zenoh-router:7447"]
 
   slope-estimator:
     <<: *service
     labels: {robovie.service: slope-estimator}
     secrets: [{source: slope-estimator, target: credentials}]
-    command: ["python", "/app/services/slope-estimator/main.py", "--config", "/etc/robovie/slope-estimator.toml",
-              "--connect", "tcp/zenoh-router:7447"]
-    volumes:
-      - ./services/slope-estimator/config.toml:/etc/robovie/slope-estimator.toml:ro
+    command: ["python", "/app/services/slope-estimator/main.py", "--connect", "tcp/zenoh-router:7447"]
 
   corrector:
     <<: *service
     labels: {robovie.service: corrector}
     secrets: [{source: corrector, target: credentials}]
-    command: ["python", "/app/services/corrector/main.py", "--config", "/etc/robovie/corrector.toml",
-              "--connect", "tcp/zenoh-router:7447"]
-    volumes:
-      - ./services/corrector/config.toml:/etc/robovie/corrector.toml:ro
+    command: ["python", "/app/services/corrector/main.py", "--connect", "tcp/zenoh-router:7447"]
 
   recorder:
     <<: *service
     labels: {robovie.service: recorder}
     secrets: [{source: recorder, target: credentials}]
-    command: ["python", "/app/services/recorder/main.py", "--config", "/etc/robovie/recorder.toml",
-              "--connect", "tcp/zenoh-router:7447", "--set", "recorder.directory=\"/recordings\""]
+    command: ["python", "/app/services/recorder/main.py", "--connect", "tcp/zenoh-router:7447", "--set", "recorder.directory=\"/recordings\""]
     volumes:
-      - ./services/recorder/config.toml:/etc/robovie/recorder.toml:ro
       - recordings:/recordings
 
 volumes:

@@ -19,13 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from robovie import protocol as P
-from robovie.config import load_toml
 from robovie.frames import quat_conjugate, quat_multiply, remove_heading
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
 from robovie.sim.factory import build_board, default_spec
 from robovie.sim.vgyro import VisualGyroSim
-from robovie.stages.common import stage_config
+from robovie.stages.config import service_config
 from robovie.stages.fusion import FusionStage
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +62,7 @@ def run(scenario: str, sets: list[str], seconds: float, seed: int = 0, mounting:
         start_error_deg: float = 0.0, skip_s: float = 0.0):
     clock = ManualClock()
     board = build_board(default_spec(scenario=scenario, seed=seed), clock)
-    cfg = stage_config("fusion", ["fusion.use_vgyro=false", *sets])
+    cfg = service_config("fusion", ["fusion.use_vgyro=false", *sets])
     fs = FusionStage(cfg)
     if not mounting:
         from dataclasses import replace

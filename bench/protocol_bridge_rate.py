@@ -26,7 +26,7 @@ from robovie import bus
 from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
 from robovie.robot_model import load_robot_model
 from robovie.sim.config import load_usb_config
-from robovie.stages.common import stage_defaults
+from robovie.stages.config import service_defaults
 from robovie.sim.factory import build_board, default_spec
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
@@ -36,7 +36,7 @@ def run(rate_hz, seconds, path, usb, model):
     server = SimServer(board, path).start()
     try:
         link = UsbLink(usb["usb"], backend=get_backend(path, usb["usb"]))
-        bridge = stage_defaults("usb-bridge")["bridge"]   # the service's own settings
+        bridge = service_defaults("usb-bridge")["bridge"]   # the service's own settings
         core = BridgeCore(link, OffsetWriter(model, bridge["offset_rate_hz"]), model.status_var,
                           bridge["reconnect_interval_s"])
         period = 1.0 / rate_hz

@@ -146,7 +146,7 @@ def bench_offline(tmp: Path) -> dict:
     import os
     import subprocess
     from robovie.recorder import replay_pipeline
-    from robovie.stages.offline import make_offline_stages
+    from robovie.stages.pipeline import offline_pipeline
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(free_port_base()))
     seconds = 12 if QUICK else 25
     subprocess.run([sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
@@ -157,7 +157,7 @@ def bench_offline(tmp: Path) -> dict:
         raise RuntimeError(f"{src}: `robovie up` recorded no raw IMU stream")
     best = None
     for i in range(3):
-        r = replay_pipeline(src, tmp / f"offline-{i}.mcap", make_offline_stages)
+        r = replay_pipeline(src, tmp / f"offline-{i}.mcap", offline_pipeline)
         if best is None or r["speed_x_realtime"] > best["speed_x_realtime"]:
             best = r
     return best

@@ -1,6 +1,11 @@
-"""Shared test helpers: isolated Zenoh port ranges and processes that tests start and stop."""
+"""Shared test helpers: isolated Zenoh port ranges and processes that tests start and stop.
+
+The harness, in one place: :func:`private_bus` (a pipeline on its own port range: the
+processes and a bus probe, all stopped at the end; the ``procs``/``probe`` fixtures for
+one test), :meth:`Procs.sim_rig` (the simulated board and the usb-bridge reaching it)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -43,6 +48,20 @@ class Procs:
     def robovie(self, name: str, *args: str) -> subprocess.Popen:
         return self.start(name, [sys.executable, "-m", "robovie.cli", *args])
 
+    def sim(self, sock: str, *args: str) -> subprocess.Popen:
+        """``robovie sim`` on the Unix socket ``sock`` (extra ``robovie sim`` arguments)."""
+        return self.robovie("sim", "sim", "--socket", str(sock), *args)
+
+    def bridge_to(self, sock: str, *args: str) -> subprocess.Popen:
+        """The usb-bridge service on the simulated board's socket (extra service arguments)."""
+        return self.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"', *args)
+
+    def sim_rig(self, sock: str, sim_args=(), bridge_args=()) -> tuple[subprocess.Popen, subprocess.Popen]:
+        """The simulated board and the usb-bridge reaching it through pyusb: (sim, bridge)."""
+        sim = self.sim(sock, *sim_args)
+        wait_for(lambda: os.path.exists(sock), 20, 0.05, "the sim socket")
+        return sim, self.bridge_to(sock, *bridge_args)
+
     def log_of(self, name: str) -> str:
         return "\n".join(log.read_text(errors="replace") for n, _p, log in self.procs if n == name)
 
@@ -74,6 +93,23 @@ def pytest_runtest_makereport(item, call):
             text = log.read_text(errors="replace") if log.exists() else "(no log)"
             rep.sections.append((f"log of {name} (pid {p.pid}, exit code {p.poll()}), last 3000 characters",
                                  text[-3000:]))
+
+
+@contextlib.contextmanager
+def private_bus(tmp: Path):
+    """A pipeline on its own port range (for module fixtures): ``(procs, probe)``; every
+    process started through ``procs`` is stopped and the range released at the end."""
+    from robovie.bus.session import free_port_base
+    mp = pytest.MonkeyPatch()
+    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(free_port_base()))
+    procs = Procs(tmp)
+    probe = BusProbe()
+    try:
+        yield procs, probe
+    finally:
+        probe.close()
+        procs.stop_all()
+        mp.undo()
 
 
 @pytest.fixture

@@ -9,10 +9,13 @@ evaluated is kept and plotted).  Success = no fall and >= min_progress_m in dura
 
     .venv/bin/python bench/slopes/run.py [--modes off,on] [--families ...] [--seeds 0,1,2,3]
         [--out bench/results/slopes] [--config bench/slopes/config.toml]
-        [--set corrector.gains.c_walking=0.02 ...]
+        [--set corrector:gains.c_walking=0.02 ...]
 
-``--set STAGE.SECTION.KEY=VALUE`` (repeatable; STAGE = fusion, slope or corrector) runs
-the sweep with that stage default changed, checked against the shipped keys; the report
+Each run is :func:`robovie.physics.lockstep.run_lockstep`: the services' stages with their
+shipped configs in the one event loop (what ``robovie up --sim physics`` runs, without the
+processes), the board's stand and blend from ``config/sim.toml``, the bus hop from
+``config/pipeline.toml``. ``--set SERVICE:section.key=value`` (repeatable, the services'
+names) runs the sweep with that key changed, checked against the shipped keys; the report
 lists the overrides it ran with.
 
 Writes <out>.md, <out>.json, <out>.png.  Runs on ``workers`` processes (both cores).
@@ -37,36 +40,22 @@ THESIS_KEY = {"incline_uphill": "incline", "incline_downhill": "incline", "incli
               "hand_tilt": "hand_tilt", "flat_then_incline": "flat_then_incline"}
 
 
-STAGES = ("fusion", "slope", "corrector")
-
-
-def stage_configs(overrides: list[str]) -> dict:
-    """``{stage: full config}`` from ``--set STAGE.SECTION.KEY=VALUE`` texts; an unknown
-    stage or key raises ``robovie.config.ConfigError`` (nothing runs on a typo)."""
-    from robovie.config import ConfigError, deep_merge, merge, parse_override
-    from robovie.corrector import load_corrector_config
-    from robovie.fusion import load_fusion_config
-    from robovie.slope import load_slope_config
-    loaders = {"fusion": load_fusion_config, "slope": load_slope_config, "corrector": load_corrector_config}
-    layers: dict = {}
-    for text in overrides:
-        layers = deep_merge(layers, parse_override(text))
-    for stage in layers:
-        if stage not in loaders:
-            raise ConfigError(stage, f"unknown stage; --set takes one of {', '.join(STAGES)}")
-    return {st: merge(loaders[st](), layers[st], st + ".") for st in layers}
+def check_overrides(overrides: list[str]) -> list[str]:
+    """``--set SERVICE:section.key=value`` texts, checked against the services' shipped
+    keys by the one config loader (an unknown service or key raises
+    ``robovie.config.ConfigError``: nothing runs on a typo)."""
+    from robovie.stages.config import pipeline_configs
+    pipeline_configs(overrides)
+    return list(overrides)
 
 
 def _job(args):
-    family, mode, slope, seed, run_cfg, stage_cfg = args
+    family, mode, slope, seed, run_cfg, overrides = args
     from robovie.physics.lockstep import run_lockstep
     corr, oracle = MODES[mode]
     t0 = time.perf_counter()
     s = run_lockstep("flat" if slope == 0 else family, seed, slope_deg=None if slope == 0 else slope,
-                     corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"],
-                     stand_s=run_cfg["stand_s"], blend_s=run_cfg["blend_s"], bus_delay_s=run_cfg["bus_delay_s"],
-                     fusion_config=stage_cfg.get("fusion"), slope_config=stage_cfg.get("slope"),
-                     corrector_config=stage_cfg.get("corrector"))
+                     corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"], overrides=overrides)
     d = s.as_dict()
     d.pop("extra")
     d.update({k: v for k, v in s.extra.items() if k != "trace"})
@@ -126,12 +115,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default=None)
     ap.add_argument("--out", default=str(REPO / "bench/results/slopes"))
     ap.add_argument("--max-deg", type=float, default=None)
-    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.SECTION.KEY=VALUE",
-                    help="change a stage default for this sweep (fusion, slope, corrector)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
+                    help="change a service's config for this sweep, e.g. corrector:gains.c_walking=0.02")
     args = ap.parse_args(argv)
     from robovie.config import ConfigError
     try:
-        stage_cfg = stage_configs(args.overrides)
+        overrides = check_overrides(args.overrides)
     except ConfigError as e:
         ap.error(f"--set: {e}")
     cfg = tomllib.loads(Path(args.config).read_text())
@@ -163,7 +152,7 @@ def main(argv=None) -> int:
             if not want:
                 break
             rnd += 1
-            jobs = [(k[0] if k[0] != "flat" else "incline_uphill", k[1], k[2] * step, seed, run_cfg, stage_cfg)
+            jobs = [(k[0] if k[0] != "flat" else "incline_uphill", k[1], k[2] * step, seed, run_cfg, overrides)
                     for k in pending for seed in seeds]
             print(f"round {rnd}: {len(pending)} levels, {len(jobs)} runs", file=sys.stderr, flush=True)
             results = defaultdict(list)
@@ -226,6 +215,9 @@ def _limits(family, mode, runs, level_half, step):
 
 
 def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
+    from robovie.sim.factory import sim_config
+    from robovie.stages.pipeline import pipeline_defaults
+    sim, pipe = sim_config()["sim"], pipeline_defaults()
     stages = ("shipped defaults" if not args.overrides
               else "shipped defaults except " + ", ".join(f"`{o}`" for o in args.overrides))
     out = Path(args.out)
@@ -248,13 +240,14 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 
     modes = [m for m in ("off", "on", "oracle") if any(m in v for v in table.values())]
-    lines = ["# Slope benchmark (physics, issue 8)", "",
+    lines = ["# Slope benchmark (physics)", "",
              f"Command: `{' '.join(['.venv/bin/python', 'bench/slopes/run.py'] + (sys.argv[1:]))}` "
              f"— {len(runs)} runs, {wall / 60:.1f} min on {cfg['run']['workers']} processes.", "",
-             f"MuJoCo model `robovie.physics` (defaults.toml), lockstep cores (FusionCore → SlopeEstimator → "
-             f"Corrector, {stages}), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
+             f"MuJoCo model `robovie.physics` (defaults.toml), the services' stages in the one event loop "
+             f"(`robovie.physics.lockstep`: usb-bridge → fusion → slope-estimator → corrector, {stages}), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
              f"±5 %, IMU noise/quirks). Success: no fall and ≥ {cfg['run']['min_progress_m']} m in "
-             f"{cfg['run']['duration_s']:.0f} s of walking (after {cfg['run']['stand_s']} s erect). Largest slope "
+             f"{cfg['run']['duration_s']:.0f} s of walking (after {sim['stand_s']} s erect, {sim['blend_s']} s blend: "
+             f"config/sim.toml; bus hop {pipe['bus_delay_s'] * 1e3:g} ms: config/pipeline.toml). Largest slope "
              f"passed by **every** seed / by **half** of them, bisection at {step}° (monotone success assumed).",
              "", "| scenario | " + " | ".join(f"{m} all | {m} half" for m in modes)
              + " | thesis predefined | thesis corrected | on/off (half) |",

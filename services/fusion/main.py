@@ -1,32 +1,17 @@
 """fusion: raw VS-IX001 counts → torso orientation (SPEC §4, §5, §8.2).
 
 Subscribes robovie/imu/raw (and robovie/vgyro), publishes robovie/orient for every
-sample. The algorithm is robovie.fusion.FusionCore; this file only wires it to the bus.
+sample. The algorithm is robovie.fusion.FusionCore behind robovie.stages.fusion.FusionStage;
+this file only wires it to the bus.
 """
-from robovie import bus
-from robovie.stages.fusion import FusionStage
 from robovie.bus.service import Service, exit_now
-from robovie.stages.common import stage_defaults
+from robovie.stages.config import service_defaults, validator
+from robovie.stages.fusion import FusionStage
 
 
 def main(argv=None) -> int:
-    svc = Service("fusion", stage_defaults("fusion"), __doc__)
-    cfg = svc.configure(argv)
-    stage = FusionStage(cfg)
-    pub = svc.publisher(bus.ORIENT)
-
-    def on_raw(msg, meta):
-        out = stage.on_raw(msg)
-        if out is None:
-            svc.count_drop(bus.IMU_RAW, "rejected_by_filter")
-        else:
-            pub.put(out)
-
-    svc.subscribe(bus.IMU_RAW, on_raw)
-    if cfg["fusion"]["use_vgyro"]:
-        svc.subscribe(bus.VGYRO, lambda msg, meta: stage.on_vgyro(msg, meta.recv_time))
-    svc.status_extra = stage.status
-    return svc.run()
+    svc = Service("fusion", service_defaults("fusion"), __doc__, validator("fusion"))
+    return svc.serve(FusionStage(svc.configure(argv)))
 
 
 if __name__ == "__main__":

@@ -4,16 +4,13 @@ A summary (counts, rates, gaps, lost samples per key) is printed at the end and 
 the file. A full disk or an unwritable path stops recording with a clear error and keeps
 what was written; a SIGKILL loses at most the last second.
 """
-from pathlib import Path
-
 from robovie.bus.service import Service, exit_now
+from robovie.stages.config import service_defaults
 from robovie.stages.recorder import run_recorder
-
-HERE = Path(__file__).resolve().parent
 
 
 def main(argv=None) -> int:
-    svc = Service("recorder", HERE / "config.toml", __doc__)
+    svc = Service("recorder", service_defaults("recorder"), __doc__)
     cfg = svc.configure(argv)
     return run_recorder(svc, cfg)
 

@@ -84,6 +84,33 @@ def merge(base: dict, layer: dict, prefix: str = "") -> dict:
     return out
 
 
+def split_service(text: str) -> tuple[str | None, str]:
+    """``SERVICE:section.key=value`` → (SERVICE, ``section.key=value``); no prefix → None.
+    The ':' counts only before the first '=' (values may hold ':', e.g. endpoints)."""
+    head, eq, _ = text.partition("=")
+    if eq and ":" in head:
+        service, _, rest = text.partition(":")
+        return service.strip(), rest
+    return None, text
+
+
+def split_overrides(texts: Iterable[str], services: Iterable[str], default: str | None = None) -> dict[str, list[str]]:
+    """The one override dialect, ``SERVICE:section.key=value`` (services' names), sorted
+    by service. An unknown service, or a text without one when there is no ``default``,
+    raises ConfigError naming it."""
+    names = list(services)
+    out: dict[str, list[str]] = {n: [] for n in names}
+    for text in texts:
+        service, kv = split_service(text)
+        service = service if service is not None else default
+        if service is None:
+            raise ConfigError(text, f"override must look like SERVICE:section.key=value, SERVICE one of {names}")
+        if service not in out:
+            raise ConfigError(service, f"unknown service in override {text!r}; one of {names}")
+        out[service].append(kv)
+    return out
+
+
 def parse_override(text: str) -> dict:
     """``a.b.c=VALUE`` → nested dict; VALUE is read as TOML, else as a bare string."""
     if "=" not in text:
@@ -146,8 +173,9 @@ def deep_merge(base: dict, extra: dict | None) -> dict:
 
 def load_core_defaults(defaults_path: str | Path, path: str | Path | None = None,
                        overrides: dict | None = None) -> dict:
-    """A core's ``defaults.toml``, then an optional TOML file, then a dict (by section)."""
+    """A core's ``defaults.toml``, then an optional TOML file, then a dict (by section),
+    strictly: a key the defaults do not have, or a value of the wrong type, is refused."""
     cfg = load_toml(defaults_path)
     if path is not None:
-        cfg = deep_merge(cfg, load_toml(path))
-    return deep_merge(cfg, overrides)
+        cfg = merge(cfg, load_toml(path))
+    return merge(cfg, overrides or {})

@@ -210,7 +210,7 @@ def leg_fk(geom: "LegGeometry", side: str, joints_rad: Mapping[str, float]) -> F
                     _wrap_rad(q1 + g["ankle_roll"]), _wrap_rad(beta))
 
 
-def sole_in_torso(model: "robovie.robot_model.RobotModel", side: str, joints_rad: Mapping[str, float]):
+def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
     """``(R, p)``: rotation sole -> torso and position (m) of the sole point G relative
     to the torso origin (the IMU), for motor angles (rad) of that leg.
 
@@ -231,13 +231,13 @@ def sole_in_torso(model: "robovie.robot_model.RobotModel", side: str, joints_rad
     return R, p
 
 
-def leg_joints_rad(model: "robovie.robot_model.RobotModel", side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:
+def leg_joints_rad(model, side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:
     """One leg's motor angles in rad (short keys) from a full joints dict in degrees."""
     names = model.leg_joint_names(side)
     return {short: math.radians(float(joints_deg[name])) for short, name in zip(LEG_JOINTS, names)}
 
 
-def with_leg_joints_deg(model: "robovie.robot_model.RobotModel", side: str, joints_deg: Mapping[str, float],
+def with_leg_joints_deg(model, side: str, joints_deg: Mapping[str, float],
                         leg_rad: Mapping[str, float]) -> dict[str, float]:
     """Copy of a full joints dict (deg) with one leg replaced by ``leg_rad`` (rad)."""
     out = dict(joints_deg)

@@ -34,10 +34,7 @@ def start_rig(procs, probe, tmp_path, *bridge_sets: str, sim_args: tuple = (), s
     """`robovie sim` + the usb-bridge service on our own socket; returns (sock, bridge
     process) once samples flow on robovie/imu/raw."""
     sock = str(tmp_path / sock_name)
-    procs.robovie("sim", "sim", "--socket", sock, *sim_args)
-    wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
-    bridge = procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"',
-                           *[x for s in bridge_sets for x in ("--set", s)])
+    _sim, bridge = procs.sim_rig(sock, sim_args, [x for s in bridge_sets for x in ("--set", s)])
     probe.listen(bus.IMU_RAW)
     try:
         probe.collect(bus.IMU_RAW, 5, timeout=10)

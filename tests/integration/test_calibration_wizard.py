@@ -3,7 +3,6 @@ as real processes: the wizard holds the simulated robot in each phase and must r
 the board's true constants (data/boards/sim_default.toml)."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
@@ -13,7 +12,7 @@ import pytest
 from robovie import bus
 from robovie.calibration import load_calibration
 from robovie.sim.config import load_board_config
-from conftest import REPO, wait_for
+from conftest import REPO
 
 pytestmark = pytest.mark.integration
 TRUE = load_board_config("sim_default")["imu"]
@@ -21,9 +20,7 @@ TRUE = load_board_config("sim_default")["imu"]
 
 def rig(procs, probe, tmp_path):
     sock = str(tmp_path / "sim.sock")
-    procs.robovie("sim", "sim", "--socket", sock, "--walk", "standing")
-    wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
-    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    procs.sim_rig(sock, ("--walk", "standing"))
     probe.collect(bus.IMU_RAW, 5, timeout=10)
 
 

@@ -32,10 +32,7 @@ class Loop:
         sock = str(tmp / "sim.sock")
         w = f'walk.name="{walk}"'
         sim_walk = [] if walk == "default" else ["--set", f'sim.walk="{walk}"']
-        procs.robovie("sim", "sim", "--socket", sock, "--scenario", scenario, *sim_walk,
-                      *[x for s in sim_sets for x in ("--set", s)])
-        wait_for(lambda: os.path.exists(sock), 15, what="the sim's socket")
-        procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+        procs.sim_rig(sock, ("--scenario", scenario, *sim_walk, *[x for s in sim_sets for x in ("--set", s)]))
         self.start_fusion()
         procs.service("slope-estimator", "--set", w, *[x for s in slope_sets for x in ("--set", s)])
         procs.service("corrector", "--set", w, *[x for s in corr_sets for x in ("--set", s)])
@@ -95,23 +92,13 @@ def settle_time(truth: list[dict], t0: float, limit_deg: float) -> float | None:
 
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
-    from conftest import BusProbe, Procs
-    from robovie.bus.session import free_port_base
+    from conftest import private_bus
     tmp = tmp_path_factory.mktemp("closed_loop")
-    mp = pytest.MonkeyPatch()
-    base = free_port_base()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
-    procs = Procs(tmp)
-    probe = BusProbe()
-    try:
+    with private_bus(tmp) as (procs, probe):
         # the corrector starts switched off: no offsets while fusion and the slope initialise
         lp = Loop(procs, probe, tmp, "standing", "flat", corr_sets=("stage.enabled=false",))
         lp.wait_ready()
         yield lp
-    finally:
-        probe.close()
-        procs.stop_all()
-        mp.undo()
 
 
 PLANES = [("pitch", 5.0), ("pitch", -5.0), ("pitch", 10.0), ("pitch", -10.0),

@@ -19,9 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from conftest import BusProbe, Procs, wait_for
+from conftest import private_bus, wait_for
 from robovie import bus
-from robovie.bus.session import free_port_base
 from test_closed_loop import Loop
 
 pytestmark = pytest.mark.integration
@@ -30,20 +29,11 @@ pytestmark = pytest.mark.integration
 @pytest.fixture(scope="module")
 def walk_loop(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("walk_loop")
-    mp = pytest.MonkeyPatch()
-    base = free_port_base()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
-    procs = Procs(tmp)
-    probe = BusProbe()
-    try:
+    with private_bus(tmp) as (procs, probe):
         lp = Loop(procs, probe, tmp, "default", "fixed:pitch_deg=10", corr_sets=("stage.enabled=false",),
                   listen=(bus.SIM_TRUTH, bus.SLOPE, bus.OFFSETS, bus.ORIENT))
         lp.wait_ready()
         yield lp
-    finally:
-        probe.close()
-        procs.stop_all()
-        mp.undo()
 
 
 def test_slope_while_walking_on_10_deg_mean_within_1_deg_std_under_1(walk_loop):

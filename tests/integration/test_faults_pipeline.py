@@ -17,15 +17,15 @@ from __future__ import annotations
 
 import os
 import signal
+import contextlib
 import subprocess
 import sys
 import time
 
 import pytest
 
-from conftest import REPO, BusProbe, Procs, wait_for
+from conftest import REPO, private_bus, wait_for
 from robovie import bus
-from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 RESULTS: list[tuple[str, str]] = []
 RATES = {bus.IMU_RAW: 200.0, bus.ORIENT: 200.0, bus.SLOPE: 200.0, bus.OFFSETS: 50.0}
@@ -68,30 +68,22 @@ def pipeline(tmp_path_factory):
         r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=128m", "tmpfs", str(rec_dir)],
                            capture_output=True, text=True)
         mounted = r.returncode == 0
-    mp = pytest.MonkeyPatch()
-    base = free_port_base()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
-    procs = Procs(tmp)
-    # uphill 5°, not flat: on flat ground the offsets are noise (median 0.09°, over 0.2° in 14 %
-    # of the ticks), so "correcting" (5 ticks in a row over 0.2°) came and went by chance and
-    # the fixture timed out in CI runs; on the plane the ankles alone take ~5°
-    up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
-                            "--scenario", "fixed:pitch_deg=-5", "--record-dir", str(rec_dir),
-                            "--status-every", "0"])
-    probe = BusProbe()
-    tape = Tape(probe.session)
-    try:
+    with contextlib.ExitStack() as stack:       # undone in reverse: processes stopped, then unmounted
+        stack.callback(_write_results)
+        if mounted:
+            stack.callback(subprocess.run, ["umount", "-l", str(rec_dir)], check=False)
+        procs, probe = stack.enter_context(private_bus(tmp))
+        # uphill 5°, not flat: on flat ground the offsets are noise (median 0.09°, over 0.2° in 14 %
+        # of the ticks), so "correcting" (5 ticks in a row over 0.2°) came and went by chance and
+        # the fixture timed out in CI runs; on the plane the ankles alone take ~5°
+        up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
+                                "--scenario", "fixed:pitch_deg=-5", "--record-dir", str(rec_dir),
+                                "--status-every", "0"])
+        tape = Tape(probe.session)
+        stack.callback(tape.sub.undeclare)
         wait_for(lambda: all(probe.status(s, 0.5) for s in STAGES), 40, 0.2, "every service's status")
         wait_for(lambda: correcting(tape, time.time() - 1.0), 40, 0.2, "the corrector correcting mid-walk")
         yield dict(procs=procs, probe=probe, tape=tape, up=up, rec_dir=rec_dir, mounted=mounted)
-    finally:
-        tape.sub.undeclare()
-        probe.close()
-        procs.stop_all()
-        if mounted:
-            subprocess.run(["umount", "-l", str(rec_dir)], check=False)
-        mp.undo()
-        _write_results()
 
 
 def _write_results():

@@ -69,9 +69,9 @@ def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, 
     probe.listen(bus.ORIENT)
     probe.listen(bus.SIM_TRUTH)
     procs.service("fusion", "--set", "fusion.use_vgyro=false")
-    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    procs.bridge_to(sock)
     # the robot stands still 4 s on the tilted plane, then walks on it
-    procs.robovie("sim", "sim", "--socket", sock, "--scenario", scenario, "--set", "sim.stand_s=4.0")
+    procs.sim(sock, "--scenario", scenario, "--set", "sim.stand_s=4.0")
     wait_for(lambda: os.path.exists(sock), 10, what="the sim's socket")
     try:
         probe.collect(bus.ORIENT, 5, timeout=15)

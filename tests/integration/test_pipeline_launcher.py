@@ -12,9 +12,8 @@ import time
 import msgpack
 import pytest
 
-from conftest import BusProbe, Procs, wait_for
+from conftest import private_bus, wait_for
 from robovie import bus
-from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 
@@ -22,20 +21,11 @@ STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("up")
-    mp = pytest.MonkeyPatch()
-    base = free_port_base()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(base))
-    procs = Procs(tmp)
-    up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
-                            "--record-dir", str(tmp / "rec"), "--status-every", "0"])
-    probe = BusProbe()
-    try:
+    with private_bus(tmp) as (procs, probe):
+        up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
+                                "--record-dir", str(tmp / "rec"), "--status-every", "0"])
         wait_for(lambda: all(probe.status(s, 0.5) for s in STAGES), 40, 0.2, "every service's status")
         yield procs, probe, up, tmp
-    finally:
-        probe.close()
-        procs.stop_all()
-        mp.undo()
 
 
 def test_a_sample_crosses_processes_on_each_of_the_four_keys(pipeline):

@@ -23,9 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import BusProbe, Procs, wait_for
+from conftest import private_bus, wait_for
 from robovie import bus
-from robovie.bus.session import free_port_base
 pytestmark = pytest.mark.integration
 RECORD_S = 30.0
 STAGES = ("fusion", "slope-estimator", "corrector")
@@ -36,12 +35,8 @@ DATA_KEYS = (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS, bus.SIM_TRUTH)
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recpipe")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("ROBOVIE_ZENOH_PORT_BASE", str(free_port_base()))
-    procs = Procs(tmp)
-    probe = BusProbe()
     sock = str(tmp / "sim.sock")
-    try:
+    with private_bus(tmp) as (procs, probe):
         rec = procs.service("recorder", "--set", f'recorder.directory="{tmp / "rec"}"',
                             "--set", "recorder.status_wait_s=0.2", "--set", "recorder.config_poll_s=1.0")
         wait_for(lambda: (st := probe.status("recorder", 0.5)) and st["state"] == "recording",
@@ -49,9 +44,7 @@ def recording(tmp_path_factory):
         for s in STAGES:  # subscribers first: they see the raw stream from seq 0
             procs.service(s)
         wait_for(lambda: all(probe.status(s, 0.5) for s in STAGES), 30, 0.2, "the stages' status")
-        procs.robovie("sim", "sim", "--socket", sock, "--body", "kinematic", "--scenario", "flat")
-        wait_for(lambda: os.path.exists(sock), 20, 0.1, "the sim socket")
-        procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+        procs.sim_rig(sock, ("--body", "kinematic", "--scenario", "flat"))
         wait_for(lambda: (st := probe.status("usb-bridge", 0.5))
                  and st["outputs"].get(bus.IMU_RAW, {}).get("published", 0) > 0, 30, 0.2, "raw IMU flowing")
         t0 = time.monotonic()
@@ -66,10 +59,6 @@ def recording(tmp_path_factory):
         files = sorted((tmp / "rec").glob("*.mcap"))
         yield dict(tmp=tmp, path=files[0] if files else None, files=files, pub_status=pub_status,
                    rec_status=rec_status, rc=rc, elapsed_s=elapsed, log=procs.log_of("recorder"))
-    finally:
-        probe.close()
-        procs.stop_all()
-        mp.undo()
 
 
 def _cli(*args, timeout=60) -> subprocess.CompletedProcess:

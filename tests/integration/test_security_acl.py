@@ -170,8 +170,8 @@ def test_wrong_unknown_or_missing_credentials_are_refused_a_session(procs, port_
 def test_only_the_corrector_gets_offsets_to_the_bridge(procs, port_base, secure, tmp_path, clients):
     start_router(procs, port_base, secure)
     sock = str(tmp_path / "sim.sock")
-    procs.robovie("sim", "sim", "--socket", sock)
-    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    procs.sim(sock)
+    procs.bridge_to(sock)
     observer = clients("recorder")          # a legitimate subscriber of robovie/offsets
     got = observer.listen(bus.OFFSETS)
     wait_for(lambda: (st := observer.status("usb-bridge")) and st["extra"]["connected"], 25, 0.2,
@@ -213,8 +213,8 @@ def test_only_the_bridge_puts_imu_raw(procs, port_base, secure, tmp_path, client
     assert drain(got) == []
     # the real bridge's samples arrive at fusion and at the subscriber
     sock = str(tmp_path / "sim.sock")
-    procs.robovie("sim", "sim", "--socket", sock)
-    procs.service("usb-bridge", "--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{sock}"')
+    procs.sim(sock)
+    procs.bridge_to(sock)
     wait_for(lambda: observer.status("fusion")["inputs"].get(bus.IMU_RAW, {}).get("received", 0) > 100,
              25, 0.2, "the bridge's imu/raw at fusion")
     msgs = drain(got)

@@ -18,27 +18,30 @@ def bench():
     return mod
 
 
-def test_set_overrides_one_key_and_keeps_the_rest(bench):
-    cfg = bench.stage_configs(["corrector.gains.c_walking=0.02", "slope.walking.q_deg2=1e-4"])
-    assert sorted(cfg) == ["corrector", "slope"]
+def test_set_overrides_reach_the_runs_stages_and_keep_the_rest():
+    """The bench's --set texts are the one override dialect: the lockstep's stages get them."""
+    from robovie.stages.config import pipeline_configs
+    cfg = pipeline_configs(["corrector:gains.c_walking=0.02", "slope-estimator:walking.q_deg2=1e-4"])
     shipped = load_corrector_config()
     assert cfg["corrector"]["gains"]["c_walking"] == 0.02 != shipped["gains"]["c_walking"]
     assert cfg["corrector"]["gains"]["c_b"] == shipped["gains"]["c_b"]
-    assert cfg["slope"]["walking"]["q_deg2"] == pytest.approx(1e-4)
-    assert bench.stage_configs([]) == {}
+    assert cfg["slope-estimator"]["walking"]["q_deg2"] == pytest.approx(1e-4)
+    assert pipeline_configs([])["corrector"]["gains"] == shipped["gains"]
 
 
-@pytest.mark.parametrize("bad, names", [("corrector.gains.c_walkin=0.02", "c_walkin"),
-                                        ("bridge.rate_hz=100", "bridge"),
-                                        ("corrector.gains.c_walking=fast", "c_walking")])
-def test_set_refuses_unknown_stages_keys_and_types(bench, bad, names):
+@pytest.mark.parametrize("bad, names", [("corrector:gains.c_walkin=0.02", "c_walkin"),
+                                        ("bridge:bridge.rate_hz=100", "bridge"),
+                                        ("slope:walking.q_deg2=1", "slope"),
+                                        ("corrector.gains.c_walking=0.02", "SERVICE"),
+                                        ("corrector:gains.c_walking=fast", "c_walking")])
+def test_set_refuses_unknown_services_keys_and_types(bench, bad, names):
     with pytest.raises(ConfigError, match=names):
-        bench.stage_configs([bad])
+        bench.check_overrides([bad])
 
 
 def test_a_bad_set_exits_before_any_run(bench, capsys):
     with pytest.raises(SystemExit) as e:
-        bench.main(["--set", "corrector.gains.nope=1", "--out", "/nonexistent/never-written"])
+        bench.main(["--set", "corrector:gains.nope=1", "--out", "/nonexistent/never-written"])
     assert e.value.code == 2
     assert "nope" in capsys.readouterr().err
 

@@ -12,11 +12,11 @@ from robovie.sim.config import load_board_config, load_usb_config
 from robovie.sim.imu_model import Vsix001Model
 from robovie.sim.scenarios import make_scenario
 from robovie.sim.usb_backend import get_inprocess_backend
-from robovie.stages.common import stage_defaults
+from robovie.stages.config import service_defaults
 
 MODEL = load_robot_model()
 BOARD_CFG = load_board_config()
-USB = {**load_usb_config(), "bridge": stage_defaults("usb-bridge")["bridge"]}  # the service's settings
+USB = {**load_usb_config(), "bridge": service_defaults("usb-bridge")["bridge"]}  # the service's settings
 RATE_HZ = USB["bridge"]["offset_rate_hz"]
 KNEE = "left_knee"
 KNEE_VAR = MODEL.offset_var_of(KNEE)

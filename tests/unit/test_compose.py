@@ -32,8 +32,10 @@ def test_every_service_folder_has_a_container_and_every_container_a_folder():
     assert sorted(labelled) == FOLDERS == sorted(
         ["usb-bridge", "fusion", "slope-estimator", "corrector", "recorder"])
     for folder in FOLDERS:
-        for f in ("main.py", "config.toml", "README.md"):
+        for f in ("main.py", "README.md"):
             assert (REPO / "services" / folder / f).exists(), f"services/{folder}/{f} missing"
+        # its defaults ship inside the package (a plain pip install configures it)
+        assert (REPO / "src/robovie/stages/defaults" / f"{folder}.toml").exists(), folder
 
 
 def test_router_is_pinned_to_the_python_zenoh_version():

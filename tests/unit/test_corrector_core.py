@@ -287,10 +287,10 @@ def test_foot_follow_pitch_zero_is_the_thesis_ankles_only():
 
 
 def test_foot_follow_pitch_is_a_run_time_parameter_of_the_stage():
-    from robovie.stages.common import stage_config
+    from robovie.stages.config import service_config
     from robovie.stages.corrector import CorrectorStage
     walk = synthetic_walk()
-    stage = CorrectorStage(stage_config("corrector"), model=MODEL, walk=walk)
+    stage = CorrectorStage(service_config("corrector"), model=MODEL, walk=walk)
     assert stage.set_params({"foot_follow_pitch": 0.0})["params"]["foot_follow_pitch"] == 0.0
     out, _ = run(stage.core, 400, slope=est(pitch=-8.0), pose=walk.pose_at(0.2))
     assert out.offsets_deg["left_knee"] == pytest.approx(0.0, abs=1e-9)

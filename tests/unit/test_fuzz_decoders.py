@@ -309,8 +309,8 @@ def test_usb_parsers_accept_what_the_board_builds():
 # ----------------------------------------------------------------------------- stages
 
 def _cfg(name):
-    from robovie.stages.common import stage_config
-    return stage_config(name)
+    from robovie.stages.config import service_config
+    return service_config(name)
 
 
 CFG = {n: _cfg(n) for n in ("fusion", "slope-estimator", "corrector", "usb-bridge")}
@@ -436,7 +436,7 @@ def test_corrector_stage_never_puts_an_offset_outside_the_joint_limits(events):
     for key, now, msg in events:
         CASES["stage:CorrectorStage"] += 1
         if key == "tick":
-            out, event = stage.tick(now)
+            out, event = stage.step(now)
             bus.encode(bus.OFFSETS, {**out, "seq": 0})
             if event is not None:
                 bus.encode(bus.event_key("corrector"), {**event, "seq": 0})
@@ -457,9 +457,10 @@ def bridge_rig():
     from robovie.sim.clock import ManualClock
     from robovie.sim.usb_backend import get_inprocess_backend
     from robovie.stages.bridge import BridgeStage
-    from robovie.stages.loop import build_sim_board
+    from robovie.sim.factory import build_board, default_spec
     clock = ManualClock(BASE_T)
-    board, model = build_sim_board("flat", "standing", clock)
+    board = build_board(default_spec(scenario="flat", walk="standing"), clock)
+    model = board.model
     backend = get_inprocess_backend(board, CFG["usb-bridge"]["usb"])
 
     def make():
@@ -488,8 +489,8 @@ def test_bridge_stage_writes_nothing_outside_the_joint_limits(bridge_rig, events
                 msg = {**msg, "t": max(0.0, now + msg["t"] - t_ev)}
             try:
                 stage.on_offsets(msg, now)
-            except ValueError as e:      # documented: unknown joint, counted by the service
-                assert "unknown joint" in str(e)
+            except bus.Dropped as e:     # refused and counted: a joint the robot does not have
+                assert e.reason == "unknown_joint"
                 assert any(n not in model.joints for n in msg["offsets_deg"])
         on_board = {n: board.var(j.offset_var) / j.servo_units_per_deg for n, j in model.joints.items()}
         check_offsets(on_board)

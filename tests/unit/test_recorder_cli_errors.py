@@ -38,7 +38,7 @@ def files(tmp_path_factory):
     (("play", "{d}/orient_only.mcap", "--start", "5", "--end", "2"), "must be after start_s"),
     (("plot", "{d}/garbage.mcap", "-o", "{d}/plots"), "is not an MCAP file"),
     (("replay-pipeline", "{d}/orient_only.mcap", "-o", "{d}/out.mcap"), "no robovie/imu/raw"),
-    (("replay-pipeline", "{d}/orient_only.mcap", "-o", "{d}/x.mcap", "--set", "nostage:a=1"), "STAGE:KEY=VALUE"),
+    (("replay-pipeline", "{d}/orient_only.mcap", "-o", "{d}/x.mcap", "--set", "nostage:a=1"), "unknown service"),
 ])
 def test_bad_input_is_one_clear_line_and_exit_2(files, args, expect):
     r = _cli(*[a.format(d=files) for a in args])

@@ -8,6 +8,7 @@ from robovie import bus
 from robovie.recorder import McapRecorder, build_metadata, read_messages
 from robovie.recorder.offline import PipelineError, replay_pipeline
 from robovie.recorder.synth import sample_payload
+from robovie.stages.pipeline import FunctionStage, Pipeline
 
 T0 = 50 * 10**9
 
@@ -44,9 +45,15 @@ def fake_slope(key, msg):
                              ready=True))]
 
 
+def stages(*fns):
+    """A pipeline of plain functions (each subscribes to what it reads), as a lab's own."""
+    keys = {"fake_fusion": [bus.IMU_RAW], "fake_slope": [bus.ORIENT], "downstream": [bus.SLOPE]}
+    return lambda **kw: Pipeline([FunctionStage(f, keys.get(f.__name__, [bus.IMU_RAW])) for f in fns], **kw)
+
+
 def test_stages_chain_and_output_holds_raw_truth_and_recomputed(rec_path, tmp_path):
     out = tmp_path / "out.mcap"
-    rep = replay_pipeline(rec_path, out, lambda: [fake_fusion, fake_slope])
+    rep = replay_pipeline(rec_path, out, stages(fake_fusion, fake_slope))
     assert rep["inputs"] == {bus.IMU_RAW: 200, bus.SIM_TRUTH: 50}
     assert rep["outputs"] == {bus.ORIENT: 200, bus.SLOPE: 200}
     assert rep["duration_s"] == pytest.approx(0.995) and rep["speed_x_realtime"] > 0
@@ -77,8 +84,8 @@ def test_a_stage_emitting_an_invalid_message_is_named_and_output_stays_readable(
         return []
 
     out = tmp_path / "out.mcap"
-    with pytest.raises(PipelineError, match=r"stage 0 \(broken\).*seq=100"):
-        replay_pipeline(rec_path, out, lambda: [broken], strict=True)
+    with pytest.raises(PipelineError, match=r"stage broken .*seq=100"):
+        replay_pipeline(rec_path, out, stages(broken), strict=True)
     res = read_messages(out, roles=["raw"])
     assert not res.cut_short and len([m for m in res.messages if m.key == bus.IMU_RAW]) == 101
 
@@ -97,7 +104,7 @@ def test_by_default_a_message_the_bus_refuses_is_dropped_and_counted_like_a_live
         return []
 
     out = tmp_path / "out.mcap"
-    rep = replay_pipeline(rec_path, out, lambda: [broken, downstream])
+    rep = replay_pipeline(rec_path, out, stages(broken, downstream))
     assert rep["refused"]["broken robovie/slope"]["count"] == 2
     assert "seq=100" in rep["refused"]["broken robovie/slope"]["first"]
     assert bus.SLOPE not in seen and bus.SLOPE not in rep["outputs"]
@@ -112,5 +119,5 @@ def test_a_recording_without_raw_imu_is_a_clear_error(tmp_path):
     rec.record(bus.ORIENT, sample_payload(bus.ORIENT, 0, 1.0), 1)
     rec.close()
     with pytest.raises(PipelineError, match="no robovie/imu/raw"):
-        replay_pipeline(p, tmp_path / "out.mcap", lambda: [fake_fusion])
+        replay_pipeline(p, tmp_path / "out.mcap", stages(fake_fusion))
     assert not (tmp_path / "out.mcap").exists()

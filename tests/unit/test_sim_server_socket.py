@@ -8,7 +8,7 @@ import usb.core
 
 from robovie import protocol as p
 from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
-from robovie.stages.common import stage_defaults
+from robovie.stages.config import service_defaults
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
 from robovie.sim.config import load_usb_config
@@ -16,7 +16,7 @@ from robovie.sim.factory import build_board, default_spec
 from robovie.sim.server import SimServer
 from robovie.sim.usb_backend import get_backend
 
-USB = {**load_usb_config(), "bridge": stage_defaults("usb-bridge")["bridge"]}  # the service's settings
+USB = {**load_usb_config(), "bridge": service_defaults("usb-bridge")["bridge"]}  # the service's settings
 IDS = dict(idVendor=USB["usb"]["vendor_id"], idProduct=USB["usb"]["product_id"])
 
 

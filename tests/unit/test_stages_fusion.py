@@ -1,5 +1,5 @@
 """FusionStage: the bias mode (and with it β) follows the gait seen in the pose status."""
-from robovie.stages.common import stage_config
+from robovie.stages.config import service_config
 from robovie.stages.fusion import FusionStage
 
 
@@ -9,7 +9,7 @@ def _raw(t, status):
 
 
 def _run(statuses, dt=0.005):
-    st = FusionStage(stage_config("fusion"))
+    st = FusionStage(service_config("fusion"))
     modes = []
     for i, s in enumerate(statuses):
         st.on_raw(_raw(1000.0 + i * dt, s))
@@ -18,7 +18,7 @@ def _run(statuses, dt=0.005):
 
 
 def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
-    cfg = stage_config("fusion")["filter"]
+    cfg = service_config("fusion")["filter"]
     # the standing and walking β of the configured mode (the tilt EKF has its own,
     # filter.tilt_beta_standing / tilt_beta_walking)
     tilt = cfg["mode"] == "tilt"
@@ -33,12 +33,12 @@ def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     _st, modes = _run([0] * 100 + gait)
     assert modes[-1] == ("walking", walking_beta)
     # the gait stops: back to standing once walking_hold_s has passed without changes
-    hold = stage_config("fusion")["fusion"]["walking_hold_s"]
+    hold = service_config("fusion")["fusion"]["walking_hold_s"]
     _st, modes = _run(gait + [gait[-1]] * int(hold / 0.005 + 50))
     assert modes[-1] == ("standing", standing_beta)
 
 
 def test_beta_reaches_the_filter_through_the_visual_gyro_wrapper():
-    st = FusionStage(stage_config("fusion", ["fusion.use_vgyro=true"]))
+    st = FusionStage(service_config("fusion", ["fusion.use_vgyro=true"]))
     st.core.filter.beta = 0.123
     assert st.vgyro.filter.beta == 0.123

@@ -16,7 +16,7 @@ import pytest
 
 from robovie.stages.loop import ClosedLoop
 from robovie.stages.slope import SlopeStage
-from robovie.stages.common import stage_config
+from robovie.stages.config import service_config
 
 
 def _settle(rows, t0, limit=1.0):
@@ -65,7 +65,7 @@ def test_without_corrections_the_torso_stays_on_the_plane_and_the_slope_is_read(
 
 
 def _slope_stage(delay_s):
-    cfg = stage_config("slope-estimator", [f"stage.offsets_delay_s={delay_s}", 'walk.name="standing"'])
+    cfg = service_config("slope-estimator", [f"stage.offsets_delay_s={delay_s}", 'walk.name="standing"'])
     return SlopeStage(cfg)
 
 

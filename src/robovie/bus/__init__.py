@@ -86,6 +86,15 @@ class EncodeError(ValueError):
     pass
 
 
+class Dropped(Exception):
+    """A stage refuses a decodable message (stale offsets, an unknown joint, a sample its
+    filter rejects): the service counts it under ``reason`` and goes on."""
+
+    def __init__(self, reason: str, message: str = ""):
+        super().__init__(message or reason)
+        self.reason, self.message = reason, message or reason
+
+
 @dataclass(frozen=True)
 class Field:
     """One typed field. ``kind``: int, float, bool, str, vec (fixed-length floats),

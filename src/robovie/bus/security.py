@@ -19,7 +19,6 @@ import json
 import os
 import secrets as _secrets
 import stat
-import sys
 from importlib import resources
 from pathlib import Path
 

@@ -33,7 +33,7 @@ import zenoh
 from robovie import __version__, bus
 from robovie.bus.metrics import RateLimitedLog, RateMeter
 from robovie.bus.session import add_zenoh_arguments, apply_zenoh_arguments, open_session
-from robovie.config import ConfigError, common_defaults, layered, load_toml, merge
+from robovie.config import ConfigError, common_defaults, layered, load_toml, merge, split_overrides
 
 log = logging.getLogger("robovie")
 
@@ -144,7 +144,7 @@ class Service:
                                     formatter_class=argparse.RawDescriptionHelpFormatter)
         p.add_argument("--config", metavar="FILE", help="TOML file layered over the shipped defaults")
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override one key, e.g. --set filter.beta=0.1 (repeatable)")
+                       help="override one key, e.g. --set filter.beta=0.1 or --set SERVICE:filter.beta=0.1 (repeatable)")
         p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
         p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
         add_zenoh_arguments(p)
@@ -155,7 +155,8 @@ class Service:
         p = parser or self.argument_parser()
         self.args = p.parse_args(argv)
         try:
-            cfg = layered(self.defaults(), self.args.config, self.args.set, self._validate)
+            sets = split_overrides(self.args.set, [self.name], default=self.name)[self.name]
+            cfg = layered(self.defaults(), self.args.config, sets, self._validate)
         except ConfigError as e:
             p.exit(2, f"robovie-{self.name}: {e}\n")
         cfg = apply_zenoh_arguments(cfg, self.args)
@@ -364,6 +365,43 @@ class Service:
             if self._stop_requested_at is not None:
                 self.log.info("stopped %.3f s after the request", time.monotonic() - self._stop_requested_at)
         return 0
+
+    def serve(self, stage) -> int:
+        """Run a pipeline stage (the protocol of :mod:`robovie.stages.pipeline`) on the bus:
+        each input key's decoded messages go to ``stage.on(key, msg, now)``, its periodic
+        ``tick(now)`` runs every ``1/tick_hz``, what either returns is published, the
+        stage's state, commands and status are the service's. The in-process pipeline
+        drives the same methods, so live and offline runs share one path."""
+        for key in stage.outputs:
+            self.publisher(key)
+
+        def emit(outs) -> None:
+            for key, msg in outs:
+                self.publisher(key).put(msg)
+                if key.startswith(bus.EVENTS + "/") and msg.get("kind") == "fall":
+                    self.log.warning("fall detected: %s", msg.get("detail", ""))
+            st = stage.state()
+            if st is not None:
+                self.set_state(*st)
+
+        def handler(key):
+            def on_msg(msg, meta):
+                try:
+                    emit(stage.on(key, msg, meta.recv_time))
+                except bus.Dropped as e:
+                    self.count_drop(key, e.reason, e.message)
+            return on_msg
+
+        for key in stage.inputs:
+            self.subscribe(key, handler(key))
+        if getattr(stage, "tick_hz", None):
+            self.every(1.0 / stage.tick_hz, lambda now: emit(stage.tick(now)))
+        for name, fn in stage.commands().items():
+            self.command(name, fn)
+        self.status_extra = stage.status
+        if hasattr(stage, "shutdown"):
+            self.on_stop(lambda: self.log.info("%s on exit: %s", stage.shutdown_note, stage.shutdown()))
+        return self.run()
 
     def on_stop(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread after the last sample, before the session closes."""

@@ -39,11 +39,11 @@ def add_record_arguments(p) -> None:
 def run_record(args) -> int:
     import threading
 
-    from robovie.cli.up import SERVICES_DIR
+    from robovie.stages.config import service_defaults
     from robovie.bus.service import Service
     from robovie.stages.recorder import run_recorder
 
-    svc = Service("recorder", SERVICES_DIR / "recorder" / "config.toml", "robovie record")
+    svc = Service("recorder", service_defaults("recorder"), "robovie record")
     argv = [x for s in args.set for x in ("--set", s)]
     for k in ("connect", "listen"):
         for e in getattr(args, k) or []:
@@ -221,7 +221,7 @@ def add_replay_pipeline_arguments(p) -> None:
     p.add_argument("file")
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--walk", default="default", help="the walk the robot played")
-    p.add_argument("--set", action="append", default=[], metavar="STAGE:KEY=VALUE",
+    p.add_argument("--set", action="append", default=[], metavar="SERVICE:section.key=value",
                    help="override a stage's config key, e.g. fusion:filter.beta=0.2")
     p.add_argument("--strict", action="store_true",
                    help="stop at the first message the bus would refuse (default: drop and count it, as live)")
@@ -230,10 +230,12 @@ def add_replay_pipeline_arguments(p) -> None:
 @_clear_errors("replay-pipeline")
 def run_replay_pipeline(args) -> int:
     from robovie.recorder import replay_pipeline
-    from robovie.stages.offline import make_offline_stages
+    from robovie.stages.pipeline import OFFLINE, offline_pipeline
 
-    report = replay_pipeline(args.file, args.output, lambda: make_offline_stages(args.walk, args.set),
-                             strict=args.strict)
+    from robovie.stages.config import pipeline_configs
+    pipeline_configs(args.set, services=OFFLINE, walk=args.walk)   # a typo is refused before any work
+    report = replay_pipeline(args.file, args.output,
+                             lambda **kw: offline_pipeline(args.set, walk=args.walk, **kw), strict=args.strict)
     print(json.dumps(report, indent=2, default=str))
     for what, r in report["refused"].items():
         print(f"refused {r['count']} message(s) from {what} (first: {r['first']})", file=sys.stderr)

@@ -70,9 +70,11 @@ class Launcher:
     def say(self, text: str) -> None:
         print(f"[robovie up] {text}", file=self.out, flush=True)
 
-    def start_all(self) -> None:
+    def start_all(self, names=None) -> None:
         now = time.monotonic()
         for c in self.children:
+            if names is not None and c.name not in names:
+                continue
             c.start(now)
             self.say(f"started {c.name} (pid {c.pid}){c.shell_note}")
             if c.ready is not None:
@@ -84,6 +86,8 @@ class Launcher:
         """Restart children that exited, with exponential back-off on repeated crashes."""
         now = time.monotonic()
         for c in self.children:
+            if c.proc is None and c.started_at == 0.0:
+                continue                  # not started yet (the robot waits for the pipeline)
             if c.proc is None:
                 if now >= c.next_start:
                     c.start(now)
@@ -146,6 +150,7 @@ def build_children(args) -> list[Child]:
     for w in without:
         if w not in PIPELINE:
             raise SystemExit(f"--without: unknown service {w!r} (one of {', '.join(PIPELINE)})")
+    sets = check_sets(args, replaced, without)
     z = common_defaults()["zenoh"]
     base = _port_base()
     env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base),
@@ -187,12 +192,30 @@ def build_children(args) -> list[Child]:
             argv += ["--set", f'walk.name="{args.walk}"']
         if name == "recorder" and args.record_dir:
             argv += ["--set", f'recorder.directory="{args.record_dir}"']
-        for s in args.service_set or []:
-            target, _, kv = s.partition(":")
-            if target == name:
-                argv += ["--set", kv]
+        for kv in sets[name]:
+            argv += ["--set", kv]
         children.append(Child(name, argv, env))
     return children
+
+
+def check_sets(args, replaced=(), without=()) -> dict[str, list[str]]:
+    """Every ``--set SERVICE:section.key=value`` checked against its service's effective
+    config (the one loader, :mod:`robovie.stages.config`) before anything starts: an
+    unknown service or key, a wrong type or an out-of-range value is one line and exit 2."""
+    from robovie.config import ConfigError, split_overrides
+    from robovie.stages.config import service_config
+    try:
+        sets = split_overrides(args.service_set or [], PIPELINE)
+        for name, kvs in sets.items():
+            if kvs and name not in replaced and name not in without:
+                service_config(name, kvs)
+        if not args.robot:       # the simulated robot's scenario and keys, the same way
+            from robovie.sim.factory import sim_config
+            sim_config([f"sim.scenario={args.scenario!r}", f"sim.body={args.sim!r}", *(args.sim_set or [])])
+    except ConfigError as e:
+        print(f"robovie up: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return sets
 
 
 def _secure_env(args, z: dict, base: int) -> dict:
@@ -219,8 +242,8 @@ def add_arguments(p) -> None:
     p.add_argument("--robot", action="store_true", help="use the real robot over USB (default: simulated)")
     p.add_argument("--sim", choices=("kinematic", "physics"), default="kinematic",
                    help="simulated body (default: kinematic)")
-    p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], KIND one of fixed, ramp, hand_tilt, "
-                        "flat_then_incline (e.g. fixed:pitch_deg=-10)")
+    p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], e.g. "
+                        "incline_uphill:slope_deg=6 or fixed:pitch_deg=-10 (`robovie sim --list-scenarios`)")
     p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key, e.g. sim.stand_s=5")
     p.add_argument("--sim-socket", default=os.environ.get("ROBOVIE_SIM_SOCKET", "/tmp/robovie-sim.sock"),
                    help="Unix socket of the simulated board")
@@ -236,6 +259,8 @@ def add_arguments(p) -> None:
     p.add_argument("--record-dir", help="where the recorder writes (default: its config)")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between health lines (0: never)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.add_argument("--start-timeout", type=float, default=30.0,
+                   help="longest wait for the pipeline's services before the simulated robot starts (s)")
     p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
 
 
@@ -253,11 +278,27 @@ def run(args) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    launcher.start_all()
+    # The robot comes last: the simulated board starts its erect stand (sim.stand_s) when it
+    # starts, so every stage is up by then and initialises on the robot at rest, as on the
+    # real robot, where the walk is started once the PC is ready (§7.1.2).
+    robot_side = [c.name for c in children if c.name in ("sim", "vgyro-sim")]
+    launcher.start_all([c.name for c in children if c.name not in robot_side])
     t0 = time.monotonic()
     next_health = t0 + max(args.status_every, 1.0)
     try:
         with tool_session(identity="launcher" if getattr(args, "secure", False) else None) as session:
+            if robot_side:
+                wanted = {c.name for c in children if c.name in PIPELINE and c.shell_note == ""}
+                deadline = time.monotonic() + args.start_timeout
+                while not stop["flag"] and time.monotonic() < deadline:
+                    if wanted <= set(alive_services(session, 0.5)):
+                        break
+                    launcher.poll()
+                    time.sleep(0.1)
+                else:
+                    if not stop["flag"]:
+                        launcher.say(f"not every service came up in {args.start_timeout:g} s; starting the robot anyway")
+                launcher.start_all(robot_side)
             while not stop["flag"]:
                 launcher.poll()
                 now = time.monotonic()

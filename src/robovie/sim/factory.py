@@ -13,7 +13,7 @@ service's own config), so a board built in process is the board ``robovie up`` r
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from importlib import resources
 
 import numpy as np
@@ -99,7 +99,12 @@ def validate_sim_config(cfg: dict) -> None:
 
 def _scenario(spec: BoardSpec) -> dict:
     """The scenario as a dict, for either body (physics presets normalised there)."""
+    from robovie.physics.scenarios import PRESETS
+    from robovie.sim.scenarios import SCENARIOS
     sc = parse_scenario(spec.scenario)
+    if sc["kind"] not in SCENARIOS and sc["kind"] not in PRESETS:
+        raise ValueError(f"unknown scenario {sc['kind']!r}; known: flat, {', '.join(SCENARIOS)}, "
+                         f"{', '.join(PRESETS)} (robovie sim --list-scenarios)")
     if spec.slope_deg is not None:
         sc = {**sc, "slope_deg": float(spec.slope_deg)}
     if spec.body == "kinematic":

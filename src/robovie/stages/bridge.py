@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 
+from robovie import bus
 from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
 from robovie.robot_model import load_robot_model
 
@@ -23,9 +24,16 @@ def make_backend(usb_cfg: dict):
 
 
 class BridgeStage:
-    def __init__(self, cfg: dict, model=None, backend=None, clock=time.time):
+    name = "usb-bridge"
+    inputs = (bus.OFFSETS,)
+    outputs = (bus.IMU_RAW,)
+    shutdown_note = "offsets zeroed"
+
+    def __init__(self, cfg: dict, model=None, backend=None, clock=None):
         b = cfg["bridge"]
         self.cfg = b
+        self.tick_hz = float(b["rate_hz"])          # the IMU loop, §7.1.3
+        clock = clock or time.time
         self.model = model or load_robot_model()
         self.clock = clock
         link = UsbLink(cfg["usb"], backend=backend if backend is not None else make_backend(cfg["usb"]),
@@ -56,12 +64,30 @@ class BridgeStage:
         unknown = [n for n in offsets if n not in self.model.joints]
         if unknown:
             self.counters["offsets_unknown_joint"] += 1
-            raise ValueError(f"offsets for unknown joint(s) {unknown[:3]}")
+            raise bus.Dropped("unknown_joint", f"offsets for unknown joint(s) {unknown[:3]}")
         self.core.submit(offsets, now)
         self.last_offsets_t, self.last_offsets_deg = msg["t"], dict(offsets)
         self._decay_from = self._decay_start = None
         self.counters["offsets_accepted"] += 1
         return True
+
+    # -- the stage protocol (robovie.stages.pipeline) ------------------------------------
+    def on(self, key: str, msg: dict, now: float) -> list:
+        if key == bus.OFFSETS and not self.on_offsets(msg, now) and self.core.link.connected:
+            raise bus.Dropped("stale_offsets", f"offsets computed {now - msg['t']:.3f} s before now")
+        return []
+
+    def tick(self, now: float) -> list:
+        msg = self.cycle()
+        return [] if msg is None else [(bus.IMU_RAW, msg)]
+
+    def state(self):
+        if self.connected:
+            return ("running", "")
+        return ("disconnected", f"{self.last_error}; retrying every {self.cfg['reconnect_interval_s']} s")
+
+    def commands(self) -> dict:
+        return {}
 
     def _watchdog(self, now: float) -> None:
         """No fresh offsets for offset_timeout_s: ramp what is on the robot to zero."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+from robovie import bus
 from robovie.corrector.corrector import Corrector
 from robovie.robot_model import load_robot_model
 from robovie.stages.pose import PoseTracker
@@ -17,7 +18,12 @@ LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_r
 
 
 class CorrectorStage:
+    name = "corrector"
+    inputs = (bus.ORIENT, bus.SLOPE, bus.IMU_RAW)
+    outputs = (bus.OFFSETS, bus.event_key("corrector"))
+
     def __init__(self, cfg: dict, model=None, walk=None):
+        self.tick_hz = float(cfg["stage"]["rate_hz"])   # the motor loop, §7.1.3
         self.model = model or load_robot_model()
         self.walk = walk or load_walk(cfg["walk"]["name"], model=self.model)
         self.core = Corrector(self.model, self.walk, cfg)
@@ -29,6 +35,30 @@ class CorrectorStage:
         self.last = None
         self.falls = 0
 
+    # -- the stage protocol (robovie.stages.pipeline) ------------------------------------
+    def on(self, key: str, msg: dict, now: float) -> list:
+        if key == bus.ORIENT:
+            self.on_orient(msg)
+        elif key == bus.SLOPE:
+            self.on_slope(msg)
+        elif key == bus.IMU_RAW:
+            self.on_raw(msg)
+        return []
+
+    def tick(self, now: float) -> list:
+        msg, event = self.step(now)
+        return [(bus.OFFSETS, msg)] if event is None else [(bus.OFFSETS, msg), (bus.event_key("corrector"), event)]
+
+    def state(self):
+        o = self.last
+        if o is None:
+            return None
+        return ("active" if o.active and o.envelope > 0 else "inactive", o.reason[:200])
+
+    def commands(self) -> dict:
+        return {"on": lambda req: self.set_enabled(True), "off": lambda req: self.set_enabled(False),
+                "set": self.set_params}
+
     def on_raw(self, msg: dict) -> None:
         self.pose.on_status(msg["t"], msg["pose_status"])
 
@@ -39,7 +69,7 @@ class CorrectorStage:
     def on_slope(self, msg: dict) -> None:
         self.slope = (SimpleNamespace(**msg), msg["t"])  # the attribute view the core reads
 
-    def tick(self, now: float) -> tuple[dict, dict | None]:
+    def step(self, now: float) -> tuple[dict, dict | None]:
         """(the robovie/offsets message, a fall event message or None)."""
         out = self.core.tick(now, self.orient, self.slope, self.pose.pose_at(now))
         self.last = out

@@ -11,6 +11,7 @@ import collections
 import math
 from importlib import resources
 
+from robovie import bus
 from robovie.calibration import load_calibration
 from robovie.fusion.pipeline import FusionCore, Quality
 from robovie.fusion.vgyro import VisualGyroFilter
@@ -37,9 +38,14 @@ class _VisualFilterAdapter:
 
 
 class FusionStage:
+    name = "fusion"
+    outputs = (bus.ORIENT,)
+    tick_hz = None
+
     def __init__(self, cfg: dict):
         f = cfg["fusion"]
         self.cfg = f
+        self.inputs = (bus.IMU_RAW, bus.VGYRO) if f["use_vgyro"] else (bus.IMU_RAW,)
         cal = load_calibration(f["calibration"] or default_calibration_path())
         self.core = FusionCore(cal, config=cfg)
         self.vgyro = VisualGyroFilter(self.core.filter) if f["use_vgyro"] else None
@@ -63,6 +69,23 @@ class FusionStage:
         while self._pose_changes and t - self._pose_changes[0] > self.cfg["walking_hold_s"]:
             self._pose_changes.popleft()
         self.core.set_bias_mode("walking" if len(self._pose_changes) >= 2 else "standing")
+
+    # -- the stage protocol (robovie.stages.pipeline) ------------------------------------
+    def on(self, key: str, msg: dict, now: float) -> list:
+        if key == bus.IMU_RAW:
+            out = self.on_raw(msg)
+            if out is None:
+                raise bus.Dropped("rejected_by_filter")
+            return [(bus.ORIENT, out)]
+        if key == bus.VGYRO:
+            self.on_vgyro(msg, now)
+        return []
+
+    def state(self):
+        return None
+
+    def commands(self) -> dict:
+        return {}
 
     def on_raw(self, msg: dict) -> dict | None:
         """A robovie/imu/raw message → a robovie/orient message (None: nothing usable)."""

@@ -1,11 +1,13 @@
-"""In-process closed loop: the simulated board → protocol packets → FusionStage →
-SlopeStage → CorrectorStage → offsets written back into the board's variables through
-the bridge's :class:`robovie.bridge.OffsetWriter` and protocol write packets.
+"""The simulated robot in the one stage event loop (:mod:`robovie.stages.pipeline`):
+the board (:func:`robovie.sim.factory.build_board`) behind the bridge's real pyusb code
+path (an in-process backend), and BridgeStage → FusionStage → SlopeStage → CorrectorStage
+with the services' effective configs, bus hops and pose tracking, on a
+:class:`robovie.sim.clock.ManualClock`.
 
-A fast, deterministic stand-in for the process pipeline (same stages, same packets, a
-:class:`robovie.sim.clock.ManualClock`): the IMU loop at ``imu_hz`` (200 Hz, §7.1.3), the
-corrector at ``motor_hz`` (50 Hz), writes coalesced at the bridge's offset rate. For tuning
-signs, gains and timing before confirming with processes::
+:func:`sim_pipeline` builds it (the physics lockstep and ``robovie sim-run`` use it too);
+:class:`ClosedLoop` steps it one bridge cycle at a time and returns one row per cycle, for
+tests that judge the kinematic body sample by sample (a cycle may be made late: a USB
+stall)::
 
     loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="standing")
     rows = loop.run(8.0)          # one row per IMU step: truth, estimate, offsets
@@ -15,17 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from robovie import protocol as proto
-from robovie.bridge import OffsetWriter
-from robovie.frames import (inclination_rad, quat_conjugate, quat_multiply, quat_normalize,
-                            remove_heading)
+from robovie import bus
+from robovie.frames import inclination_rad, quat_conjugate, quat_multiply, quat_normalize, remove_heading
 from robovie.sim.clock import ManualClock
-from robovie.stages.common import stage_config
-from robovie.stages.corrector import CorrectorStage
-from robovie.stages.fusion import FusionStage
-from robovie.stages.slope import SlopeStage
-
-T0_S = 1000.0   # the stages' clock starts here (bus times must be > 0)
+from robovie.stages.config import PIPELINE, pipeline_configs
+from robovie.stages.pipeline import T0_S, Pipeline, make_stages
 
 
 @dataclass
@@ -45,109 +41,114 @@ class Row:
     pose_index: int | None    # truth
 
 
-def build_sim_board(scenario="flat", walk="", clock=None, seed=0, quirks_off=(), stand_s=None,
-                    sim_overrides=()):
-    """The one board builder (:func:`robovie.sim.factory.build_board`) with the kinematic body."""
-    from robovie.sim.factory import board_spec_from_config, build_board, sim_config
-    s = sim_config(list(sim_overrides))["sim"]
-    kw = dict(body="kinematic", scenario=scenario, seed=seed, imu_quirks_off=tuple(quirks_off))
-    if walk:
-        kw["walk"] = walk
-    if stand_s is not None:
-        kw["stand_s"] = stand_s
-    board = build_board(board_spec_from_config(s, **kw), clock)
-    return board, board.model
+def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple = (), manual=(),
+                 bus_delay_s: float | None = None):
+    """(pipeline, board) for a :class:`robovie.sim.factory.BoardSpec`: the services' stages
+    on their effective configs (``SERVICE:section.key=value`` overrides; the stages get the
+    board's walk, as ``robovie up --walk`` gives it), the bridge reaching the board through
+    pyusb. ``corrections=False``: the corrector switched off (it publishes zero offsets).
+    ``oracle`` (diagnosis only): ``"orientation"`` replaces fusion's quaternion with the
+    true torso's at the sample's time, ``"slope"`` the slope estimate with the true plane."""
+    from robovie.sim.factory import build_board
+    from robovie.sim.usb_backend import get_inprocess_backend
+
+    clock = ManualClock()
+    board = build_board(spec, clock)
+    configs = pipeline_configs(overrides, services=PIPELINE, walk=spec.walk or "default")
+    backend = get_inprocess_backend(board, configs["usb-bridge"]["usb"])
+    holder: dict = {}
+    stages = make_stages(configs, model=board.model, backend=backend, clock=lambda: holder["p"].now())
+    p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s)
+    holder["p"] = p
+    if not corrections:
+        p.by_name["corrector"].set_enabled(False)
+    if oracle:
+        attach_oracle(p, board, oracle)
+    return p, board
+
+
+def attach_oracle(p: Pipeline, board, oracle) -> None:
+    """Diagnosis: the true torso orientation (at the raw sample's time) for fusion's, and/or
+    the true plane tilt as a ready slope estimate."""
+    truth_at: dict = {}
+
+    def on_publish(t, key, msg, payload):
+        if key == bus.IMU_RAW:
+            tr = board.truth()
+            truth_at[msg["t"]] = (remove_heading(quat_normalize(tr["torso_quat"])),
+                                  math.degrees(tr["plane_pitch_rad"]), math.degrees(tr["plane_roll_rad"]))
+            if len(truth_at) > 400:
+                del truth_at[next(iter(truth_at))]
+    p.taps.insert(0, on_publish)
+    if "orientation" in oracle:
+        def orient(msg):
+            tr = truth_at.get(msg["t"])
+            return msg if tr is None else {**msg, "quat_wxyz": [float(x) for x in tr[0]]}
+        p.rewrite[bus.ORIENT] = orient
+    if "slope" in oracle:
+        def slope(msg):
+            tr = truth_at.get(msg["t"])
+            return msg if tr is None else {**msg, "slope_pitch_deg": tr[1], "slope_roll_deg": tr[2],
+                                           "var_pitch_deg2": 0.0, "var_roll_deg2": 0.0, "ready": True}
+        p.rewrite[bus.SLOPE] = slope
 
 
 class ClosedLoop:
-    def __init__(self, scenario="flat", walk="standing", overrides=(), *, imu_hz=200.0, motor_hz=50.0,
-                 seed=0, quirks_off=(), stand_s=None, corrections=True, offset_delay_steps=1,
-                 truth_orientation=False):
-        self.clock = ManualClock()
-        self.board, self.model = build_sim_board(scenario, walk, self.clock, seed, quirks_off, stand_s)
-        walk_name = walk or "default"
-        ov = {"fusion": [], "slope-estimator": [], "corrector": []}
-        for o in overrides:
-            stage, _, kv = o.partition(":")
-            ov[stage].append(kv)
-        self.fusion = FusionStage(stage_config("fusion", ov["fusion"]))
-        self.slope = SlopeStage(stage_config("slope-estimator", [f'walk.name="{walk_name}"',
-                                                                 *ov["slope-estimator"]]), model=self.model)
-        ccfg = stage_config("corrector", [f'walk.name="{walk_name}"', *ov["corrector"]])
-        self.corrector = CorrectorStage(ccfg, model=self.model, walk=self.slope.walk)
-        bcfg = stage_config("usb-bridge")
-        self.writer = OffsetWriter(self.model, bcfg["bridge"]["offset_rate_hz"])
+    """The kinematic board in the pipeline, one bridge cycle per :meth:`step` (``dt`` after
+    the previous one: set ``loop.dt`` for a late read)."""
+
+    def __init__(self, scenario="flat", walk="standing", overrides=(), *, imu_hz=200.0, seed=0,
+                 quirks_off=(), stand_s=None, corrections=True, truth_orientation=False, sim_overrides=()):
+        from robovie.sim.factory import board_spec_from_config, sim_config
+        s = sim_config(list(sim_overrides))["sim"]
+        kw = dict(body="kinematic", scenario=scenario, seed=seed, imu_quirks_off=tuple(quirks_off), walk=walk)
+        if stand_s is not None:
+            kw["stand_s"] = stand_s
+        self.pipeline, self.board = sim_pipeline(board_spec_from_config(s, **kw), overrides,
+                                                 corrections=corrections, manual=("usb-bridge",),
+                                                 oracle=("orientation",) if truth_orientation else ())
+        self.model, self.clock = self.board.model, self.pipeline.clock
+        st = self.pipeline.by_name
+        self.bridge, self.fusion, self.slope, self.corrector = (st["usb-bridge"], st["fusion"],
+                                                                st["slope-estimator"], st["corrector"])
+        self.writer = self.bridge.core.writer
         self.dt = 1.0 / imu_hz
-        self.motor_every = max(1, round(imu_hz / motor_hz))
-        self.corrections = corrections
-        if not corrections:   # "without corrections": the corrector is switched off (offsets 0)
-            self.corrector.set_enabled(False)
-        self.offset_delay_steps = offset_delay_steps
-        # diagnostic only: the slope and corrector stages get the simulator's true torso
-        # orientation instead of fusion's (fusion still runs, for its error)
-        self.truth_orientation = truth_orientation
-        self.fusion_err_deg: list[float] = []   # bus hop corrector → bridge, in IMU steps
-        self._pending: list[tuple[int, dict]] = []
-        self.k = 0
+        self.fusion_err_deg: list[float] = []
+        self.last_orient: dict | None = None
         self.last_offsets: dict | None = None
         self.offsets_log: list[tuple[float, dict]] = []
+        self.pipeline.taps.append(self._observe)
 
-    # -- the bridge's side ---------------------------------------------------------------
-    def _read(self, t: float) -> dict:
-        ax, ay, az, gx, gy = proto.parse_imu_reply(self.board.handle(proto.read_imu_packet())[0])
-        idx, status = proto.parse_var_reply(self.board.handle(proto.read_var_packet(self.model.status_var))[0])
-        return dict(t=t, acc_x_counts=ax, acc_y_counts=ay, acc_z_counts=az, gyro_x_counts=gx,
-                    gyro_y_counts=gy, pose_status=status, source="sim")
-
-    def _write(self, now: float) -> None:
-        writes = self.writer.due_writes(now)
-        for var, units in writes:
-            self.board.handle(proto.write_var_packet(var, units))
-        self.writer.mark_written(writes, now)
+    def _observe(self, t, key, msg, payload) -> None:
+        if key == bus.ORIENT and self.pipeline.rewrite.get(bus.ORIENT) is None:
+            tq = quat_normalize(self.board.truth()["torso_quat"])
+            self.fusion_err_deg.append(math.degrees(inclination_rad(
+                quat_multiply(quat_conjugate(remove_heading(tq)), remove_heading(msg["quat_wxyz"])))))
+            self.last_orient = msg
+        elif key == bus.ORIENT:
+            self.last_orient = msg
+        elif key == bus.OFFSETS:
+            self.last_offsets = msg
+            self.offsets_log.append((t, msg))
 
     def board_offsets_deg(self) -> dict:
         """What the board's offset variables hold now, degrees per joint."""
         return {n: self.board.var(j.offset_var) / j.servo_units_per_deg for n, j in self.model.joints.items()}
 
-    # -- one IMU step ----------------------------------------------------------------------
     def step(self) -> Row:
-        self.clock.advance(self.dt)
-        t = T0_S + self.clock.now_s()
-        raw = self._read(t)
-        self.slope.on_raw(raw)
-        self.corrector.on_raw(raw)
-        orient = self.fusion.on_raw(raw)
-        if orient is not None:
-            tq = quat_normalize(self.board.truth()["torso_quat"])
-            self.fusion_err_deg.append(math.degrees(inclination_rad(
-                quat_multiply(quat_conjugate(remove_heading(tq)), remove_heading(orient["quat_wxyz"])))))
-            if self.truth_orientation:
-                orient = {**orient, "quat_wxyz": [float(x) for x in remove_heading(tq)]}
-            self.corrector.on_orient(orient)
-            sl = self.slope.on_orient(orient, t)
-            if sl is not None:
-                self.corrector.on_slope(sl)
-        if self.k % self.motor_every == 0:
-            msg, _event = self.corrector.tick(t)
-            self.slope.on_offsets(msg)
-            self.last_offsets = msg
-            self.offsets_log.append((t, msg))
-            self._pending.append((self.k + self.offset_delay_steps, msg))
-        while self._pending and self._pending[0][0] <= self.k:
-            _, msg = self._pending.pop(0)
-            self.writer.submit(msg["offsets_deg"], t)
-        self._write(t)
-        self.k += 1
+        t = self.pipeline.now() + self.dt
+        self.pipeline.step_stage("usb-bridge", t)
         tr = self.board.truth()
         est = self.slope.last
+        o = self.last_orient
         q = quat_normalize(tr["torso_quat"])
         return Row(t=self.clock.now_s(), torso_incl_deg=math.degrees(inclination_rad(q)),
                    torso_roll_deg=math.degrees(tr["torso_roll_rad"]),
                    torso_pitch_deg=math.degrees(tr["torso_pitch_rad"]),
                    plane_pitch_deg=math.degrees(tr["plane_pitch_rad"]),
                    plane_roll_deg=math.degrees(tr["plane_roll_rad"]),
-                   est_roll_deg=orient["roll_deg"] if orient else math.nan,
-                   est_pitch_deg=orient["pitch_deg"] if orient else math.nan,
+                   est_roll_deg=o["roll_deg"] if o else math.nan,
+                   est_pitch_deg=o["pitch_deg"] if o else math.nan,
                    slope_pitch_deg=est.slope_pitch_deg if est else math.nan,
                    slope_roll_deg=est.slope_roll_deg if est else math.nan,
                    slope_ready=bool(est and est.ready),
@@ -160,3 +161,6 @@ class ClosedLoop:
     def set_scenario(self, spec: str) -> None:
         from robovie.sim.scenarios import make_scenario, parse_scenario
         self.board.body.scenario = make_scenario(parse_scenario(spec))
+
+
+__all__ = ["Row", "ClosedLoop", "sim_pipeline", "attach_oracle", "T0_S"]

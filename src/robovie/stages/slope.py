@@ -16,6 +16,7 @@ import collections
 import math
 from types import SimpleNamespace
 
+from robovie import bus
 from robovie.robot_model import load_robot_model
 from robovie.slope.estimator import SlopeEstimator
 from robovie.stages.pose import PoseTracker
@@ -25,6 +26,11 @@ VAR_CAP_DEG2 = 1e6  # the bus's range for an unknown variance
 
 
 class SlopeStage:
+    name = "slope-estimator"
+    inputs = (bus.ORIENT, bus.IMU_RAW, bus.OFFSETS)
+    outputs = (bus.SLOPE, bus.event_key("slope-estimator"))
+    tick_hz = None
+
     def __init__(self, cfg: dict, model=None, walk=None):
         s = cfg["stage"]
         self.cfg = s
@@ -38,6 +44,36 @@ class SlopeStage:
         self._hist: collections.deque = collections.deque(maxlen=64)   # (t, offsets), t increasing
         self.last = None
         self.was_ready = False
+
+    # -- the stage protocol (robovie.stages.pipeline) ------------------------------------
+    def on(self, key: str, msg: dict, now: float) -> list:
+        if key == bus.IMU_RAW:
+            self.on_raw(msg)
+        elif key == bus.OFFSETS:
+            self.on_offsets(msg)
+        elif key == bus.ORIENT:
+            out = self.on_orient(msg, now)
+            if out is None:
+                return []
+            outs = [(bus.SLOPE, out)]
+            if self.ready_changed(out):
+                outs.append((bus.event_key("slope-estimator"),
+                             dict(t=out["t"], kind="ready" if out["ready"] else "not_ready",
+                                  detail=self.status()["reason"] or "estimate initialised")))
+            return outs
+        return []
+
+    def state(self):
+        """The service's state line: one change per readiness change, not one per sample
+        while the 200 rest samples are collected (the count is in the status)."""
+        if self.last is None:
+            return None
+        reason = self.last.reason
+        return ("running" if self.was_ready else "not_ready",
+                "initialising" if reason.startswith("initialising") else reason)
+
+    def commands(self) -> dict:
+        return {"reset": lambda req: self.reset()}
 
     def on_raw(self, msg: dict) -> None:
         self.pose.on_status(msg["t"], msg["pose_status"])

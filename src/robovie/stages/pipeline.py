@@ -1,0 +1,238 @@
+"""The one stage event loop: the pipeline's stages in one process, on one clock.
+
+Every pipeline stage (:class:`~robovie.stages.bridge.BridgeStage`,
+:class:`~robovie.stages.fusion.FusionStage`, :class:`~robovie.stages.slope.SlopeStage`,
+:class:`~robovie.stages.corrector.CorrectorStage`) speaks one small protocol, and the
+live service shells (:meth:`robovie.bus.service.Service.serve`) and this loop drive it the
+same way:
+
+* ``name``, ``inputs`` (bus keys it subscribes to), ``outputs`` (keys it publishes),
+  ``tick_hz`` (its own periodic task, or None);
+* ``on(key, msg, now) -> [(key, msg), ...]``: a decoded message arrives at ``now``;
+  raising :class:`robovie.bus.Dropped` refuses it (counted by reason);
+* ``tick(now) -> [(key, msg), ...]``; ``state() -> (state, detail) | None``;
+  ``commands() -> {name: handler}``; ``status() -> dict``.
+
+:class:`Pipeline` is the bus in process: a message published at ``t`` reaches each
+subscriber ``bus_delay_s`` later (one hop, ``config/pipeline.toml``), events run in
+(time, sequence) order, so a run is deterministic. Used by ``robovie replay-pipeline``
+(raw samples injected at their recorded times), the in-process kinematic loop
+(:mod:`robovie.stages.loop`) and the physics lockstep (:mod:`robovie.physics.lockstep`),
+with the services' effective configs (:mod:`robovie.stages.config`).
+"""
+from __future__ import annotations
+
+import heapq
+import tomllib
+from importlib import resources
+from typing import Callable, Iterable
+
+from robovie import bus
+from robovie.stages.config import PIPELINE, pipeline_configs
+
+T0_S = 1000.0   # in-process runs start here (bus times must be > 0)
+
+
+def pipeline_defaults() -> dict:
+    return tomllib.loads(resources.files("robovie").joinpath("config/pipeline.toml").read_text())["pipeline"]
+
+
+class PipelineError(RuntimeError):
+    """A stage failed (or, strict, produced a message the bus would refuse)."""
+
+
+class FunctionStage:
+    """A plain function ``fn(key, msg) -> [(key, msg)]`` as a stage (a lab's own stage in
+    an offline run, tests)."""
+
+    tick_hz = None
+
+    def __init__(self, fn: Callable, inputs: Iterable[str], outputs: Iterable[str] = (), name: str | None = None):
+        self.fn, self.inputs, self.outputs = fn, tuple(inputs), tuple(outputs)
+        self.name = name or getattr(fn, "__name__", "stage")
+
+    def on(self, key, msg, now):
+        return self.fn(key, msg) or []
+
+
+class Pipeline:
+    """The stages on one simulated clock; see the module docstring.
+
+    ``clock``: a :class:`robovie.sim.clock.ManualClock` the loop sets to ``t − t0_s`` as
+    events run (the simulated board reads the same clock). ``encode``: validate every
+    message as a live publisher does (a message the bus refuses is not delivered, counted
+    in ``refused``, or with ``strict`` raises)."""
+
+    def __init__(self, stages: Iterable, *, bus_delay_s: float | None = None, t0_s: float = T0_S,
+                 clock=None, encode: bool = True, strict: bool = False, manual: Iterable[str] = ()):
+        from robovie.sim.clock import ManualClock
+        self.stages = list(stages)
+        self.by_name = {s.name: s for s in self.stages}
+        self.bus_delay_s = float(pipeline_defaults()["bus_delay_s"] if bus_delay_s is None else bus_delay_s)
+        self.t0_s = float(t0_s)
+        self.clock = clock or ManualClock()
+        self.encode, self.strict = encode, strict
+        self.subscribers: dict[str, list] = {}
+        for s in self.stages:
+            for key in s.inputs:
+                self.subscribers.setdefault(key, []).append(s)
+        # observers of every publication: tap(t, key, msg, payload bytes or None)
+        self.taps: list[Callable] = []
+        self.rewrite: dict[str, Callable[[dict], dict]] = {}        # diagnosis: replace a key's messages
+        self.seq: dict[str, int] = {}
+        self.refused: dict[str, dict] = {}
+        self.dropped: dict[str, int] = {}
+        self.published: dict[str, int] = {}
+        self._heap: list = []
+        self._n = 0
+        self._ticks: list = []
+        manual = set(manual)       # stages whose tick the caller drives (step_stage): a USB stall test
+        for s in self.stages:
+            if getattr(s, "tick_hz", None) and s.name not in manual:
+                self.every(1.0 / s.tick_hz, s, first_s=self.t0_s + 1.0 / s.tick_hz)
+
+    # -- time ----------------------------------------------------------------------------
+    def now(self) -> float:
+        return self.t0_s + self.clock.now_s()
+
+    def _push(self, t: float, kind: str, a=None, b=None, c=None) -> None:
+        heapq.heappush(self._heap, (round(t, 9), self._n, kind, a, b, c))
+        self._n += 1
+
+    def every(self, period_s: float, what, first_s: float | None = None) -> None:
+        """A stage's tick, or ``what(now)`` (an observer: truth, a monitor) every ``period_s``."""
+        self._push(self.now() + period_s if first_s is None else first_s, "tick", what, float(period_s))
+
+    # -- the bus -------------------------------------------------------------------------
+    def publish(self, t: float, key: str, msg: dict, source: str = "", cause: dict | None = None) -> bool:
+        """Publish ``msg`` on ``key`` at ``t``: ``seq`` and a missing ``t`` are added (the
+        cause's time for a reaction to a message, else ``t``), validated, seen by the taps
+        at ``t`` and delivered to every subscriber ``bus_delay_s`` later."""
+        msg = dict(msg)
+        msg.setdefault("t", t if cause is None else cause.get("t", t))
+        if key in self.rewrite:
+            msg = self.rewrite[key](msg)
+        msg["seq"] = self.seq.get(key, 0)
+        payload = None
+        if self.encode:
+            try:
+                payload = bus.encode(key, msg)
+            except bus.EncodeError as e:
+                why = (f"on seq={cause.get('seq')} t={cause.get('t')}" if cause is not None
+                       else f"at t={t}") + f": {e}"
+                if self.strict:
+                    raise PipelineError(f"stage {source or '?'} published an invalid {key} {why}") from e
+                r = self.refused.setdefault(f"{source} {key}", {"count": 0, "first": ""})
+                if not r["count"]:
+                    r["first"] = why
+                r["count"] += 1
+                return False
+        self.seq[key] = msg["seq"] + 1
+        self.published[key] = self.published.get(key, 0) + 1
+        for tap in self.taps:
+            tap(t, key, msg, payload)
+        for s in self.subscribers.get(key, ()):
+            if s.name != source:
+                self._push(t + self.bus_delay_s, "deliver", s, key, msg)
+        return True
+
+    def inject(self, key: str, msg: dict, t: float | None = None) -> None:
+        """An outside source's message (a recording's raw sample) delivered to the
+        subscribers ``bus_delay_s`` after ``t`` (default now), as published; not re-encoded."""
+        t = self.now() if t is None else t
+        for s in self.subscribers.get(key, ()):
+            self._push(t + self.bus_delay_s, "deliver", s, key, msg)
+
+    def _emit(self, t: float, stage, outs, cause: dict | None = None) -> None:
+        for key, msg in outs or ():
+            self.publish(t, key, msg, stage.name, cause)
+
+    # -- the loop ------------------------------------------------------------------------
+    def run_until(self, t_end: float) -> None:
+        """Run every event up to ``t_end`` (absolute time), then hold the clock there."""
+        heap = self._heap
+        while heap and heap[0][0] <= t_end + 1e-12:
+            t, _n, kind, a, b, c = heapq.heappop(heap)
+            if t - self.t0_s > self.clock.now_s():
+                self.clock.set(t - self.t0_s)
+            if kind == "deliver":
+                stage, key, msg = a, b, c
+                try:
+                    outs = stage.on(key, msg, t)
+                except bus.Dropped as e:
+                    self.dropped[f"{stage.name} {e.reason}"] = self.dropped.get(f"{stage.name} {e.reason}", 0) + 1
+                    continue
+                except Exception as e:
+                    raise PipelineError(f"stage {stage.name} failed on {key} seq={msg.get('seq')} "
+                                        f"t={msg.get('t')}: {e!r}") from e
+                self._emit(t, stage, outs, msg)
+            else:
+                what, period = a, b
+                self._push(t + period, "tick", what, period)
+                if callable(what):
+                    if what(t) is StopIteration:
+                        self._heap.clear()
+                        self.stopped_at = t
+                        return
+                else:
+                    try:
+                        outs = what.tick(t)
+                    except Exception as e:
+                        raise PipelineError(f"stage {what.name} failed in its tick at t={t}: {e!r}") from e
+                    self._emit(t, what, outs)
+        if t_end - self.t0_s > self.clock.now_s():
+            self.clock.set(t_end - self.t0_s)
+
+    def step_stage(self, name: str, t: float) -> None:
+        """Run up to ``t``, then one tick of stage ``name`` at ``t`` (a caller-driven clock)."""
+        self.run_until(t)
+        stage = self.by_name[name]
+        self._emit(t, stage, stage.tick(t))
+
+    def run_for(self, seconds: float) -> None:
+        self.run_until(self.now() + seconds)
+
+    def status(self) -> dict:
+        return {s.name: s.status() for s in self.stages if hasattr(s, "status")}
+
+
+# -- building the pipeline's stages ---------------------------------------------------------
+
+def make_stages(configs: dict[str, dict], *, model=None, backend=None, clock=None,
+                services: Iterable[str] = PIPELINE) -> list:
+    """The stages of ``services`` from their effective configs (:func:`pipeline_configs`),
+    sharing one robot model and walk. ``backend``/``clock``: the bridge's pyusb backend
+    (the simulated board in process) and its time source."""
+    from robovie.robot_model import load_robot_model
+    model = model or load_robot_model()
+    out, walk = [], None
+    for name in services:
+        cfg = configs[name]
+        if name == "usb-bridge":
+            from robovie.stages.bridge import BridgeStage
+            out.append(BridgeStage(cfg, model=model, backend=backend, clock=clock))
+        elif name == "fusion":
+            from robovie.stages.fusion import FusionStage
+            out.append(FusionStage(cfg))
+        elif name == "slope-estimator":
+            from robovie.stages.slope import SlopeStage
+            st = SlopeStage(cfg, model=model, walk=walk)
+            walk = walk or st.walk
+            out.append(st)
+        elif name == "corrector":
+            from robovie.stages.corrector import CorrectorStage
+            st = CorrectorStage(cfg, model=model, walk=walk)
+            walk = walk or st.walk
+            out.append(st)
+        else:
+            raise ValueError(f"not a pipeline stage: {name!r}")
+    return out
+
+
+OFFLINE = ("fusion", "slope-estimator", "corrector")
+
+
+def offline_pipeline(overrides: Iterable[str] = (), walk: str = "default", **kw) -> Pipeline:
+    """fusion → slope-estimator → corrector, no bridge: ``robovie replay-pipeline``'s."""
+    configs = pipeline_configs(overrides, services=OFFLINE, walk=walk)
+    return Pipeline(make_stages(configs, services=OFFLINE), **kw)
