@@ -18,6 +18,7 @@ rate as §8.5 requires (two transactions per cycle instead of one).
 """
 from __future__ import annotations
 
+import errno
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,6 +32,26 @@ from robovie import protocol as proto
 
 class Disconnected(Exception):
     """The board is not reachable (unplugged, not found, USB error)."""
+
+
+class DeviceNotFound(Disconnected):
+    """No USB device with the configured ids."""
+
+
+class PermissionDenied(Disconnected):
+    """The device is there but this user may not open it (no udev rule, EACCES)."""
+
+
+class DeviceBusy(Disconnected):
+    """Another program holds the device or its interface (EBUSY)."""
+
+
+class ClaimFailed(Disconnected):
+    """The interface could not be claimed (a kernel driver would not let go, no such interface)."""
+
+
+def _usb_errno(e: Exception):
+    return getattr(e, "errno", None)
 
 
 class LinkTimeout(Exception):
@@ -61,6 +82,7 @@ class UsbLink:
         self.backend = backend
         self.clock = clock
         self.dev = None
+        self.kernel_driver_detached = False
         self.counters = {"connects": 0, "disconnects": 0, "stale_replies": 0, "timeouts": 0}
 
     @property
@@ -68,19 +90,51 @@ class UsbLink:
         return self.dev is not None
 
     def connect(self) -> None:
+        """Find, open, detach a kernel driver if one holds the interface, configure, claim.
+        Each failure is its own :class:`Disconnected` subclass (``robovie doctor`` says
+        which step failed and what fixes it); ``kernel_driver_detached`` tells whether a
+        driver had to be detached."""
+        ids = f"{self.vendor_id:04x}:{self.product_id:04x}"
+
+        def fail(step: str, e: usb.core.USBError) -> Disconnected:
+            if _usb_errno(e) in (errno.EACCES, errno.EPERM):
+                return PermissionDenied(f"no permission to open {ids} ({step}): {e}")
+            if _usb_errno(e) == errno.EBUSY:
+                return DeviceBusy(f"{ids} is in use by another program ({step}): {e}")
+            if step == "claim interface":
+                return ClaimFailed(f"cannot claim interface {self.interface} of {ids}: {e}")
+            return Disconnected(f"cannot open {ids} ({step}): {e}")
+
         try:
             dev = usb.core.find(idVendor=self.vendor_id, idProduct=self.product_id, backend=self.backend)
-            if dev is None:
-                raise Disconnected(f"no USB device {self.vendor_id:04x}:{self.product_id:04x}")
+        except usb.core.USBError as e:
+            raise fail("enumerate", e) from e
+        if dev is None:
+            raise DeviceNotFound(f"no USB device {ids}")
+        self.kernel_driver_detached = False
+        try:
+            active = dev.is_kernel_driver_active(self.interface)   # opens the device
+        except NotImplementedError:
+            active = False
+        except usb.core.USBError as e:
+            if _usb_errno(e) in (errno.EACCES, errno.EPERM, errno.EBUSY, errno.ENODEV):
+                raise fail("open", e) from e
+            active = False
+        if active:
             try:
-                if dev.is_kernel_driver_active(self.interface):
-                    dev.detach_kernel_driver(self.interface)
-            except (NotImplementedError, usb.core.USBError):
-                pass
+                dev.detach_kernel_driver(self.interface)
+                self.kernel_driver_detached = True
+            except (NotImplementedError, usb.core.USBError) as e:
+                raise ClaimFailed(f"a kernel driver holds interface {self.interface} of {ids} "
+                                  f"and could not be detached: {e}") from e
+        try:
             dev.set_configuration()
+        except usb.core.USBError as e:
+            raise fail("set configuration", e) from e
+        try:
             usb.util.claim_interface(dev, self.interface)
         except usb.core.USBError as e:
-            raise Disconnected(f"cannot open {self.vendor_id:04x}:{self.product_id:04x}: {e}") from e
+            raise fail("claim interface", e) from e
         self.dev = dev
         self.counters["connects"] += 1
 

@@ -71,9 +71,10 @@ def run(args) -> int:
     s = cfg["sim"]
     board = build_board(board_spec_from_config(s))
     board.body = HeldBody(board.body)   # `hold` command (calibration wizard, tests)
-    server = SimServer(board, s["socket"]).start()
+    server = SimServer(board, s["socket"], fault=s["usb_fault"]).start()
     truth_pub = svc.publisher(bus.SIM_TRUTH)
-    svc.log.info("simulated Robovie-X (%s body, scenario %s) on %s", s["body"], s["scenario"], s["socket"])
+    svc.log.info("simulated Robovie-X (%s body, scenario %s) on %s%s", s["body"], s["scenario"], s["socket"],
+                 "" if s["usb_fault"] == "none" else f" with the USB fault {s['usb_fault']!r}")
 
     def publish_truth(now: float) -> None:
         truth_pub.put(truth_message(now, server.truth()))

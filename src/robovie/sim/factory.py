@@ -43,6 +43,7 @@ class BoardSpec:
     imu_quirks_off: tuple = ()     # IMU quirk names, or ("all",)
     perturb: bool = True           # physics: the seed's robot spread (servo offsets, strength, friction)
     slope_deg: float | None = None  # physics bench presets (incline_uphill, ...): their slope
+    servo_units_per_deg: float = 0.0  # the servos' true scale for every joint; 0 = the robot model's
 
     def with_(self, **kw) -> "BoardSpec":
         return replace(self, **kw)
@@ -86,6 +87,9 @@ def validate_sim_config(cfg: dict) -> None:
     require(cfg, "sim.truth_hz", 0 < s["truth_hz"] <= 1000, "must be in (0, 1000]")
     require(cfg, "sim.stand_s", s["stand_s"] >= 0, "must be >= 0")
     require(cfg, "sim.blend_s", s["blend_s"] >= 0, "must be >= 0")
+    require(cfg, "sim.servo_units_per_deg", s["servo_units_per_deg"] >= 0, "must be >= 0 (0: the robot model's)")
+    from robovie.sim.server import FAULTS
+    require(cfg, "sim.usb_fault", s["usb_fault"] in FAULTS, f"must be one of {', '.join(FAULTS)}")
     try:
         spec = board_spec_from_config(s)
         _scenario(spec)
@@ -122,6 +126,14 @@ def build_motion(spec: BoardSpec, model):
     return StandThenWalk(w, model.erect_pose_deg, spec.stand_s, spec.blend_s)
 
 
+def offset_map(spec: BoardSpec, model) -> OffsetMap:
+    """The model's offset variables; the servo scale the spec's, when it gives one."""
+    m = OffsetMap.from_model(model)
+    if spec.servo_units_per_deg:
+        m = OffsetMap(m.var_of, {n: float(spec.servo_units_per_deg) for n in m.var_of})
+    return m
+
+
 def build_board(spec: BoardSpec, clock=None, model=None) -> SimBoard:
     """The simulated board of ``spec`` on ``clock`` (None: the wall clock).
 
@@ -138,7 +150,7 @@ def build_board(spec: BoardSpec, clock=None, model=None) -> SimBoard:
     if spec.body == "physics":
         from robovie.physics.factory import physics_body
         body, body_rate_hz = physics_body(sc, spec.seed if spec.perturb else None, model)
-        b = SimBoard(cfg["board"], imu, body, motion, OffsetMap.from_model(model),
+        b = SimBoard(cfg["board"], imu, body, motion, offset_map(spec, model),
                      status_var=model.status_var, clock=clock, body_rate_hz=body_rate_hz)
         b.physics = body
     else:
@@ -147,7 +159,7 @@ def build_board(spec: BoardSpec, clock=None, model=None) -> SimBoard:
                                         servo_max_speed_rad_s=cfg["board"]["servo_max_speed_rad_s"],
                                         stance_hysteresis_m=cfg["board"]["stance_hysteresis_m"],
                                         servo_time_constant_s=cfg["board"].get("servo_time_constant_s", 0.0))
-        b = SimBoard(cfg["board"], imu, body, motion, OffsetMap.from_model(model),
+        b = SimBoard(cfg["board"], imu, body, motion, offset_map(spec, model),
                      status_var=model.status_var, clock=clock)
     b.walk_motion, b.scenario, b.spec, b.model = motion, sc, spec, model
     return b

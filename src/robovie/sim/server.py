@@ -8,6 +8,11 @@ SOCK_SEQPACKET socket (one packet per message), one client at a time.
   file removed (``usb.core.find`` then returns None); ``set_plugged(True)`` re-creates it.
 * Hooks for a process wrapper (bus publishing, commands): ``truth()``,
   ``set_plugged(bool)``, ``set_scenario(params)``. No bus code here.
+* ``fault`` (first contact with a real board, issue 21): what a lab's first hour can
+  meet, for ``robovie doctor``'s tests: ``"permission"`` refuses every client as a device
+  node without a udev rule does (EACCES), ``"stall"`` takes packets and never answers,
+  ``"foreign"`` answers every packet with one that is no reply to it (another device, other
+  firmware). ``"none"``: the board as it should be.
 """
 from __future__ import annotations
 
@@ -18,13 +23,32 @@ import threading
 
 from robovie import protocol as proto
 from robovie.sim.scenarios import make_scenario
-from robovie.sim.usb_backend import HELLO_BUSY, HELLO_OK
+from robovie.sim.usb_backend import HELLO_BUSY, HELLO_DENIED, HELLO_OK
 
 POLL_S = 0.02   # longest the loop blocks, so plug/stop requests are served promptly
 
 
+FAULTS = ("none", "permission", "stall", "foreign")
+
+
+def foreign_reply(packet: bytes) -> bytes:
+    """A packet that answers nothing the PC asked: a variable reply for another variable
+    after a variable read, a variable reply after an IMU read."""
+    try:
+        req = proto.parse_request(packet)
+    except proto.ProtocolError:
+        req = ("imu", 0)
+    if req[0] == "read":
+        other = req[1] + 1 if req[1] < proto.USER_RW_MAX else proto.USER_RW_MIN
+        return proto.var_reply_packet(other, 0)
+    return proto.var_reply_packet(proto.USER_RW_MIN, 0)
+
+
 class SimServer:
-    def __init__(self, board, socket_path: str):
+    def __init__(self, board, socket_path: str, fault: str = "none"):
+        if fault not in FAULTS:
+            raise ValueError(f"fault must be one of {', '.join(FAULTS)}, got {fault!r}")
+        self.fault = fault
         self.board = board
         self.socket_path = str(socket_path)
         self._lock = threading.Lock()          # board is touched by the loop and by hooks
@@ -130,6 +154,13 @@ class SimServer:
             finally:
                 conn.close()
             return
+        if self.fault == "permission":
+            self.counters["denied"] = self.counters.get("denied", 0) + 1
+            try:
+                conn.send(HELLO_DENIED)
+            finally:
+                conn.close()
+            return
         conn.send(HELLO_OK)
         self._client = conn
         self.counters["clients"] += 1
@@ -143,7 +174,12 @@ class SimServer:
             self._drop_client()
             return
         self.counters["packets"] += 1
+        if self.fault == "stall":
+            return
         try:
+            if self.fault == "foreign":          # not our board: nothing reaches its memory
+                self._client.send(foreign_reply(data))
+                return
             for reply in self.board.handle(data):
                 self._client.send(reply)
         except OSError:

@@ -30,6 +30,7 @@ from robovie import protocol as proto
 
 HELLO_OK = b"OK"        # server → client right after accept: the link is yours
 HELLO_BUSY = b"BUSY"    # another client holds the board (one client at a time)
+HELLO_DENIED = b"DENIED"  # the board's "device node" is not ours (sim fault "permission": no udev rule)
 HELLO_TIMEOUT_S = 1.0
 
 _TRANSFER_ATTR = {"bulk": 0x02, "interrupt": 0x03}  # bmAttributes transfer type (USB 2.0 §9.6.6)
@@ -248,11 +249,18 @@ class SocketBackend(_SimBackendBase):
             s.connect(self.socket_path)
             s.settimeout(HELLO_TIMEOUT_S)
             hello = s.recv(16)
+        except PermissionError as e:   # the socket file's mode, like a device node without a udev rule
+            s.close()
+            raise usb.core.USBError(f"access denied to {self.socket_path}: {e}", error_code=-3,
+                                    errno=errno.EACCES) from e   # -3 = LIBUSB_ERROR_ACCESS
         except OSError as e:
             s.close()
             raise _unplugged(f"simulated board not reachable at {self.socket_path}: {e}") from e
         if hello != HELLO_OK:
             s.close()
+            if hello == HELLO_DENIED:
+                raise usb.core.USBError("access denied (simulated: no udev rule for the board)", error_code=-3,
+                                        errno=errno.EACCES)
             if hello == HELLO_BUSY:
                 raise usb.core.USBError("simulated board busy (another client holds it)", error_code=-6,
                                         errno=errno.EBUSY)
