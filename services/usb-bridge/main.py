@@ -18,6 +18,7 @@ def validate(cfg):
     require(cfg, "usb.backend", cfg["usb"]["backend"] in ("libusb", "sim"), "libusb or sim")
     if not b["offset_ramp_s"] > 0:
         raise ConfigError("bridge.offset_ramp_s", "must be > 0")
+    BridgeStage.check_config(cfg)
 
 
 def main(argv=None) -> int:
@@ -43,6 +44,8 @@ def main(argv=None) -> int:
     svc.subscribe(bus.OFFSETS, on_offsets)
     svc.every(1.0 / cfg["bridge"]["rate_hz"], read_cycle)
     svc.status_extra = stage.status
+    for name, handler in stage.commands().items():   # arm / disarm (shadow mode)
+        svc.command(name, handler)
     svc.on_stop(lambda: svc.log.info("offsets zeroed on exit: %s", stage.shutdown()))
     return svc.run()
 

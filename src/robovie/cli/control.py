@@ -1,5 +1,6 @@
-"""`robovie slope reset`, `robovie corrector on|off|set KEY=VALUE ...`: commands sent to a
-running service through its robovie/@cmd/<service>/<command> queryable."""
+"""`robovie slope reset`, `robovie corrector on|off|set KEY=VALUE ...`, `robovie bridge
+arm|disarm`: commands sent to a running service through its
+robovie/@cmd/<service>/<command> queryable."""
 from __future__ import annotations
 
 import json
@@ -61,3 +62,14 @@ def run_corrector(args) -> int:
             raise SystemExit("corrector set needs KEY=VALUE ...")
         return _send(args, "corrector", "set", parse_params(args.params))
     return _send(args, "corrector", args.action)
+
+
+def add_bridge_arguments(p) -> None:
+    p.add_argument("action", choices=("arm", "disarm"),
+                   help="arm: write the corrector's offsets (ramping in, bridge.arm_ramp_s); "
+                        "disarm: back to shadow mode (zero written)")
+    _common(p)
+
+
+def run_bridge(args) -> int:
+    return _send(args, "usb-bridge", args.action)

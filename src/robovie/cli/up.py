@@ -143,6 +143,9 @@ def build_children(args) -> list[Child]:
             raise SystemExit(f"--replace: unknown service {name!r} (one of {', '.join(PIPELINE)})")
         replaced[name] = cmd
     without = set(args.without or [])
+    m = getattr(args, "max_offset_deg", None)
+    if m is not None and not (m > 0 and m < 180):   # NaN too
+        raise SystemExit(f"--max-offset-deg wants a positive number of degrees, got {m}")
     for w in without:
         if w not in PIPELINE:
             raise SystemExit(f"--without: unknown service {w!r} (one of {', '.join(PIPELINE)})")
@@ -183,6 +186,10 @@ def build_children(args) -> list[Child]:
             argv += ["--config", str(cfg_file)]
         if name == "usb-bridge" and sim:
             argv += ["--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{args.sim_socket}"']
+        if name == "usb-bridge" and getattr(args, "shadow", False):
+            argv += ["--set", "bridge.shadow=true"]
+        if name == "usb-bridge" and getattr(args, "max_offset_deg", None) is not None:
+            argv += ["--set", f"bridge.max_offset_deg={float(args.max_offset_deg)!r}"]
         if name in ("slope-estimator", "corrector") and args.walk:
             argv += ["--set", f'walk.name="{args.walk}"']
         if name == "recorder" and args.record_dir:
@@ -193,6 +200,17 @@ def build_children(args) -> list[Child]:
                 argv += ["--set", kv]
         children.append(Child(name, argv, env))
     return children
+
+
+def shadow_note(status: dict) -> str:
+    """The bridge's shadow mode on the health line: a lab must see that nothing is written."""
+    x = status.get("extra") or {}
+    mode = x.get("offsets_mode")
+    if mode is None or mode == "armed" and not x.get("max_offset_deg"):
+        return ""
+    note = {"shadow": " SHADOW (writes 0; `robovie bridge arm`)", "arming": f" ARMING {x.get('gain', 0):.0%}",
+            "disarming": f" DISARMING {x.get('gain', 0):.0%}", "armed": " armed"}[mode]
+    return note + (f" limit ±{x['max_offset_deg']:g}°" if x.get("max_offset_deg") else "")
 
 
 def _secure_env(args, z: dict, base: int) -> dict:
@@ -217,6 +235,10 @@ def add_arguments(p) -> None:
                         "its client with its own credentials (docs/security.md)")
     p.add_argument("--secrets-dir", help="credentials for --secure (default: ~/.config/robovie/secrets)")
     p.add_argument("--robot", action="store_true", help="use the real robot over USB (default: simulated)")
+    p.add_argument("--shadow", action="store_true",
+                   help="the whole pipeline runs, but the bridge writes zero offsets until `robovie bridge arm`")
+    p.add_argument("--max-offset-deg", type=float, metavar="N",
+                   help="first-run limit: the bridge clamps every offset to ±N deg (inside the joint limits)")
     p.add_argument("--sim", choices=("kinematic", "physics"), default="kinematic",
                    help="simulated body (default: kinematic)")
     p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], KIND one of fixed, ramp, hand_tilt, "
@@ -279,7 +301,8 @@ def run(args) -> int:
                             outs = ",".join(f"{k.split('robovie/')[-1]}@{v['rate_hz']:.0f}Hz"
                                             for k, v in st["outputs"].items())
                             parts.append(f"{c.name}: {st['state']}{' ' + outs if outs else ''}"
-                                         f"{' drop=' + str(st['counters']['dropped']) if st['counters']['dropped'] else ''}")
+                                         f"{' drop=' + str(st['counters']['dropped']) if st['counters']['dropped'] else ''}"
+                                         f"{shadow_note(st)}")
                     launcher.say(" | ".join(parts))
                 time.sleep(0.1)
     finally:

@@ -5,6 +5,17 @@ USB cycle: an offsets message older than ``offset_max_age_s`` is never written, 
 fresh offsets arrive for ``offset_timeout_s`` (the corrector died, the bus broke) the
 offsets on the robot are ramped to zero over ``offset_ramp_s`` rather than left in
 force — the robot never keeps a stale offset.
+
+First contact with a real robot (issue 21), between the offsets accepted and the core:
+
+* **shadow mode**: ``bridge.shadow = true`` starts the bridge disarmed: it takes the
+  corrector's offsets as usual (the whole pipeline runs, the offsets are on the bus) but
+  writes zero to the board. :meth:`arm` / :meth:`disarm` (the commands
+  ``robovie/@cmd/usb-bridge/arm`` and ``/disarm``, :meth:`commands`) ramp a gain from 0
+  to 1 or back over ``bridge.arm_ramp_s``; every offset submitted is multiplied by it.
+* **first-run limit**: ``bridge.max_offset_deg`` > 0 clamps every offset to ±that
+  before the joint limits (which the writer still applies), so a first run moves the
+  motors at most so far.
 """
 from __future__ import annotations
 
@@ -41,6 +52,94 @@ class BridgeStage:
                          "watchdog_ramps": 0, "disconnected_cycles": 0, "read_errors": 0}
         self.connected = False
         self.last_error = ""
+        self.check_config(cfg)
+        # shadow mode: the gain on every offset submitted (0 disarmed, 1 armed), ramped
+        self._gain_from = self._gain_to = 0.0 if b["shadow"] else 1.0
+        self._gain_t0: float | None = None
+        self.counters.update(arms=0, disarms=0, offsets_limited=0)
+
+    @staticmethod
+    def check_config(cfg: dict) -> None:
+        """The shadow-mode keys (the service's validate calls this too)."""
+        from robovie.config import ConfigError
+        b = cfg["bridge"]
+        if not b["arm_ramp_s"] > 0:
+            raise ConfigError("bridge.arm_ramp_s", "must be > 0")
+        if not b["max_offset_deg"] >= 0:
+            raise ConfigError("bridge.max_offset_deg", "must be >= 0 (0: only the joint limits)")
+
+    # -- shadow mode: arm / disarm, the gain, the first-run limit ----------------------------
+    def gain(self, now: float | None = None) -> float:
+        """The share of the offsets written now: ramps linearly over arm_ramp_s."""
+        if self._gain_t0 is None:
+            return self._gain_to
+        now = self.clock() if now is None else now
+        k = min(1.0, max(0.0, (now - self._gain_t0) / self.cfg["arm_ramp_s"]))
+        return self._gain_from + (self._gain_to - self._gain_from) * k
+
+    def _ramp_to(self, target: float, now: float | None) -> None:
+        now = self.clock() if now is None else now
+        self._gain_from, self._gain_to, self._gain_t0 = self.gain(now), target, now
+
+    @property
+    def armed(self) -> bool:
+        return self._gain_to == 1.0
+
+    def arm(self, now: float | None = None) -> dict:
+        """Write the corrector's offsets, ramping in from what is written now."""
+        if not self.armed:
+            self.counters["arms"] += 1
+            self._ramp_to(1.0, now)
+        return self.shadow_status(now)
+
+    def disarm(self, now: float | None = None) -> dict:
+        """Back to shadow mode: ramp what is written to zero; the offsets keep coming."""
+        if self.armed:
+            self.counters["disarms"] += 1
+            self._ramp_to(0.0, now)
+        return self.shadow_status(now)
+
+    def mode(self, now: float | None = None) -> str:
+        g = self.gain(now)
+        if g == self._gain_to:
+            return "armed" if self.armed else "shadow"
+        return "arming" if self.armed else "disarming"
+
+    def limit(self, offsets_deg: dict) -> dict:
+        """The first-run limit: every offset within ±max_offset_deg (0: no limit here)."""
+        m = float(self.cfg["max_offset_deg"])
+        if m <= 0:
+            return dict(offsets_deg)
+        out = {n: max(-m, min(m, float(v))) for n, v in offsets_deg.items()}
+        if any(out[n] != v for n, v in offsets_deg.items()):
+            self.counters["offsets_limited"] += 1
+        return out
+
+    def _submit(self, offsets_deg: dict, now: float) -> None:
+        """The one path from accepted offsets to the core: limited, times the gain."""
+        g = self.gain(now)
+        self.core.submit({n: g * v for n, v in self.limit(offsets_deg).items()}, now)
+
+    def _ramp_step(self, now: float) -> None:
+        """While the gain ramps, resubmit the latest offsets with it each cycle (they may not
+        change); the last one at the target, then the ramp is over."""
+        if self._gain_t0 is None:
+            return
+        done = now - self._gain_t0 >= self.cfg["arm_ramp_s"]
+        if done:
+            self._gain_from, self._gain_t0 = self._gain_to, None
+        if self._decay_start is None and self.last_offsets_deg:
+            self._submit(self.last_offsets_deg, now)
+
+    def commands(self) -> dict:
+        """Run-time commands (robovie/@cmd/usb-bridge/<name>): handler(request dict) -> reply dict."""
+        return {"arm": lambda _req: self.arm(), "disarm": lambda _req: self.disarm()}
+
+    def shadow_status(self, now: float | None = None) -> dict:
+        g = self.gain(now)
+        return {"offsets_mode": self.mode(now), "armed": self.armed, "gain": round(g, 3),
+                "max_offset_deg": float(self.cfg["max_offset_deg"]),
+                "writes_zero": g == 0.0}
 
     # -- offsets in -----------------------------------------------------------------------
     def on_offsets(self, msg: dict, now: float | None = None) -> bool:
@@ -57,7 +156,7 @@ class BridgeStage:
         if unknown:
             self.counters["offsets_unknown_joint"] += 1
             raise ValueError(f"offsets for unknown joint(s) {unknown[:3]}")
-        self.core.submit(offsets, now)
+        self._submit(offsets, now)
         self.last_offsets_t, self.last_offsets_deg = msg["t"], dict(offsets)
         self._decay_from = self._decay_start = None
         self.counters["offsets_accepted"] += 1
@@ -73,7 +172,7 @@ class BridgeStage:
             self._decay_from, self._decay_start = dict(self.last_offsets_deg), now
             self.counters["watchdog_ramps"] += 1
         k = max(0.0, 1.0 - (now - self._decay_start) / self.cfg["offset_ramp_s"])
-        self.core.submit({n: v * k for n, v in self._decay_from.items()}, now)
+        self._submit({n: v * k for n, v in self._decay_from.items()}, now)
         if k == 0.0:
             self.last_offsets_deg = {}
 
@@ -81,7 +180,9 @@ class BridgeStage:
     def cycle(self) -> dict | None:
         """One USB cycle; the robovie/imu/raw message to publish, or None."""
         if self.core.link.connected:
-            self._watchdog(self.clock())
+            now = self.clock()
+            self._ramp_step(now)
+            self._watchdog(now)
         c = self.core.step()
         self.connected = c.connected
         if not c.connected:
@@ -106,6 +207,7 @@ class BridgeStage:
         w = self.core.writer
         age = None if self.last_offsets_t is None else self.clock() - self.last_offsets_t
         return {"connected": self.connected, "last_error": self.last_error, **self.counters,
+                **self.shadow_status(),
                 "core": dict(self.core.counters), "link": dict(self.core.link.counters),
                 "clamped_by_joint": dict(w.clamped_counts),
                 "offsets_age_s": None if age is None or not math.isfinite(age) else round(age, 4)}
