@@ -34,6 +34,10 @@ class Disconnected(Exception):
     """The board is not reachable (unplugged, not found, USB error)."""
 
 
+class NoBackend(Disconnected):
+    """pyusb finds no libusb (not installed)."""
+
+
 class DeviceNotFound(Disconnected):
     """No USB device with the configured ids."""
 
@@ -107,6 +111,8 @@ class UsbLink:
 
         try:
             dev = usb.core.find(idVendor=self.vendor_id, idProduct=self.product_id, backend=self.backend)
+        except usb.core.NoBackendError as e:
+            raise NoBackend("pyusb finds no libusb-1.0 (install libusb-1.0-0)") from e
         except usb.core.USBError as e:
             raise fail("enumerate", e) from e
         if dev is None:

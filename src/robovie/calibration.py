@@ -10,6 +10,10 @@ File (TOML)::
     [gyro]
     offset_counts = [x, y]           # angular-acceleration offset (counts)
     scale_deg_per_count_s2 = [x, y]  # c_p: ω_deg_s = c_p·∫(g − offset)dt
+    [servo]                          # optional (`robovie calibrate servo`, issue 21)
+    servo_units_per_deg = 10.0       # servo units per degree, measured (the joints' mean)
+    [servo.by_joint]                 # the measured joints' own scales
+    head_yaw = 10.0
     [meta]                           # optional: date, source, ...
 
 No prompts or I/O besides load/save and the plot: the interactive wizard wraps these.
@@ -36,8 +40,14 @@ class Calibration:
     gyro_scale_deg_per_count_s2: tuple
     meta: dict = field(default_factory=dict)
     acc_mounting_rotvec_deg: tuple = (0.0, 0.0, 0.0)
+    servo_units_per_deg: float | None = None       # None: not calibrated (the robot model's)
+    servo_by_joint: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        for name, v in ([("servo_units_per_deg", self.servo_units_per_deg)] if self.servo_units_per_deg is not None
+                        else []) + [(f"servo.by_joint.{k}", x) for k, x in self.servo_by_joint.items()]:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
         for name, n in (("acc_zero_counts", 3), ("acc_one_g_counts", 3), ("acc_mounting_rotvec_deg", 3),
                         ("gyro_offset_counts", 2), ("gyro_scale_deg_per_count_s2", 2)):
             v = tuple(float(x) for x in getattr(self, name))
@@ -61,7 +71,9 @@ def calibration_from_dict(d: dict, source: str = "calibration") -> Calibration:
         return Calibration(d["accel"]["zero_counts"], d["accel"]["one_g_counts"],
                            d["gyro"]["offset_counts"], d["gyro"]["scale_deg_per_count_s2"],
                            dict(d.get("meta", {})),
-                           tuple(d["accel"].get("mounting_rotvec_deg", (0.0, 0.0, 0.0))))
+                           tuple(d["accel"].get("mounting_rotvec_deg", (0.0, 0.0, 0.0))),
+                           d.get("servo", {}).get("servo_units_per_deg"),
+                           dict(d.get("servo", {}).get("by_joint", {})))
     except KeyError as e:
         raise ValueError(f"{source}: missing calibration key {e}") from None
 
@@ -91,11 +103,41 @@ def save_calibration(cal: Calibration, path) -> None:
              "", "[gyro]",
              f"offset_counts = {_toml_value(cal.gyro_offset_counts)}",
              f"scale_deg_per_count_s2 = {_toml_value(cal.gyro_scale_deg_per_count_s2)}", ""]
+    if cal.servo_units_per_deg is not None:
+        lines += ["[servo]", f"servo_units_per_deg = {_toml_value(float(cal.servo_units_per_deg))}", ""]
+        if cal.servo_by_joint:
+            lines.append("[servo.by_joint]")
+            lines += [f"{k} = {_toml_value(float(v))}" for k, v in cal.servo_by_joint.items()]
+            lines.append("")
     if cal.meta:
         lines.append("[meta]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in cal.meta.items()]
         lines.append("")
     Path(path).write_text("\n".join(lines))
+
+
+def with_servo_scale(model, cal: Calibration):
+    """The robot model with the calibrated servo scale: a measured joint its own, every
+    other joint the measured mean; unchanged when the calibration has none."""
+    from dataclasses import replace as _replace
+    from types import MappingProxyType
+    if cal.servo_units_per_deg is None:
+        return model
+    unknown = [n for n in cal.servo_by_joint if n not in model.joints]
+    if unknown:
+        raise ValueError(f"servo.by_joint names unknown joint(s) {unknown}")
+    joints = {n: _replace(j, servo_units_per_deg=float(cal.servo_by_joint.get(n, cal.servo_units_per_deg)))
+              for n, j in model.joints.items()}
+    return _replace(model, joints=MappingProxyType(joints))
+
+
+def servo_scale(units: int, angle_plus_deg: float, angle_minus_deg: float) -> float:
+    """Servo units per degree from an offset of +units and of −units and the joint angles
+    seen with each (from any common reference: the difference cancels it)."""
+    span = float(angle_plus_deg) - float(angle_minus_deg)
+    if not math.isfinite(span) or span == 0.0:
+        raise ValueError("the two angles must differ")
+    return 2.0 * units / span
 
 
 # ---- accelerometer (§6.1.3) -------------------------------------------------------------

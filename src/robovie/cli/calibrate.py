@@ -1,4 +1,5 @@
-"""`robovie calibrate accel|gyro`: the VS-IX001 calibration wizard (thesis §6.1.3).
+"""`robovie calibrate accel|gyro`: the VS-IX001 calibration wizard (thesis §6.1.3);
+`robovie calibrate servo`: the servo scale (robovie.cli.calibrate_servo, issue 21).
 
 Guides a person through the thesis' procedures on live ``robovie/imu/raw`` samples (the
 usb-bridge must run): what to do, a progress bar per phase, a stillness check that
@@ -45,7 +46,7 @@ IMU_KEYS = ("acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gy
 
 
 def add_arguments(p) -> None:
-    p.add_argument("sensor", choices=("accel", "gyro"))
+    p.add_argument("sensor", choices=("accel", "gyro", "servo"))
     p.add_argument("--calibration", help="the robot's calibration file (previous constants; default: "
                                          "the simulated board's nominal one)")
     p.add_argument("--out", help="where to write (default: --calibration, or ./calibration.toml)")
@@ -61,6 +62,13 @@ def add_arguments(p) -> None:
     p.add_argument("--plot", help="gyro plot path prefix (default: next to --out)")
     p.add_argument("--still-max-std-counts", type=float, default=25.0)
     p.add_argument("--still-max-drift-counts", type=float, default=25.0)
+    # servo (issue 21): the wizard drives the board itself, through the bridge's USB link
+    p.add_argument("--sim-socket", metavar="PATH", help="servo: the simulated board (robovie sim --socket PATH)")
+    p.add_argument("--joints", help="servo: comma-separated joints (default: config/doctor.toml, head_yaw first)")
+    p.add_argument("--amplitude-deg", type=float, help="servo: the offset written, ± (default: config/doctor.toml)")
+    p.add_argument("--settle-s", type=float, help="servo: wait after each write")
+    from robovie.cli.usb import add_config_arguments
+    add_config_arguments(p)
     from robovie.bus.session import add_zenoh_arguments
     add_zenoh_arguments(p)
 
@@ -249,6 +257,9 @@ def run_gyro(args, session, feed, prev: C.Calibration, plot_prefix: str):
 
 
 def run(args) -> int:
+    if args.sensor == "servo":
+        from robovie.cli.calibrate_servo import run_servo
+        return run_servo(args)
     from robovie.bus.session import tool_session
     prev = _load_previous(args)
     out = Path(args.out or args.calibration or "calibration.toml")

@@ -38,6 +38,9 @@ class BridgeStage:
         b = cfg["bridge"]
         self.cfg = b
         self.model = model or load_robot_model()
+        if b["calibration"]:   # the servo scale `robovie calibrate servo` measured (issue 21)
+            from robovie.calibration import load_calibration, with_servo_scale
+            self.model = with_servo_scale(self.model, load_calibration(b["calibration"]))
         self.clock = clock
         link = UsbLink(cfg["usb"], backend=backend if backend is not None else make_backend(cfg["usb"]),
                        clock=clock)
