@@ -68,6 +68,8 @@ def _validate_bridge(cfg: dict) -> None:
     require(cfg, "bridge.offset_rate_hz", 0 < b["offset_rate_hz"] <= b["rate_hz"], "must be in (0, rate_hz]")
     require(cfg, "usb.backend", cfg["usb"]["backend"] in ("libusb", "sim"), "libusb or sim")
     require(cfg, "bridge.offset_ramp_s", b["offset_ramp_s"] > 0, "must be > 0")
+    from robovie.stages.bridge import BridgeStage
+    BridgeStage.check_config(cfg)
 
 
 def _validate_corrector(cfg: dict) -> None:
