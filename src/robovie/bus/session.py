@@ -39,6 +39,11 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
+    # an endpoint not up yet (the simulated robot starts last, a service restarts) is retried
+    # in the background; cap the back-off so a late peer is reached within a second or so
+    c.insert_json5("connect/retry", json.dumps({"period_init_ms": int(zcfg["connect_retry_init_ms"]),
+                                                "period_max_ms": int(zcfg["connect_retry_max_ms"]),
+                                                "period_increase_factor": 2}))
     if creds is not None:
         c.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
         c.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
