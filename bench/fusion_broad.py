@@ -1,11 +1,14 @@
 """BROAD benchmark of the fusion modes (inclination RMSE, the dataset README's metric).
 
-Per trial and mode, with the full gyro and with gyr[:, 2] dropped (the VS-IX001 has no Z
-gyro), against VQF fed the same inputs. β is swept; the table uses, per configuration,
-the β with the lowest mean RMSE over the trials (the sweep is reported too). Every Madgwick
-and tilt configuration takes its other keys from defaults.toml ``[filter]`` (rest detection,
-tilt noise densities), with the feature under test switched as the name says. The last
-table is the shipped default (mode and β from defaults.toml) vs VQF, both with gz dropped.
+Every filter is built by ``make_filter`` from defaults.toml ``[filter]`` plus the changes a
+row names, nothing else. The headline table is the shipped configuration per mode (no change
+but the mode): the figures ``robovie orient --mode M`` gives on the same data (the test
+tests/unit/test_fusion_offline.py checks that). Then the variants, each with the feature under
+test switched as its name says, per trial and mode, with the full gyro and with gyr[:, 2]
+dropped (the VS-IX001 has no Z gyro), against VQF fed the same inputs; β is swept and the
+table uses, per variant, the β with the lowest mean RMSE over the trials (the sweep is
+reported too). The last table is the shipped default (mode from defaults.toml) vs VQF, both
+with gz dropped.
 
     .venv/bin/python bench/fusion_broad.py [--quick]
 
@@ -24,9 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from robovie.fusion import load_fusion_config
-from robovie.fusion.madgwick import filter_from_config
+from robovie.fusion.offline import orient_samples
+from robovie.fusion.settings import filter_settings
 
-DATA = Path(os.environ.get("BROAD_DIR", "/work/shared/data/broad"))
+# the shared data beside the clone (../shared, as CI has it); BROAD_DIR overrides
+DATA = Path(os.environ.get("BROAD_DIR", Path(__file__).resolve().parents[2] / "shared" / "data" / "broad"))
 OUT = Path(__file__).resolve().parent / "results"
 
 
@@ -42,21 +47,10 @@ def inclination_rmse_deg(q_est, q_true, movement):
     return math.degrees(math.sqrt(float(np.mean(err[ok] ** 2))))
 
 
-def run_filter(mode, beta, t, gyr, acc, **kw):
-    """The configured filter (defaults.toml [filter] + ``kw``) for ``mode``; fast ramp off,
-    no gap re-initialisation (BROAD is evenly sampled)."""
-    cfg = load_fusion_config()
-    fc = dict(cfg["filter"], max_gap_s=1.0, init_s=0.0, **kw)
-    f = filter_from_config(dict(cfg, filter=fc), mode=mode, beta=beta)
-    out = np.empty((len(t), 4))
-    g = gyr.tolist()
-    a = acc.tolist()
-    tl = t.tolist()
-    upd = f.update
-    for i in range(len(tl)):
-        upd(tl[i], g[i], a[i])
-        out[i] = f.q
-    return out
+def run_filter(t, gyr, acc, **changes):
+    """Quaternions (n, 4) of the filter ``make_filter(defaults.toml [filter] + changes)``, through
+    the batch function ``robovie orient`` runs (robovie.fusion.offline.orient_samples)."""
+    return orient_samples(t, gyr, acc, filter_settings(**changes))
 
 
 def run_vqf(gyr, acc, ts):
@@ -91,11 +85,24 @@ def main():
     trials = load_trials()
     if args.trials:
         trials = [t for t in trials if t["name"][:2] in args.trials.split(",")]
-    # configuration name -> (mode, drop gz, [filter] overrides). "+rest": filter-level rest
-    # detection (filter.rest_gyro_rad_s from defaults.toml), "+lp": the inertial-frame
-    # accelerometer low-pass (filter.acc_lp_tau_s); without them those keys are 0.
+    names = [tr["name"] for tr in trials]
     dflt = load_fusion_config()["filter"]
-    rest, lp = dflt["rest_gyro_rad_s"] or 0.035, dflt["acc_lp_tau_s"] or 3.0
+    t0 = time.time()
+    # headline: the shipped configuration per mode, every key from defaults.toml (β too)
+    shipped_rows = {"full / 3-axis gyro": ("full", False), "projected / 3-axis gyro": ("projected", False),
+                    "thesis / gz dropped": ("thesis", True), "tilt / gz dropped": ("tilt", True)}
+    shipped = {c: {} for c in shipped_rows}
+    for tr in trials:
+        gyr2 = tr["gyr"].copy()
+        gyr2[:, 2] = 0.0
+        for c, (mode, drop) in shipped_rows.items():
+            q = run_filter(tr["t"], gyr2 if drop else tr["gyr"], tr["acc"], mode=mode)
+            shipped[c][tr["name"]] = inclination_rmse_deg(q, tr["quat"], tr["movement"])
+    # variant name -> (mode, drop gz, [filter] changes over defaults.toml). "+rest": filter-level
+    # rest detection (filter.rest_gyro_rad_s from defaults.toml), "+lp": the inertial-frame
+    # accelerometer low-pass (filter.acc_lp_tau_s); without them those keys are 0. The fast
+    # initial ramp (init_s, beta_init) and every other key stay as shipped.
+    rest, lp = dflt["rest_gyro_rad_s"], dflt["acc_lp_tau_s"]
     off = {"rest_gyro_rad_s": 0.0, "acc_lp_tau_s": 0.0, "gravity_rate_gain": 0.0}
     configs = {
         "full / 3-axis gyro": ("full", False, off),
@@ -114,13 +121,12 @@ def main():
         configs[f"projected+gravity-rate k={k:g} / gz dropped"] = (
             "projected", True, {**off, "gravity_rate_gain": k, "gravity_rate_tau_s": 0.05})
     sweep = {c: {b: {} for b in betas} for c in configs}
-    t0 = time.time()
     for tr in trials:
         gyr2 = tr["gyr"].copy()
         gyr2[:, 2] = 0.0
         for c, (mode, drop, kw) in configs.items():
             for b in betas:
-                q = run_filter(mode, b, tr["t"], gyr2 if drop else tr["gyr"], tr["acc"], **kw)
+                q = run_filter(tr["t"], gyr2 if drop else tr["gyr"], tr["acc"], mode=mode, beta=b, **kw)
                 sweep[c][b][tr["name"]] = inclination_rmse_deg(q, tr["quat"], tr["movement"])
         print(f"{tr['name']}: {time.time() - t0:.0f}s", flush=True)
     vqf = {"VQF / 3-axis gyro": {}, "VQF / gz dropped": {}}
@@ -130,7 +136,6 @@ def main():
         vqf["VQF / 3-axis gyro"][tr["name"]] = inclination_rmse_deg(run_vqf(tr["gyr"], tr["acc"], tr["ts"]), tr["quat"], tr["movement"])
         vqf["VQF / gz dropped"][tr["name"]] = inclination_rmse_deg(run_vqf(gyr2, tr["acc"], tr["ts"]), tr["quat"], tr["movement"])
 
-    names = [tr["name"] for tr in trials]
     best = {}
     for c in configs:
         means = {b: float(np.mean([sweep[c][b][n] for n in names])) for b in betas}
@@ -139,13 +144,27 @@ def main():
     for c, per in vqf.items():
         best[c] = dict(beta=None, per_trial=per, mean=float(np.mean(list(per.values()))), sweep_mean={})
 
-    cols = list(best)
+    for c, per in shipped.items():
+        best[f"shipped {c}"] = dict(beta=dflt["beta"], mode=shipped_rows[c][0], per_trial=per,
+                                    mean=float(np.mean(list(per.values()))), sweep_mean={})
     lines = ["# BROAD inclination RMSE (deg), movement phases", "",
              f"`bench/fusion_broad.py`; {len(trials)} trials from {DATA}; metric from the dataset README. "
-             "Madgwick modes use, per configuration, the β with the lowest mean over trials (sweep below). "
-             "`thesis` (ω_z = 0, §6.2.3) and `tilt` (the EKF estimates ω_z itself) ignore gz by construction, "
-             "so only their gz-dropped columns are shown (the 3-axis ones are the same numbers). "
-             f"Run time {time.time() - t0:.0f} s.", ""]
+             "Measurement notes (how the defaults were chosen): `bench/results/fusion_broad_notes.md`.", "",
+             f"## Shipped configuration (every key from defaults.toml, β = {dflt['beta']:g}; only the mode set)", "",
+             "What `robovie orient --mode M` gives on these trials (`--no-z-gyro` for the gz-dropped columns).", "",
+             "| trial | " + " | ".join(c.replace(" / ", "<br>") for c in shipped) + " |",
+             "|---|" + "---|" * len(shipped)]
+    for n in names:
+        lines.append(f"| {n} | " + " | ".join(f"{shipped[c][n]:.2f}" for c in shipped) + " |")
+    lines.append("| **mean** | " + " | ".join(f"**{np.mean(list(shipped[c].values())):.2f}**" for c in shipped) + " |")
+    cols = [c for c in best if not c.startswith("shipped ")]
+    lines += ["", "## Variants: defaults.toml with the named features switched, β swept", "",
+              "Not the shipped configuration: each row switches the feature its name says (without `+rest` "
+              "/ `+lp`: filter-level rest detection / the accelerometer low-pass off; gravity-rate off unless "
+              "named) and uses, per variant, the β with the lowest mean over trials (sweep below). "
+              "`thesis` (ω_z = 0, §6.2.3) and `tilt` (the EKF estimates ω_z itself) ignore gz by construction, "
+              "so only their gz-dropped columns are shown (the 3-axis ones are the same numbers). "
+              f"Run time {time.time() - t0:.0f} s.", ""]
     short = [c.replace(" / ", "<br>") for c in cols]
     lines.append("| trial | " + " | ".join(short) + " |")
     lines.append("|---|" + "---|" * len(cols))
@@ -161,13 +180,13 @@ def main():
     dcfg = load_fusion_config()["filter"]
     # the shipped default as the robot runs it (2-axis gyro, β = filter.beta), and the tilt mode
     # with its shipped keys if it is not the default
-    shipped = [("default", dcfg["mode"])] + ([("tilt", "tilt")] if dcfg["mode"] != "tilt" else [])
-    for label, mode in shipped:
-        per = {}
-        for tr in trials:
+    defaults = [("default", dcfg["mode"])] + ([("tilt", "tilt")] if dcfg["mode"] != "tilt" else [])
+    for label, mode in defaults:
+        per = dict(shipped.get(f"{mode} / gz dropped", {}))     # the headline row, if it is one
+        for tr in ([] if per else trials):
             gyr2 = tr["gyr"].copy()
             gyr2[:, 2] = 0.0
-            per[tr["name"]] = inclination_rmse_deg(run_filter(mode, dcfg["beta"], tr["t"], gyr2, tr["acc"]),
+            per[tr["name"]] = inclination_rmse_deg(run_filter(tr["t"], gyr2, tr["acc"], mode=mode),
                                                    tr["quat"], tr["movement"])
         what = ("Default config" if label == "default" else "Tilt mode (not the default)")
         lines += ["", f"## {what} (mode `{mode}`, β = {dcfg['beta']:g}, every other key from defaults.toml) "

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from robovie.calibration import Calibration
-from robovie.fusion.madgwick import OrientationFilter
+from robovie.fusion.factory import make_filter
 from robovie.fusion.pipeline import FusionCore
+from robovie.fusion.settings import filter_settings
 
 OUT = Path(__file__).resolve().parent / "results"
 N = 5000
@@ -45,18 +46,23 @@ def main():
     gl2 = [[g[0], g[1], 0.0] for g in gl]
     rows = []
 
-    for mode, g in (("full", gl), ("projected", gl2), ("thesis", gl2)):
-        def run(mode=mode, g=g):
-            f = OrientationFilter(mode, beta=0.05, max_gap_s=1.0)
+    # every filter from make_filter: the shipped settings (defaults.toml) per mode, and the plain
+    # Madgwick step (ramp, rest detection, low-pass off) for the comparison with the peers below
+    plain = {"init_s": 0.0, "rest_gyro_rad_s": 0.0, "acc_lp_tau_s": 0.0}
+    variants = [(f"robovie `{m}`, shipped settings", m, g, {}) for m, g in
+                (("full", gl), ("projected", gl2), ("thesis", gl2), ("tilt", gl2))]
+    variants += [(f"robovie `{m}`, plain Madgwick step (ramp, rest, low-pass off)", m, g, plain) for m, g in
+                 (("full", gl), ("projected", gl2), ("thesis", gl2))]
+    variants.append(("robovie `projected` + gravity-rate k=0.5, plain", "projected", gl2,
+                     {**plain, "gravity_rate_gain": 0.5}))
+    for name, mode, g, changes in variants:
+        settings = filter_settings(mode=mode, **changes)
+
+        def run(settings=settings, g=g):
+            f = make_filter(settings)
             for i in range(N):
                 f.update(tl[i], g[i], al[i])
-        rows.append((f"robovie OrientationFilter `{mode}`", time_per_sample(run)))
-
-    def run_gr():
-        f = OrientationFilter("projected", beta=0.05, max_gap_s=1.0, gravity_rate_gain=0.5)
-        for i in range(N):
-            f.update(tl[i], gl2[i], al[i])
-    rows.append(("robovie `projected` + gravity-rate", time_per_sample(run_gr)))
+        rows.append((name, time_per_sample(run)))
 
     cal = Calibration([14, -22, 31], [968, 1034, 1000], [2.6, -1.8], [4.8, 5.3])
     samples = [{"t": tl[i], "acc_x_counts": 14 + al[i][1] * 100, "acc_y_counts": -22 + al[i][0] * 100,

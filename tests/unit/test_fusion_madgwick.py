@@ -8,7 +8,10 @@ from hypothesis import given, settings, strategies as st
 
 from robovie.frames import inclination_rad, quat_from_roll_pitch, quat_to_matrix, remove_heading
 from robovie.fusion import load_fusion_config
-from robovie.fusion.madgwick import MODES, OrientationFilter, filter_from_config
+from robovie.fusion.factory import make_filter
+from robovie.fusion.madgwick import MODES, OrientationFilter
+from robovie.fusion.settings import filter_settings
+from filter_builders import plain
 
 
 def gravity_in_sensor(q):
@@ -20,7 +23,7 @@ def test_full_mode_matches_ahrs_madgwick_sample_by_sample():
     rng = np.random.default_rng(1)
     beta = 0.07
     peer = Madgwick(gain=beta)
-    f = OrientationFilter("full", beta=beta, max_gap_s=1.0)
+    f = plain("full", beta=beta, max_gap_s=1.0)
     f.update(0.0, [0.0, 0.0, 0.0], [0.3, -0.2, 9.7])
     q_peer = f.quat.copy()
     t = 0.0
@@ -39,7 +42,7 @@ def test_full_mode_matches_ahrs_madgwick_sample_by_sample():
 @pytest.mark.parametrize("roll,pitch", [(0.4, -0.3), (-1.2, 0.5), (2.6, 0.2)])
 def test_initial_attitude_from_accelerometer(mode, roll, pitch):
     q_true = remove_heading(quat_from_roll_pitch(roll, pitch))
-    f = OrientationFilter(mode, beta=0.1)
+    f = plain(mode, beta=0.1)
     q = f.update(0.0, [0.0, 0.0, 0.0], 9.81 * gravity_in_sensor(q_true))
     assert f.status == "initialised"
     assert np.allclose(gravity_in_sensor(q), gravity_in_sensor(q_true), atol=1e-9)
@@ -48,7 +51,7 @@ def test_initial_attitude_from_accelerometer(mode, roll, pitch):
 @pytest.mark.parametrize("mode", MODES)
 def test_converges_to_a_static_tilt_from_a_wrong_start(mode):
     q_true = remove_heading(quat_from_roll_pitch(0.5, -0.4))
-    f = OrientationFilter(mode, beta=0.5, max_gap_s=1.0)
+    f = plain(mode, beta=0.5, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0.0, 0.0, 1.0])  # starts level
     for i in range(1, 2000):
         q = f.update(i * 0.005, [0, 0, 0], gravity_in_sensor(q_true))
@@ -56,7 +59,7 @@ def test_converges_to_a_static_tilt_from_a_wrong_start(mode):
 
 
 def test_thesis_mode_integrates_roll_rate():
-    f = OrientationFilter("thesis", beta=0.0, max_gap_s=1.0)
+    f = plain("thesis", beta=0.0, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     for i in range(1, 101):
         q = f.update(i * 0.01, [0.5, 0.0, 0.0], [0, 0, 1])  # β = 0: accel ignored
@@ -69,7 +72,7 @@ def test_thesis_mode_integrates_roll_rate():
 @given(steps=steps, beta=st.floats(min_value=0.0, max_value=5.0))
 def test_every_mode_keeps_unit_finite_quaternion(steps, beta):
     for mode in MODES:
-        f = OrientationFilter(mode, beta=beta, max_gap_s=0.1)
+        f = plain(mode, beta=beta, max_gap_s=0.1)
         t = 0.0
         for dt, g, a in steps:
             t += dt  # includes repeated timestamps, going back in time and gaps
@@ -83,7 +86,7 @@ def test_every_mode_keeps_unit_finite_quaternion(steps, beta):
 @settings(max_examples=40, deadline=None)
 @given(steps=steps)
 def test_projected_mode_never_has_a_heading(steps):
-    f = OrientationFilter("projected", beta=0.2, max_gap_s=0.1)
+    f = plain("projected", beta=0.2, max_gap_s=0.1)
     t = 0.0
     for dt, g, a in steps:
         t += dt
@@ -94,7 +97,7 @@ def test_projected_mode_never_has_a_heading(steps):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_gap_and_repeated_timestamp_reinitialise_from_accel(mode):
-    f = OrientationFilter(mode, beta=0.1, max_gap_s=0.1)
+    f = plain(mode, beta=0.1, max_gap_s=0.1)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     f.update(0.01, [1.0, 0, 0], [0, 0, 1])
     assert f.status == "ok"
@@ -108,7 +111,7 @@ def test_gap_and_repeated_timestamp_reinitialise_from_accel(mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_zero_or_nonfinite_accel_skips_correction_and_nonfinite_gyro_is_rejected(mode):
-    f = OrientationFilter(mode, beta=1.0, max_gap_s=1.0)
+    f = plain(mode, beta=1.0, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     q0 = f.quat
     q1 = f.update(0.01, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
@@ -120,7 +123,7 @@ def test_zero_or_nonfinite_accel_skips_correction_and_nonfinite_gyro_is_rejected
 
 
 def test_no_valid_accel_yet_keeps_initialising():
-    f = OrientationFilter("projected")
+    f = plain("projected", beta=0.1)
     f.update(0.0, [0.1, 0, 0], [0, 0, 0])
     assert f.status == "initialising" and not f.initialised
 
@@ -132,7 +135,7 @@ def test_projected_keeps_inclination_under_heading_motion_where_thesis_zeroing_d
     q_true = remove_heading(quat_from_roll_pitch(0.0, math.radians(80)))
     res = {}
     for mode in ("projected", "thesis"):
-        f = OrientationFilter(mode, beta=0.0, max_gap_s=1.0)
+        f = plain(mode, beta=0.0, max_gap_s=1.0)
         f.update(0.0, [0, 0, 0], gravity_in_sensor(q_true))
         g_s = gravity_in_sensor(q_true)
         w = 1.0 * g_s  # rotation about the vertical, seen in the sensor frame, no z part...
@@ -150,7 +153,7 @@ def test_gravity_rate_estimate_recovers_missing_z_rotation():
     dt = 0.004
     errs = {}
     for gain in (0.0, 1.0):
-        f = OrientationFilter("projected", beta=0.05, max_gap_s=1.0, gravity_rate_gain=gain, gravity_rate_tau_s=0.02)
+        f = plain("projected", beta=0.05, max_gap_s=1.0, gravity_rate_gain=gain, gravity_rate_tau_s=0.02)
         qt = q.copy()
         e = []
         for i in range(1000):
@@ -164,19 +167,21 @@ def test_gravity_rate_estimate_recovers_missing_z_rotation():
     assert errs[1.0] < 0.3 * errs[0.0]
 
 
-def test_filter_from_config_uses_defaults_and_rejects_bad_mode():
+def test_factory_uses_defaults_and_rejects_bad_mode():
     cfg = load_fusion_config()
-    f = filter_from_config(cfg)
+    f = make_filter(filter_settings(cfg))
     assert f.mode == cfg["filter"]["mode"] and f.beta == cfg["filter"]["beta"]
-    with pytest.raises(ValueError):
-        OrientationFilter("yawless")
+    for mode in MODES:
+        assert type(make_filter(filter_settings(cfg, mode=mode))) is OrientationFilter
+    with pytest.raises(ValueError, match="filter.mode"):
+        plain("yawless", beta=0.1)
 
 
 def test_zeta_learns_a_constant_gyro_bias_at_rest():
     bias = np.array([0.03, -0.02, 0.0])
     err = {}
     for zeta in (0.0, 0.2):
-        f = OrientationFilter("full", beta=0.02, max_gap_s=1.0, bias_gain_zeta=zeta)
+        f = plain("full", beta=0.02, max_gap_s=1.0, bias_gain_zeta=zeta)
         for i in range(6000):
             q = f.update(i * 0.005, bias, [0.0, 0.0, 1.0])
         err[zeta] = inclination_rad(q)

@@ -1,13 +1,17 @@
 """Offline orient command core."""
 import argparse
+import importlib.util
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from robovie.calibration import Calibration, save_calibration
-from robovie.cli.orient import add_orient_arguments, run_orient
-from robovie.fusion.offline import orient_csv
+from robovie.fusion import load_fusion_config
+from robovie.cli.main import main as cli_main
+from robovie.cli.orient import add_orient_arguments, orient_csv, run_orient
 
 
 def write_phys(path, n=400, roll=0.3, pitch=-0.2, gz=0.0):
@@ -40,8 +44,10 @@ def test_orient_csv_static_tilt(tmp_path, mode):
 def test_no_z_gyro_ignores_gz(tmp_path):
     src = tmp_path / "in.csv"
     write_phys(src, gz=2.0)
-    orient_csv(src, tmp_path / "a.csv", mode="full", beta=0.0, no_z_gyro=True)
-    orient_csv(src, tmp_path / "b.csv", mode="full", beta=0.0, no_z_gyro=False)
+    # gyro only: β 0 and the fast initial ramp (filter.init_s, from β = beta_init) off
+    cfg = load_fusion_config(overrides={"filter": {"init_s": 0.0}})
+    orient_csv(src, tmp_path / "a.csv", mode="full", beta=0.0, no_z_gyro=True, config=cfg)
+    orient_csv(src, tmp_path / "b.csv", mode="full", beta=0.0, no_z_gyro=False, config=cfg)
     _, a = read(tmp_path / "a.csv")
     _, b = read(tmp_path / "b.csv")
     assert np.allclose(a[:, 4], a[0, 4]) and not np.allclose(b[:, 4], b[0, 4])
@@ -73,3 +79,81 @@ def test_missing_columns_and_raw_without_calibration(tmp_path):
     write_phys(src)
     with pytest.raises(ValueError):
         orient_csv(src, tmp_path / "o.csv", raw=True)
+
+
+# ---- robovie orient = the BROAD bench's configuration; a strict --config ---------------------
+
+REPO = Path(__file__).resolve().parents[2]
+# CI has a copy of shared/ beside the clone (../shared); BROAD_DIR overrides, as for the bench
+BROAD = Path(os.environ.get("BROAD_DIR", REPO.parent / "shared" / "data" / "broad"))
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("fusion_broad", REPO / "bench" / "fusion_broad.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _broad_trial(name):
+    p = BROAD / f"{name}.npz"
+    if not p.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"BROAD trial {p} missing in CI")
+        pytest.skip(f"BROAD data not found at {p}")
+    return p
+
+
+@pytest.mark.parametrize("trial", ["21_undisturbed_fast_combined"])
+def test_orient_full_on_broad_is_the_benchs_shipped_full(tmp_path, trial):
+    """`robovie orient --mode full` (the real entry point, CSV in and out) gives the quaternions of
+    bench/fusion_broad.py's headline `full` row on the same samples: rest detection, the gain
+    ramp and the accelerometer low-pass on, as defaults.toml ships them."""
+    bench = _bench()
+    d = np.load(_broad_trial(trial))
+    fs = float(d["sampling_rate"])
+    # 21 s of the trial: 3 s of the rest before the first scored movement (rest detection
+    # needs filter.rest_min_s), then the movement
+    i0 = int(np.argmax(d["movement"] == 1)) - int(3 * fs)
+    sl = slice(i0, i0 + 6000)
+    t = np.arange(sl.start, sl.stop) / fs              # the bench's clock (trial time)
+    gyr, acc = d["gyr"][sl].astype(float), d["acc"][sl].astype(float)
+    n = len(t)
+    src, dst = tmp_path / "broad.csv", tmp_path / "out.csv"
+    np.savetxt(src, np.column_stack([t, gyr, acc]), delimiter=",", header="t,gx,gy,gz,ax,ay,az",
+               comments="", fmt="%.17g")
+    assert cli_main(["orient", str(src), str(dst), "--mode", "full", "--quiet"]) == 0
+    _, out = read(dst)
+    q_bench = bench.run_filter(t, gyr, acc, mode="full")
+    assert out.shape == (n, 7)
+    assert np.allclose(out[:, 1:5], q_bench, rtol=0.0, atol=2e-8)   # the CSV's 9 digits
+    # ... and so the same figure to the printed digit
+    truth, mov = d["quat"][sl].astype(float), d["movement"][sl]
+    assert np.sum(mov == 1) > 1000
+    rmse = bench.inclination_rmse_deg(q_bench, truth, mov)
+    assert math.isfinite(rmse) and f"{bench.inclination_rmse_deg(out[:, 1:5], truth, mov):.2f}" == f"{rmse:.2f}"
+    # the shipped features matter here: a bare filter (what orient ran before) is another figure
+    bare = bench.run_filter(t, gyr, acc, mode="full", init_s=0.0, rest_gyro_rad_s=0.0, acc_lp_tau_s=0.0)
+    assert np.max(np.abs(bare - q_bench)) > 1e-3
+
+
+def test_orient_config_refuses_a_misspelt_key(tmp_path, capsys):
+    src = tmp_path / "in.csv"
+    write_phys(src)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[filter]\nbeta_stnding = 0.2\n")
+    assert cli_main(["orient", str(src), str(tmp_path / "o.csv"), "--config", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "filter.beta_stnding" in err and "unknown key" in err
+    assert not (tmp_path / "o.csv").exists()
+    wrong_type = tmp_path / "type.toml"
+    wrong_type.write_text('[filter]\nbeta = "high"\n')
+    assert cli_main(["orient", str(src), str(tmp_path / "o.csv"), "--config", str(wrong_type), "--quiet"]) == 2
+    assert "filter.beta" in capsys.readouterr().err
+    # a good file is applied: β from it reaches the filter (β 0 + no ramp: the level start stays)
+    good = tmp_path / "good.toml"
+    good.write_text("[filter]\nbeta = 0.0\ninit_s = 0.0\n")
+    assert cli_main(["orient", str(src), str(tmp_path / "g.csv"), "--config", str(good), "--quiet",
+                     "--mode", "projected"]) == 0
+    _, out = read(tmp_path / "g.csv")
+    assert np.allclose(out[:, 5], out[0, 5]) and abs(out[-1, 5] - math.degrees(0.3)) < 1e-6

@@ -9,8 +9,8 @@ from robovie.calibration import Calibration
 from robovie.frames import quat_from_roll_pitch, quat_to_matrix, remove_heading
 from robovie.fusion import load_fusion_config
 from robovie.fusion.conditioning import GyroIntegrator, RestDetector
-from robovie.fusion.madgwick import OrientationFilter
 from robovie.fusion.pipeline import FusionCore, Quality
+from filter_builders import plain
 
 CFG = load_fusion_config()
 REST = CFG["rest"]
@@ -103,7 +103,7 @@ def test_rest_window_too_short_is_refused():
 # ---- fast initial / recovery gain ----------------------------------------------------
 
 def test_beta_ramp_values_and_boost():
-    f = OrientationFilter("projected", beta=0.05, beta_init=1.0, init_s=1.0)
+    f = plain("projected", beta=0.05, beta_init=1.0, init_s=1.0)
     f.update(10.0, [0, 0, 0], [0, 0, 9.8])               # initialised: ramp starts here
     assert f.beta_at(10.0) == pytest.approx(1.0)
     assert f.beta_at(10.5) == pytest.approx(0.525)
@@ -112,7 +112,7 @@ def test_beta_ramp_values_and_boost():
     f.boost()
     assert f.beta_at(20.0) == pytest.approx(1.0)         # restarts at the next time asked
     assert f.beta_at(20.25) == pytest.approx(0.7625)
-    off = OrientationFilter("projected", beta=0.05, beta_init=1.0, init_s=0.0)
+    off = plain("projected", beta=0.05, beta_init=1.0, init_s=0.0)
     off.update(0.0, [0, 0, 0], [0, 0, 9.8])
     off.boost()
     assert off.beta_at(0.0) == pytest.approx(0.05)
@@ -138,7 +138,7 @@ def _time_within(f, t0, roll_deg, limit_deg=1.0, seconds=6.0, dt=0.005):
 def test_boost_recovers_a_30_degree_error_much_faster_than_base_beta(mode):
     times = {}
     for name, init_s in (("ramp", 1.0), ("base", 0.0)):
-        f = OrientationFilter(mode, beta=0.05, beta_init=1.0, init_s=init_s, max_gap_s=1.0)
+        f = plain(mode, beta=0.05, beta_init=1.0, init_s=init_s, max_gap_s=1.0)
         f.update(0.0, [0, 0, 0], [0, 0, 9.8])
         f.q = tuple(remove_heading(quat_from_roll_pitch(math.radians(30.0), 0.0)).tolist())  # 30° off level
         f.boost()
@@ -150,10 +150,10 @@ def test_boost_recovers_a_30_degree_error_much_faster_than_base_beta(mode):
 
 def test_initial_ramp_converges_when_the_first_sample_is_wrong():
     """First accelerometer sample hit by a bump: the ramp after initialisation fixes it."""
-    f = OrientationFilter("projected", beta=0.05, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
+    f = plain("projected", beta=0.05, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], 9.8 * quat_to_matrix(quat_from_roll_pitch(math.radians(30.0), 0.0))[2, :])
     assert _time_within(f, 0.0, 0.0) < 1.0
-    g = OrientationFilter("projected", beta=0.05, max_gap_s=1.0)
+    g = plain("projected", beta=0.05, max_gap_s=1.0)
     g.update(0.0, [0, 0, 0], 9.8 * quat_to_matrix(quat_from_roll_pitch(math.radians(30.0), 0.0))[2, :])
     assert _time_within(g, 0.0, 0.0) > 4.0
 
@@ -226,27 +226,27 @@ def test_rest_learns_the_gyro_bias_and_stops_the_drift():
     rng = np.random.default_rng(20)
     bias = np.array([0.006, -0.004, 0.008])            # rad/s, BROAD-like
     kw = dict(beta=0.0, max_gap_s=1.0)                  # gyro only: any drift stays
-    learn = OrientationFilter("full", rest_gyro_rad_s=0.035, **kw)
-    plain = OrientationFilter("full", **kw)
+    learn = plain("full", rest_gyro_rad_s=0.035, **kw)
+    bare = plain("full", **kw)
     dt = 1 / 286.0
     q10 = {}
     for k in range(int(20 / dt)):
         g = bias + rng.normal(0, 0.003, 3)
         a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, 3)
         learn.update(k * dt, g, a)
-        plain.update(k * dt, g, a)
+        bare.update(k * dt, g, a)
         if k == int(10 / dt):
-            q10 = {"learn": learn.quat, "plain": plain.quat}
-    assert learn.at_rest and not plain.at_rest
+            q10 = {"learn": learn.quat, "plain": bare.quat}
+    assert learn.at_rest and not bare.at_rest
     assert np.allclose(learn.rest_bias_rad_s, bias, atol=5e-4)
     # drift over the last 10 s (bias learnt by then)
     drift = {n: math.degrees(2 * math.acos(min(1.0, abs(float(np.dot(q10[n], f.quat))))))
-             for n, f in (("learn", learn), ("plain", plain))}
+             for n, f in (("learn", learn), ("plain", bare))}
     assert drift["plain"] > 4.0 and drift["learn"] < 0.1 * drift["plain"]
 
 
 def test_rest_is_not_declared_while_rotating():
-    f = OrientationFilter("full", beta=0.05, max_gap_s=1.0, rest_gyro_rad_s=0.035)
+    f = plain("full", beta=0.05, max_gap_s=1.0, rest_gyro_rad_s=0.035)
     dt = 0.005
     for k in range(2000):
         t = k * dt
@@ -258,7 +258,7 @@ def test_rest_is_not_declared_while_rotating():
 def test_acc_norm_gate_skips_the_correction_off_1g():
     q_tilt = remove_heading(quat_from_roll_pitch(math.radians(20.0), 0.0))
     for scale, moves in ((1.0, True), (1.5, False)):
-        f = OrientationFilter("projected", beta=0.5, max_gap_s=1.0, acc_norm_tol=0.2, gravity_norm=9.81)
+        f = plain("projected", beta=0.5, max_gap_s=1.0, acc_norm_tol=0.2, gravity_norm=9.81)
         f.update(0.0, [0, 0, 0], [0, 0, 9.81])
         for k in range(1, 200):
             f.update(k * 0.005, [0, 0, 0], scale * 9.81 * quat_to_matrix(q_tilt)[2, :])

@@ -10,7 +10,9 @@ from hypothesis import given, settings, strategies as st
 from robovie.calibration import Calibration
 from robovie.frames import quat_from_roll_pitch, quat_to_matrix, remove_heading
 from robovie.fusion import load_fusion_config
-from robovie.fusion.madgwick import FILTER_MODES, OrientationFilter, filter_from_config
+from robovie.fusion.factory import make_filter
+from robovie.fusion.settings import FILTER_MODES, filter_settings
+from filter_builders import plain, plain_tilt
 from robovie.fusion.pipeline import FusionCore, Quality
 from robovie.fusion.tilt import TiltFilter
 
@@ -44,8 +46,8 @@ def test_tilt_estimates_the_missing_z_rate_from_the_gravity_motion():
     dt = 0.005
     truth = spin_about_sensor_z(remove_heading(quat_from_roll_pitch(math.radians(40), 0.0)), 0.8, dt, 2000)
     rng = np.random.default_rng(3)
-    tilt = TiltFilter(beta=0.05, max_gap_s=1.0)
-    proj = OrientationFilter("projected", beta=0.05, max_gap_s=1.0)
+    tilt = plain_tilt(beta=0.05, max_gap_s=1.0)
+    proj = plain("projected", beta=0.05, max_gap_s=1.0)
     e_tilt, e_proj = [], []
     for i, qt in enumerate(truth):
         g_s = up(qt)
@@ -65,7 +67,7 @@ def test_tilt_estimates_the_missing_z_rate_from_the_gravity_motion():
 def test_tilt_z_rate_converges_to_the_truth_as_a_random_walk():
     dt = 0.005
     truth = spin_about_sensor_z(remove_heading(quat_from_roll_pitch(math.radians(40), 0.0)), 0.8, dt, 2000)
-    f = TiltFilter(beta=0.05, max_gap_s=1.0, wz_tau_s=0.0)
+    f = plain_tilt(beta=0.05, max_gap_s=1.0, tilt_wz_tau_s=0.0)
     for i, qt in enumerate(truth):
         f.update(i * dt, [0.0, 0.0, 0.0], 9.81 * up(qt))
     assert abs(f.wz - 0.8) < 0.02
@@ -73,8 +75,8 @@ def test_tilt_z_rate_converges_to_the_truth_as_a_random_walk():
 
 
 def test_tilt_ignores_the_z_gyro_input():
-    a = TiltFilter(beta=0.05, max_gap_s=1.0)
-    b = TiltFilter(beta=0.05, max_gap_s=1.0)
+    a = plain_tilt(beta=0.05, max_gap_s=1.0)
+    b = plain_tilt(beta=0.05, max_gap_s=1.0)
     acc = 9.81 * up(remove_heading(quat_from_roll_pitch(0.3, -0.2)))
     for i in range(200):
         qa = a.update(i * 0.005, [0.1, -0.05, 0.0], acc)
@@ -84,7 +86,7 @@ def test_tilt_ignores_the_z_gyro_input():
 
 def test_upright_z_rate_is_unobservable_and_decays():
     """Upright, ω_z does not move g: the estimate has nothing to learn and decays to 0."""
-    f = TiltFilter(beta=0.05, max_gap_s=1.0, wz_tau_s=0.5)
+    f = plain_tilt(beta=0.05, max_gap_s=1.0, tilt_wz_tau_s=0.5)
     f.update(0.0, [0, 0, 0], [0, 0, 9.81])
     f.wz = 2.0
     for i in range(1, 800):
@@ -98,7 +100,7 @@ def test_upright_z_rate_is_unobservable_and_decays():
 @pytest.mark.parametrize("roll,pitch", [(0.4, -0.3), (-1.2, 0.5), (2.6, 0.2)])
 def test_initial_attitude_from_accelerometer_and_no_heading(roll, pitch):
     q_true = remove_heading(quat_from_roll_pitch(roll, pitch))
-    f = TiltFilter()
+    f = plain_tilt()
     q = f.update(0.0, [0.0, 0.0, 0.0], 9.81 * up(q_true))
     assert f.status == "initialised" and f.mode == "tilt"
     assert np.allclose(up(q), up(q_true), atol=1e-9)
@@ -110,13 +112,13 @@ def test_larger_beta_trusts_the_accelerometer_more():
     q_true = remove_heading(quat_from_roll_pitch(0.5, -0.4))
     err = {}
     for beta in (0.02, 0.3):
-        f = TiltFilter(beta=beta, max_gap_s=1.0)
+        f = plain_tilt(beta=beta, max_gap_s=1.0)
         f.update(0.0, [0, 0, 0], [0.0, 0.0, 1.0])   # starts level
         for i in range(1, 200):
             q = f.update(i * 0.005, [0, 0, 0], up(q_true))
         err[beta] = angle_deg(up(q), up(q_true))
     assert err[0.3] < 0.5 * err[0.02]
-    f = TiltFilter(beta=0.3, max_gap_s=1.0)
+    f = plain_tilt(beta=0.3, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0.0, 0.0, 1.0])
     for i in range(1, 3000):
         q = f.update(i * 0.005, [0, 0, 0], up(q_true))
@@ -124,7 +126,7 @@ def test_larger_beta_trusts_the_accelerometer_more():
 
 
 def test_gyro_only_propagation_follows_a_roll_rate():
-    f = TiltFilter(beta=0.0, max_gap_s=1.0, acc_noise=1e6)   # accelerometer practically ignored
+    f = plain_tilt(beta=0.0, max_gap_s=1.0, tilt_acc_noise=1e6)   # accelerometer practically ignored
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     for i in range(1, 101):
         q = f.update(i * 0.01, [0.5, 0.0, 0.0], [0, 0, 1])
@@ -134,7 +136,7 @@ def test_gyro_only_propagation_follows_a_roll_rate():
 
 def test_setting_q_moves_the_gravity_estimate():
     """The visual-gyro wrapper corrects the filter by assigning ``q``."""
-    f = TiltFilter()
+    f = plain_tilt()
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     q = remove_heading(quat_from_roll_pitch(0.3, 0.1))
     f.q = tuple(q.tolist())
@@ -149,7 +151,7 @@ def test_setting_q_moves_the_gravity_estimate():
 @settings(max_examples=60, deadline=None)
 @given(steps=steps, beta=st.floats(min_value=0.0, max_value=5.0))
 def test_unit_finite_heading_free_quaternion_for_any_finite_input(steps, beta):
-    f = TiltFilter(beta=beta, max_gap_s=0.1, rest_gyro_rad_s=0.035)
+    f = plain_tilt(beta=beta, max_gap_s=0.1, rest_gyro_rad_s=0.035)
     t = 0.0
     for dt, g, a in steps:
         t += dt  # repeated timestamps, going back in time and gaps
@@ -161,7 +163,7 @@ def test_unit_finite_heading_free_quaternion_for_any_finite_input(steps, beta):
 
 
 def test_gap_and_repeated_timestamp_reinitialise_from_accel():
-    f = TiltFilter(beta=0.1, max_gap_s=0.1)
+    f = plain_tilt(beta=0.1, max_gap_s=0.1)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     f.update(0.01, [1.0, 0, 0], [0, 0, 1])
     assert f.status == "ok"
@@ -176,7 +178,7 @@ def test_gap_and_repeated_timestamp_reinitialise_from_accel():
 
 
 def test_dropouts_skip_the_correction_and_nonfinite_gyro_is_rejected():
-    f = TiltFilter(beta=1.0, max_gap_s=1.0)
+    f = plain_tilt(beta=1.0, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     q0 = f.quat
     q1 = f.update(0.01, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
@@ -193,7 +195,7 @@ def test_acc_reject_dev_skips_a_sample_far_from_one_g():
     q_tilt = remove_heading(quat_from_roll_pitch(math.radians(20.0), 0.0))
     moved = {}
     for scale in (1.0, 0.16):
-        f = TiltFilter(beta=0.3, max_gap_s=1.0, acc_reject_dev=0.5)
+        f = plain_tilt(beta=0.3, max_gap_s=1.0, tilt_acc_reject_dev=0.5)
         f.update(0.0, [0, 0, 0], [0, 0, 9.81])
         for i in range(1, 50):
             q = f.update(i * 0.005, [0, 0, 0], 9.81 * scale * up(q_tilt))
@@ -203,16 +205,17 @@ def test_acc_reject_dev_skips_a_sample_far_from_one_g():
 
 
 def test_bad_parameters_are_refused():
-    for kw in ({"acc_noise": 0.0}, {"wz_noise": -1.0}, {"wz_tau_s": math.nan}, {"wz_max_rad_s": 0.0},
-               {"gravity_rate_gain": 0.5}, {"bias_gain_zeta": 0.01}, {"acc_reject_dev": -0.1}):
+    for kw in ({"tilt_acc_noise": 0.0}, {"tilt_wz_noise": -1.0}, {"tilt_wz_tau_s": math.nan},
+               {"tilt_wz_max_rad_s": 0.0}, {"gravity_rate_gain": 0.5}, {"bias_gain_zeta": 0.01},
+               {"tilt_acc_reject_dev": -0.1}):
         with pytest.raises(ValueError):
-            TiltFilter(**kw)
+            plain_tilt(**kw)
 
 
 def test_rest_learns_the_x_y_gyro_bias():
     rng = np.random.default_rng(5)
     bias = np.array([0.006, -0.004, 0.0])
-    f = TiltFilter(beta=0.05, max_gap_s=1.0, rest_gyro_rad_s=0.035)
+    f = plain_tilt(beta=0.05, max_gap_s=1.0, rest_gyro_rad_s=0.035)
     dt = 1 / 286.0
     for k in range(int(15 / dt)):
         f.update(k * dt, bias + rng.normal(0, 0.003, 3), np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.03, 3))
@@ -222,18 +225,18 @@ def test_rest_learns_the_x_y_gyro_bias():
 
 # ---- configuration and the pipeline --------------------------------------------------------
 
-def test_filter_from_config_builds_the_tilt_filter_with_its_keys():
+def test_factory_builds_the_tilt_filter_with_its_keys():
     cfg = load_fusion_config()
     assert "tilt" in FILTER_MODES
-    f = filter_from_config(cfg, mode="tilt")
+    f = make_filter(filter_settings(cfg, mode="tilt"))
     assert isinstance(f, TiltFilter) and f.mode == "tilt"
     fc = cfg["filter"]
     assert f.acc_noise == fc["tilt_acc_noise"] and f.wz_noise == fc["tilt_wz_noise"]
     assert f.wz_tau_s == fc["tilt_wz_tau_s"] and f.beta == fc["beta"]
     assert f.acc_lp_tau_s == fc["tilt_acc_lp_tau_s"]
     # the Madgwick inertial low-pass only where a z gyro makes the strapdown frame inertial
-    assert filter_from_config(cfg, mode="full").acc_lp_tau_s == fc["acc_lp_tau_s"]
-    assert filter_from_config(cfg, mode="projected").acc_lp_tau_s == 0.0
+    assert make_filter(filter_settings(cfg, mode="full")).acc_lp_tau_s == fc["acc_lp_tau_s"]
+    assert make_filter(filter_settings(cfg, mode="projected")).acc_lp_tau_s == 0.0
 
 
 CAL = Calibration([14.0, -22.0, 31.0], [968.0, 1034.0, 1000.0], [2.6, -1.8], [4.8, 5.3])
@@ -277,27 +280,27 @@ def _oscillating_translation(f, seconds=20.0, dt=0.005, amp=3.0):
 
 
 def test_inertial_lowpass_rejects_linear_acceleration_without_lagging_the_rotation():
-    plain = _oscillating_translation(OrientationFilter("full", beta=0.2, max_gap_s=1.0))
-    lp = _oscillating_translation(OrientationFilter("full", beta=0.2, max_gap_s=1.0, acc_lp_tau_s=3.0))
-    assert lp < 0.3 * plain              # measured 1.34° vs 6.59°
+    bare = _oscillating_translation(plain("full", beta=0.2, max_gap_s=1.0))
+    lp = _oscillating_translation(plain("full", beta=0.2, max_gap_s=1.0, acc_lp_tau_s=3.0))
+    assert lp < 0.3 * bare              # measured 1.34° vs 6.59°
     # pure rotation (no shaking): the low-passed direction follows the rotation (rotated with the
     # gyro, not delayed by τ); what is left is the Euler integration's (gyro only, β 0: 0.17°)
-    still = _oscillating_translation(OrientationFilter("full", beta=0.2, max_gap_s=1.0, acc_lp_tau_s=3.0), amp=0.0)
-    still_plain = _oscillating_translation(OrientationFilter("full", beta=0.2, max_gap_s=1.0), amp=0.0)
-    assert still < 0.5 and still < 2.0 * still_plain        # measured 0.30° vs 0.21°
+    still = _oscillating_translation(plain("full", beta=0.2, max_gap_s=1.0, acc_lp_tau_s=3.0), amp=0.0)
+    still_bare = _oscillating_translation(plain("full", beta=0.2, max_gap_s=1.0), amp=0.0)
+    assert still < 0.5 and still < 2.0 * still_bare        # measured 0.30° vs 0.21°
 
 
 def test_inertial_lowpass_off_is_the_plain_update():
     rng = np.random.default_rng(9)
-    a = OrientationFilter("full", beta=0.07, max_gap_s=1.0)
-    b = OrientationFilter("full", beta=0.07, max_gap_s=1.0, acc_lp_tau_s=0.0)
+    a = plain("full", beta=0.07, max_gap_s=1.0)
+    b = plain("full", beta=0.07, max_gap_s=1.0, acc_lp_tau_s=0.0)
     t = 0.0
     for _ in range(300):
         t += rng.uniform(0.002, 0.012)
         g, acc = rng.normal(0, 1.0, 3), rng.normal(0, 2.0, 3) + [0, 0, 9.8]
         assert np.array_equal(a.update(t, g, acc), b.update(t, g, acc))
     with pytest.raises(ValueError):
-        OrientationFilter("full", acc_lp_tau_s=-1.0)
+        plain("full", acc_lp_tau_s=-1.0, beta=0.1)
 
 
 def test_pipeline_standing_and_walking_beta_are_mode_specific():
@@ -326,13 +329,13 @@ def _heel_strikes(f, n=4000, dt=0.005):
 
 def test_vector_mean_follows_the_mean_specific_force_not_the_mean_direction():
     # mean direction: (atan(0.25/1.5) - atan(0.25/0.5)) / 2 = -9.6°; mean vector: 0°
-    assert _heel_strikes(TiltFilter(beta=0.05, max_gap_s=1.0)) > 5.0
-    assert _heel_strikes(TiltFilter(beta=0.05, max_gap_s=1.0, acc_vector_mean=True)) < 0.5
+    assert _heel_strikes(plain_tilt(beta=0.05, max_gap_s=1.0)) > 5.0
+    assert _heel_strikes(plain_tilt(beta=0.05, max_gap_s=1.0, tilt_acc_vector_mean=True)) < 0.5
 
 
 def test_vector_mean_is_the_plain_update_at_one_g():
     q_tilt = remove_heading(quat_from_roll_pitch(math.radians(20.0), math.radians(-5.0)))
-    fs = [TiltFilter(beta=0.3, max_gap_s=1.0, acc_vector_mean=vm) for vm in (False, True)]
+    fs = [plain_tilt(beta=0.3, max_gap_s=1.0, tilt_acc_vector_mean=vm) for vm in (False, True)]
     for f in fs:
         f.update(0.0, [0, 0, 0], [0, 0, 9.81])
         for i in range(1, 100):
@@ -343,16 +346,16 @@ def test_vector_mean_is_the_plain_update_at_one_g():
 
 def test_config_switches_the_vector_mean():
     cfg = load_fusion_config()
-    assert filter_from_config(cfg, mode="tilt").acc_vector_mean == cfg["filter"]["tilt_acc_vector_mean"]
+    assert make_filter(filter_settings(cfg, mode="tilt")).acc_vector_mean == cfg["filter"]["tilt_acc_vector_mean"]
     off = load_fusion_config(overrides={"filter": {"tilt_acc_vector_mean": False}})
-    assert filter_from_config(off, mode="tilt").acc_vector_mean is False
+    assert make_filter(filter_settings(off, mode="tilt")).acc_vector_mean is False
 
 
 def test_the_initial_ramp_never_lowers_beta():
-    f = TiltFilter(beta=1.5, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
+    f = plain_tilt(beta=1.5, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     assert f.beta_at(0.1) == 1.5
-    g = TiltFilter(beta=0.05, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
+    g = plain_tilt(beta=0.05, beta_init=1.0, init_s=1.0, max_gap_s=1.0)
     g.update(0.0, [0, 0, 0], [0, 0, 1])
     assert g.beta_at(0.0) == 1.0                       # the ramp starts at its first use
     assert g.beta_at(0.5) == pytest.approx(0.525)      # and still lowers towards a small base β

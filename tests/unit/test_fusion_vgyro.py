@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from robovie.frames import quat_conjugate, quat_multiply, quat_to_matrix
-from robovie.fusion.madgwick import OrientationFilter
+from filter_builders import plain
 from robovie.fusion.vgyro import VisualGyroFilter
 
 DT = 0.005
@@ -32,7 +32,7 @@ def angle_deg(a, b):
 
 def run(n, bias, visual=True, latency_s=0.05, period_s=1 / 15, gain=0.3, bias_gain=0.05):
     t, q, w = true_motion(n)
-    f = VisualGyroFilter(OrientationFilter("full", beta=0.02, max_gap_s=1.0), gain=gain, bias_gain=bias_gain)
+    f = VisualGyroFilter(plain("full", beta=0.02, max_gap_s=1.0), gain=gain, bias_gain=bias_gain)
     pending = []
     next_cap = 0.0
     errs = []
@@ -71,15 +71,15 @@ def test_latency_does_not_destabilise(latency_s):
 
 def test_without_visual_updates_the_filter_is_unchanged():
     t, q, w = true_motion(500)
-    plain = OrientationFilter("projected", beta=0.1, max_gap_s=1.0)
-    wrapped = VisualGyroFilter(OrientationFilter("projected", beta=0.1, max_gap_s=1.0))
+    bare = plain("projected", beta=0.1, max_gap_s=1.0)
+    wrapped = VisualGyroFilter(plain("projected", beta=0.1, max_gap_s=1.0))
     for i in range(500):
         acc = quat_to_matrix(q[i])[2, :]
-        assert np.array_equal(plain.update(t[i], w[i], acc), wrapped.update(t[i], w[i], acc))
+        assert np.array_equal(bare.update(t[i], w[i], acc), wrapped.update(t[i], w[i], acc))
 
 
 def test_bad_visual_input_is_refused():
-    f = VisualGyroFilter(OrientationFilter("full"))
+    f = VisualGyroFilter(plain("full", beta=0.1))
     assert not f.visual_update(0.0, [1, 0, 0, 0])          # not initialised
     f.update(0.0, [0, 0, 0], [0, 0, 1])
     f.update(0.01, [0, 0, 0], [0, 0, 1])

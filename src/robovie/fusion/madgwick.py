@@ -16,7 +16,8 @@ Modes:
 * ``full``      — standard 6-axis Madgwick (x-io's published IMU update), for a Z gyro.
 
 The step functions are pure (tuples of floats in, tuple out); :class:`OrientationFilter`
-adds each sample's own Δt, re-initialisation on gaps and input checks.
+adds each sample's own Δt, re-initialisation on gaps and input checks; it is built from a
+:class:`~robovie.fusion.settings.FilterSettings` by ``robovie.fusion.factory.make_filter``.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import math
 import numpy as np
 
 from robovie.frames import remove_heading
+from robovie.fusion.settings import FilterSettings
 
 MODES = ("thesis", "projected", "full")
 
@@ -161,50 +163,58 @@ class OrientationFilter:
     gyro or time: state unchanged).
     """
 
-    def __init__(self, mode: str = "projected", beta: float = 0.1, max_gap_s: float = 0.1,
-                 gravity_rate_gain: float = 0.0, gravity_rate_tau_s: float = 0.05,
-                 bias_gain_zeta: float = 0.0, beta_init: float | None = None, init_s: float = 0.0,
-                 acc_norm_tol: float = 0.0, gravity_norm: float | None = None,
-                 rest_gyro_rad_s: float = 0.0, rest_acc_dev: float = 0.05, rest_min_s: float = 1.5,
-                 rest_tau_s: float = 0.5, rest_bias_tau_s: float = 3.0, acc_lp_tau_s: float = 0.0):
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
-        if not (beta >= 0.0 and math.isfinite(beta)):
+    def __init__(self, settings: FilterSettings):
+        """Every parameter from ``settings`` (defaults.toml [filter]); build it with
+        ``robovie.fusion.factory.make_filter``. Modes thesis / projected / full."""
+        if settings.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {settings.mode!r}")
+        # the strapdown frame of the accelerometer low-pass is only almost inertial with a z
+        # gyro: full mode only (defaults.toml acc_lp_tau_s)
+        self._configure(settings, settings.acc_lp_tau_s if settings.mode == "full" else 0.0)
+        self._step = _STEPS[settings.mode]
+        self.reset()
+
+    def _configure(self, s: FilterSettings, acc_lp_tau_s: float) -> None:
+        """The parameters every mode shares (the tilt EKF's too)."""
+        if not s.beta >= 0.0:
             raise ValueError("beta must be finite and >= 0")
-        if not max_gap_s > 0.0:
+        if not s.max_gap_s > 0.0:
             raise ValueError("max_gap_s must be > 0")
-        self.mode = mode
-        self.beta = float(beta)
-        self.max_gap_s = float(max_gap_s)
-        self.gravity_rate_gain = float(gravity_rate_gain)
-        self.gravity_rate_tau_s = float(gravity_rate_tau_s)
+        self.settings = s
+        self.mode = s.mode
+        self.beta = s.beta
+        self.max_gap_s = s.max_gap_s
+        self.gravity_rate_gain = s.gravity_rate_gain
+        self.gravity_rate_tau_s = s.gravity_rate_tau_s
         # Madgwick 2010 §3.4 gyro bias drift compensation (ζ): b += ζ·(2 q* ⊗ Δq_ε)/Δt.
         # 0 = off, the plain update (the peer-matched one).
-        self.bias_gain_zeta = float(bias_gain_zeta)
+        self.bias_gain_zeta = s.bias_gain_zeta
         # fast initial / recovery convergence (x-io Fusion's initialisation gain): for
         # init_s after an (re)initialisation or a boost(), β ramps linearly from beta_init
-        # down to beta. None or init_s = 0: off.
-        self.beta_init = self.beta if beta_init is None else float(beta_init)
-        if not (self.beta_init >= 0.0 and math.isfinite(self.beta_init)) or not init_s >= 0.0:
+        # down to beta. init_s = 0: off.
+        self.beta_init = s.beta_init
+        if not self.beta_init >= 0.0 or not s.init_s >= 0.0:
             raise ValueError("beta_init must be finite and >= 0, init_s >= 0")
-        self.init_s = float(init_s)
+        self.init_s = s.init_s
         self._boost_t0 = None
         # accelerometer-magnitude gate (0 = off): the correction gain is scaled by
         # max(0, 1 − dev / acc_norm_tol), dev = | |a| / g − 1 |: a translation's linear
         # acceleration changes |a|, gravity does not. g = gravity_norm (units of acc), or
-        # |a| at initialisation (the filter starts at rest), refined at rest.
-        self.acc_norm_tol = float(acc_norm_tol)
-        self.gravity_norm = None if gravity_norm is None else float(gravity_norm)
-        self._g_fixed = gravity_norm is not None
+        # (gravity_norm 0) |a| at initialisation (the filter starts at rest), refined at rest.
+        self.acc_norm_tol = s.acc_norm_tol
+        if s.gravity_norm < 0.0:
+            raise ValueError("gravity_norm must be >= 0 (0 = |a| at initialisation)")
+        self._g_fixed = s.gravity_norm > 0.0
+        self.gravity_norm = s.gravity_norm if self._g_fixed else None
         # rest detection with gyro-bias learning (rest_gyro_rad_s = 0: off): rest when, for
         # rest_min_s, the low-passed (rest_tau_s) gyro minus the bias stays below
         # rest_gyro_rad_s and |a − low-passed a| below rest_acc_dev·g; at rest the bias
         # follows the gyro with time constant rest_bias_tau_s (the true rate is 0).
-        self.rest_gyro_rad_s = float(rest_gyro_rad_s)
-        self.rest_acc_dev = float(rest_acc_dev)
-        self.rest_min_s = float(rest_min_s)
-        self.rest_tau_s = float(rest_tau_s)
-        self.rest_bias_tau_s = float(rest_bias_tau_s)
+        self.rest_gyro_rad_s = s.rest_gyro_rad_s
+        self.rest_acc_dev = s.rest_acc_dev
+        self.rest_min_s = s.rest_min_s
+        self.rest_tau_s = s.rest_tau_s
+        self.rest_bias_tau_s = s.rest_bias_tau_s
         if self.acc_norm_tol < 0 or self.rest_gyro_rad_s < 0 or not self.rest_tau_s > 0 \
                 or not self.rest_bias_tau_s > 0:
             raise ValueError("acc_norm_tol, rest_gyro_rad_s >= 0; rest_tau_s, rest_bias_tau_s > 0")
@@ -214,10 +224,8 @@ class OrientationFilter:
         # (up to the gyro error over acc_lp_tau_s), linear accelerations average out; the
         # correction uses the low-passed direction instead of the raw sample.
         self.acc_lp_tau_s = float(acc_lp_tau_s)
-        if not (self.acc_lp_tau_s >= 0.0 and math.isfinite(self.acc_lp_tau_s)):
+        if not self.acc_lp_tau_s >= 0.0:
             raise ValueError("acc_lp_tau_s must be finite and >= 0")
-        self._step = _STEPS[mode]
-        self.reset()
 
     def boost(self) -> None:
         """Restart the fast-convergence gain ramp (from the next update's time)."""
@@ -422,31 +430,3 @@ class OrientationFilter:
         self.t_s = t_s
         self.status = "ok" if a is not None else "no_correction"
         return self.quat
-
-
-FILTER_MODES = MODES + ("tilt",)   # tilt: robovie.fusion.tilt.TiltFilter (EKF, 2-axis gyro)
-
-
-def filter_from_config(cfg: dict, mode: str | None = None, beta: float | None = None) -> OrientationFilter:
-    """The configured filter: an :class:`OrientationFilter`, or a ``TiltFilter`` for mode ``tilt``."""
-    f = cfg["filter"]
-    mode = mode or f["mode"]
-    common = dict(beta=f["beta"] if beta is None else beta, max_gap_s=f["max_gap_s"],
-                  beta_init=f.get("beta_init"), init_s=f.get("init_s", 0.0),
-                  acc_norm_tol=f.get("acc_norm_tol", 0.0), gravity_norm=f.get("gravity_norm"),
-                  rest_gyro_rad_s=f.get("rest_gyro_rad_s", 0.0), rest_acc_dev=f.get("rest_acc_dev", 0.05),
-                  rest_min_s=f.get("rest_min_s", 1.5), rest_tau_s=f.get("rest_tau_s", 0.5),
-                  rest_bias_tau_s=f.get("rest_bias_tau_s", 3.0))
-    if mode == "tilt":
-        from robovie.fusion.tilt import TiltFilter
-        return TiltFilter(acc_noise=f.get("tilt_acc_noise", 0.1), wz_noise=f.get("tilt_wz_noise", 1.0),
-                          wz_tau_s=f.get("tilt_wz_tau_s", 1.0), acc_dev_gain=f.get("tilt_acc_dev_gain", 0.0),
-                          wz_max_rad_s=f.get("tilt_wz_max_rad_s", 10.0),
-                          acc_reject_dev=f.get("tilt_acc_reject_dev", 0.0),
-                          acc_vector_mean=f.get("tilt_acc_vector_mean", False),
-                          acc_lp_tau_s=f.get("tilt_acc_lp_tau_s", 0.0), **common)
-    return OrientationFilter(mode=mode, gravity_rate_gain=f.get("gravity_rate_gain", 0.0),
-                             gravity_rate_tau_s=f.get("gravity_rate_tau_s", 0.05),
-                             bias_gain_zeta=f.get("bias_gain_zeta", 0.0),
-                             # the strapdown frame is only almost inertial with a z gyro: full mode only
-                             acc_lp_tau_s=f.get("acc_lp_tau_s", 0.0) if mode == "full" else 0.0, **common)

@@ -1,86 +1,66 @@
-"""Offline orientation of a recording: the core of ``robovie orient`` (CSV in, CSV out).
+"""Offline orientation of a recording, over arrays: the core of ``robovie orient``.
 
-Input columns ``t,gx,gy,gz,ax,ay,az`` (s, rad/s, any acceleration unit), or with
-``raw=True`` the VS-IX001 counts ``t,acc_x_counts,acc_y_counts,acc_z_counts,gyro_x_counts,
-gyro_y_counts`` plus a calibration (conditioned by :class:`FusionCore`, torso frame).
-Output ``t,qw,qx,qy,qz,roll_deg,pitch_deg`` (sensor → earth, earth z up).
+The CSV reading and writing is the command's (``robovie.cli.orient``). Physical input
+(t s, gyro rad/s, accelerometer in any unit) runs the configured filter from
+``make_filter``; VS-IX001 counts run the whole :class:`FusionCore` (conditioning, torso
+frame). Output rows ``t,qw,qx,qy,qz,roll_deg,pitch_deg`` (sensor → earth, earth z up).
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from robovie.frames import roll_pitch_from_quat
-from robovie.fusion import load_fusion_config
-from robovie.fusion.madgwick import FILTER_MODES, OrientationFilter, filter_from_config
+from robovie.fusion.factory import make_filter
+from robovie.fusion.pipeline import FusionCore
+from robovie.fusion.settings import FilterSettings
 
-PHYS_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az")
 RAW_COLUMNS = ("t", "acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gyro_y_counts")
-OUT_HEADER = "t,qw,qx,qy,qz,roll_deg,pitch_deg"
 
 
-def _read(in_path, columns):
-    with open(in_path) as fh:
-        header = [h.strip() for h in fh.readline().strip().split(",")]
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise ValueError(f"{in_path}: missing columns {missing} (have {header})")
-    data = np.loadtxt(in_path, delimiter=",", skiprows=1, ndmin=2)
-    return data[:, [header.index(c) for c in columns]]
+def _every(n):
+    return max(1, n // 100)
 
 
-def orient_csv(in_path, out_path, mode=None, beta=None, no_z_gyro=False, raw=False,
-               calibration=None, progress=None, config=None, imu_to_torso=None) -> int:
-    """Filter a whole recording; returns the number of rows written.
+def orient_samples(t, gyr, acc, settings: FilterSettings, no_z_gyro: bool = False, progress=None) -> np.ndarray:
+    """Quaternions (n, 4) ``[w, x, y, z]`` for samples ``t`` (n,), ``gyr`` (n, 3), ``acc`` (n, 3)
+    through ``make_filter(settings)``. ``progress(done, total)`` is called every ~1 % of the rows."""
+    f = make_filter(settings)
+    gyr = np.array(gyr, dtype=float)
+    if no_z_gyro:
+        gyr[:, 2] = 0.0
+    t, g, a = np.asarray(t, dtype=float).tolist(), gyr.tolist(), np.asarray(acc, dtype=float).tolist()
+    n = len(t)
+    every = _every(n)
+    upd = f.update
+    qs = []
+    for i in range(n):
+        upd(t[i], g[i], a[i])
+        qs.append(f.q)
+        if progress is not None and i % every == 0:
+            progress(i, n)
+    return np.array(qs, dtype=float).reshape(n, 4)
 
-    ``progress(done, total)`` is called every ~1 % of the rows and at the end.
-    """
-    cfg = config or load_fusion_config()
-    mode = mode or cfg["filter"]["mode"]
-    beta = cfg["filter"]["beta"] if beta is None else beta
-    if mode not in FILTER_MODES:
-        raise ValueError(f"mode must be one of {FILTER_MODES}")
-    rows = _read(in_path, RAW_COLUMNS if raw else PHYS_COLUMNS)
+
+def with_angles(t, quats) -> np.ndarray:
+    """Output rows (n, 7) ``t,qw,qx,qy,qz,roll_deg,pitch_deg`` of quaternions (n, 4)."""
+    rp = np.degrees([roll_pitch_from_quat(q) for q in quats]).reshape(len(quats), 2)
+    return np.column_stack([np.asarray(t, dtype=float), quats, rp])
+
+
+def orient_raw(rows, calibration, config: dict, imu_to_torso=None, progress=None) -> np.ndarray:
+    """(n, 7) rows (torso frame) for VS-IX001 count rows in :data:`RAW_COLUMNS` order."""
+    core = FusionCore(calibration, imu_to_torso=imu_to_torso, config=config)
+    rows = np.asarray(rows, dtype=float)
     n = rows.shape[0]
     out = np.empty((n, 7))
-    every = max(1, n // 100)
-    if raw:
-        if calibration is None:
-            raise ValueError("raw=True needs a calibration")
-        from robovie.fusion.pipeline import FusionCore
-        run_cfg = dict(cfg, filter=dict(cfg["filter"], mode=mode, beta=beta))
-        core = FusionCore(calibration, imu_to_torso=imu_to_torso, config=run_cfg)
-        keys = RAW_COLUMNS
-        for i in range(n):
-            r = core.process(dict(zip(keys, rows[i].tolist())))
-            out[i, 0] = rows[i, 0]
-            out[i, 1:5] = r["quat_wxyz"]
-            out[i, 5] = r["roll_deg"]
-            out[i, 6] = r["pitch_deg"]
-            if progress is not None and i % every == 0:
-                progress(i, n)
-    else:
-        if mode == "tilt":    # the EKF with its configured keys (robovie.fusion.tilt)
-            f = filter_from_config(cfg, mode=mode, beta=beta)
-        else:
-            f = OrientationFilter(mode=mode, beta=beta, max_gap_s=cfg["filter"]["max_gap_s"],
-                                  gravity_rate_gain=cfg["filter"].get("gravity_rate_gain", 0.0),
-                                  gravity_rate_tau_s=cfg["filter"].get("gravity_rate_tau_s", 0.05))
-        t = rows[:, 0].tolist()
-        gyr = rows[:, 1:4].copy()
-        if no_z_gyro:
-            gyr[:, 2] = 0.0
-        gyr = gyr.tolist()
-        acc = rows[:, 4:7].tolist()
-        for i in range(n):
-            f.update(t[i], gyr[i], acc[i])
-            q = f.q
-            roll, pitch = roll_pitch_from_quat(q)
-            out[i] = (t[i], q[0], q[1], q[2], q[3], math.degrees(roll), math.degrees(pitch))
-            if progress is not None and i % every == 0:
-                progress(i, n)
-    np.savetxt(out_path, out, delimiter=",", header=OUT_HEADER, comments="", fmt="%.9g")
-    if progress is not None:
-        progress(n, n)
-    return n
+    every = _every(n)
+    for i in range(n):
+        r = core.process(dict(zip(RAW_COLUMNS, rows[i].tolist())))
+        out[i, 0] = rows[i, 0]
+        out[i, 1:5] = r["quat_wxyz"]
+        out[i, 5] = r["roll_deg"]
+        out[i, 6] = r["pitch_deg"]
+        if progress is not None and i % every == 0:
+            progress(i, n)
+    return out

@@ -16,10 +16,10 @@ more axes were failed reads, > 6000 counts, §6.1.3: gyro axes hold their veloci
 dropped accelerometer axis skips the correction, the estimate is gyro-propagated);
 ``rejected`` (non-finite time or missing keys: nothing changed, last estimate repeated).
 
-Config keys used (``load_fusion_config()`` sections): ``filter.mode``, ``filter.beta``,
-``filter.max_gap_s``, ``filter.max_step_s``, ``filter.init_acc_norm_tol``, ``filter.gravity_rate_gain``, ``filter.gravity_rate_tau_s``,
-``conditioning.drop_threshold_counts``, ``bias.mode`` (``standing``/``walking``),
-``bias.window_samples``, ``bias.keep_tilt_rate``, ``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
+Config (``load_fusion_config()``): every key of the ``filter`` (as
+:class:`~robovie.fusion.settings.FilterSettings`), ``conditioning``, ``bias`` and ``rest``
+sections, read strictly (a missing key is an error: no defaults in code), and
+``imu_to_torso.matrix`` (overridden by the ``imu_to_torso`` arg).
 """
 from __future__ import annotations
 
@@ -33,7 +33,8 @@ from robovie.frames import quat_to_matrix, roll_pitch_from_quat
 from robovie.fusion import load_fusion_config
 from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias, RestDetector,
                                          TiltRateReference, adc_rail_ok, check_mapping, condition_accel)
-from robovie.fusion.madgwick import filter_from_config
+from robovie.fusion.factory import make_filter
+from robovie.fusion.settings import FilterSettings
 
 ACC_KEYS = ("acc_x_counts", "acc_y_counts", "acc_z_counts")
 GYRO_KEYS = ("gyro_x_counts", "gyro_y_counts")
@@ -51,48 +52,71 @@ class Quality(str, Enum):
         return self.value
 
 
+# the sections FusionCore reads besides [filter] (FilterSettings): every key of defaults.toml
+# required, no other (a fallback in code would be a second default)
+_SECTIONS = ("conditioning", "bias", "rest")
+
+
+def _check_sections(config: dict) -> None:
+    from robovie.config import ConfigError, load_toml
+    from robovie.fusion import DEFAULTS_PATH
+    shipped = load_toml(DEFAULTS_PATH)
+    for sec in _SECTIONS + ("imu_to_torso",):
+        if sec not in config:
+            raise ConfigError(sec, "missing section")
+    for sec in _SECTIONS:
+        missing = [k for k in shipped[sec] if k not in config[sec]]
+        unknown = [k for k in config[sec] if k not in shipped[sec]]
+        if missing:
+            raise ConfigError(f"{sec}.{missing[0]}", "missing (every key of defaults.toml is required)")
+        if unknown:
+            raise ConfigError(f"{sec}.{unknown[0]}", "unknown key (not in defaults.toml)")
+
+
 class FusionCore:
     def __init__(self, calibration: Calibration, imu_to_torso=None, config: dict | None = None):
         self.config = config or load_fusion_config()
+        _check_sections(self.config)      # strict: the defaults live in defaults.toml only
+        self.settings = FilterSettings.from_config(self.config)
         self.calibration = calibration
         M = self.config["imu_to_torso"]["matrix"] if imu_to_torso is None else imu_to_torso
         self.imu_to_torso = check_mapping(M)
         cond = self.config["conditioning"]
         self.drop_threshold_counts = float(cond["drop_threshold_counts"])
-        self.adc_rail = ((float(cond.get("adc_min_counts", -2048)), float(cond.get("adc_max_counts", 2047)))
-                         if cond.get("reject_adc_rail", False) else None)
+        self.adc_rail = ((float(cond["adc_min_counts"]), float(cond["adc_max_counts"]))
+                         if cond["reject_adc_rail"] else None)
         # mounting correction (calibration [accel] mounting_rotvec_deg), applied to both
         # sensors of the board before the IMU → torso mapping
         self._imu_to_torso_corr = self.imu_to_torso @ calibration.mounting_correction()
-        self.filter = filter_from_config(self.config)
+        self.filter = make_filter(self.settings)
         # a Δt longer than this (a USB stall under max_gap_s) advances the filter in equal
         # substeps with the sample held: one normalised-gradient step of 2β·Δt would
         # overshoot the accelerometer (β 0.3, a 60 ms stall: 2° on a still robot)
-        self.max_step_s = float(self.config["filter"].get("max_step_s", 0.0))
+        self.max_step_s = self.settings.max_step_s
         self._max_gap_s = float(self.filter.max_gap_s)
         # a (re)initialisation takes the attitude from one accelerometer sample: only from
         # one whose |a| is within this share of 1 g (a zero-Z dropout, §6.1.3, reads 0.2 g)
-        self.init_acc_norm_tol = float(self.config["filter"].get("init_acc_norm_tol", 0.0))
+        self.init_acc_norm_tol = self.settings.init_acc_norm_tol
         self._one_g_counts = abs(float(calibration.acc_one_g_counts[2]))
         b = self.config["bias"]
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
-                                   max_gap_s=self.filter.max_gap_s, leak_tau_s=b.get("leak_tau_s", 0.0),
-                                   max_rate_deg_s=b.get("max_rate_deg_s", 0.0))
+                                   max_gap_s=self.filter.max_gap_s, leak_tau_s=b["leak_tau_s"],
+                                   max_rate_deg_s=b["max_rate_deg_s"])
         self.bias = MovingAverageBias(b["window_samples"], n_axes=2)
         # walking: give back the part of the window mean that the accelerometer sees as rotation
-        self.tilt_rate = TiltRateReference(b["window_samples"]) if b.get("keep_tilt_rate", False) else None
-        self.standing_removal = bool(b.get("standing_removal", False))
-        self.standing_bias = MovingAverageBias(b.get("standing_window_samples", b["window_samples"]), n_axes=2)
-        r = self.config.get("rest", {})
+        self.tilt_rate = TiltRateReference(b["window_samples"]) if b["keep_tilt_rate"] else None
+        self.standing_removal = bool(b["standing_removal"])
+        self.standing_bias = MovingAverageBias(b["standing_window_samples"], n_axes=2)
+        r = self.config["rest"]
         self.rest = (RestDetector(r["window_samples"], r["max_acc_std_counts"], r["max_gyro_std_counts"],
                                   r["max_norm_dev"], abs(calibration.acc_one_g_counts[2]),
-                                  r.get("max_acc_drift_counts", math.inf))
-                     if r.get("enabled", False) else None)
-        self.recover_error_rad = math.radians(float(r.get("recover_error_deg", 0.0)))
+                                  r["max_acc_drift_counts"])
+                     if r["enabled"] else None)
+        self.recover_error_rad = math.radians(float(r["recover_error_deg"]))
         # a zero-valued accelerometer axis is a dropout (§6.1.3), not a reading: the thesis leaves
         # it to the Madgwick step's bounded correction; the tilt EKF's correction is linear in the
         # residual, so one such sample (|a| ≈ 0.16 g) would move it by degrees. Skipped (counted).
-        self.skip_zero_accel = bool(cond.get("skip_zero_accel", False))
+        self.skip_zero_accel = bool(cond["skip_zero_accel"])
         self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0, "acc_zero": 0, "init_refused": 0}
         self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
         self._bias_mode = "standing"
@@ -114,18 +138,15 @@ class FusionCore:
         # moving-average removal to bound the integrated rate, so USB stalls leave a rate
         # error that only a stronger accelerometer pull holds (filter.beta_standing);
         # walking keeps the low β, which rejects the step accelerations.
-        f = self.config["filter"]
-        walking_beta = f["beta"]
-        standing_beta = f.get("beta_standing", walking_beta)
-        if getattr(self.filter, "mode", None) == "tilt":
+        s = self.settings
+        walking_beta, standing_beta = s.beta, s.beta_standing
+        if s.mode == "tilt":
             # in the tilt EKF β is a noise density (proportional correction), not Madgwick's bounded
             # correction rate: the same rate error needs a wider band to leave a small offset
-            standing_beta = f.get("tilt_beta_standing", standing_beta)
-            walking_beta = f.get("tilt_beta_walking", walking_beta)
+            standing_beta, walking_beta = s.tilt_beta_standing, s.tilt_beta_walking
         self.filter.beta = walking_beta if mode == "walking" else standing_beta
         b = self.config["bias"]
-        self.gyro.leak_tau_s = float(b.get("walking_leak_tau_s", 0.0) if mode == "walking"
-                                     else b.get("leak_tau_s", 0.0))
+        self.gyro.leak_tau_s = float(b["walking_leak_tau_s"] if mode == "walking" else b["leak_tau_s"])
 
     def reset(self) -> None:
         self.filter.reset()

@@ -32,7 +32,8 @@ import math
 
 import numpy as np
 
-from robovie.fusion.madgwick import OrientationFilter, _unit_acc, swing_from_up
+from robovie.fusion.madgwick import _STEPS, OrientationFilter, _unit_acc, swing_from_up
+from robovie.fusion.settings import FilterSettings
 
 _SQRT_3_4 = math.sqrt(0.75)
 
@@ -70,38 +71,38 @@ def _tangent_basis(g):
 class TiltFilter(OrientationFilter):
     """EKF on (gravity direction, sensor-z rate) for a gyro without a z axis; mode ``tilt``.
 
-    ``acc_noise`` (rad·√s): accelerometer direction noise density; ``wz_noise`` (rad/s/√s):
-    ω_z random-walk density; ``wz_tau_s``: ω_z decays to 0 with this time constant where the
-    accelerometer cannot see it (0 = pure random walk); ``acc_dev_gain``: measurement-noise
-    inflation per unit of | |a|/g − 1 |; ``wz_max_rad_s``: bound on |ω_z|; ``acc_vector_mean``:
-    weigh each accelerometer sample by |a|/g (module docstring). The gyro's z input
-    is ignored (the board has none). Other keywords: :class:`OrientationFilter`.
+    From the ``tilt_*`` settings: ``acc_noise`` (rad·√s): accelerometer direction noise density;
+    ``wz_noise`` (rad/s/√s): ω_z random-walk density; ``wz_tau_s``: ω_z decays to 0 with this time
+    constant where the accelerometer cannot see it (0 = pure random walk); ``acc_dev_gain``:
+    measurement-noise inflation per unit of | |a|/g − 1 |; ``wz_max_rad_s``: bound on |ω_z|;
+    ``acc_vector_mean``: weigh each accelerometer sample by |a|/g (module docstring). The gyro's
+    z input is ignored (the board has none). The shared settings: :class:`OrientationFilter`.
     """
 
-    def __init__(self, beta: float = 0.05, max_gap_s: float = 0.1, acc_noise: float = 0.05,
-                 wz_noise: float = 1.0, wz_tau_s: float = 1.0, acc_dev_gain: float = 0.0,
-                 wz_max_rad_s: float = 10.0, acc_reject_dev: float = 0.0, acc_vector_mean: bool = False,
-                 **kw):
-        for k in ("gravity_rate_gain", "bias_gain_zeta"):
-            if kw.pop(k, 0.0):
+    def __init__(self, settings: FilterSettings):
+        """Every parameter from ``settings`` (the ``tilt_*`` keys and the shared ones of
+        defaults.toml [filter]); build it with ``robovie.fusion.factory.make_filter``."""
+        s = settings
+        if s.mode != "tilt":
+            raise ValueError(f"TiltFilter is mode tilt, not {s.mode!r}")
+        for k in ("gravity_rate_gain", "bias_gain_zeta"):      # the Madgwick modes' keys
+            if getattr(s, k):
                 raise ValueError(f"{k} is not used by the tilt mode")
-        kw.pop("mode", None)
-        self.acc_noise = float(acc_noise)
-        self.wz_noise = float(wz_noise)
-        self.wz_tau_s = float(wz_tau_s)
-        self.acc_dev_gain = float(acc_dev_gain)
-        self.wz_max_rad_s = float(wz_max_rad_s)
-        self.acc_reject_dev = float(acc_reject_dev)
-        self.acc_vector_mean = bool(acc_vector_mean)
-        if not (self.acc_reject_dev >= 0.0 and math.isfinite(self.acc_reject_dev)):
+        self.acc_noise = s.tilt_acc_noise
+        self.wz_noise = s.tilt_wz_noise
+        self.wz_tau_s = s.tilt_wz_tau_s
+        self.acc_dev_gain = s.tilt_acc_dev_gain
+        self.wz_max_rad_s = s.tilt_wz_max_rad_s
+        self.acc_reject_dev = s.tilt_acc_reject_dev
+        self.acc_vector_mean = s.tilt_acc_vector_mean
+        if not self.acc_reject_dev >= 0.0:
             raise ValueError("acc_reject_dev must be finite and >= 0")
         if not (self.acc_noise > 0.0 and self.wz_noise >= 0.0 and self.wz_tau_s >= 0.0
-                and self.acc_dev_gain >= 0.0 and self.wz_max_rad_s > 0.0) or not all(
-                math.isfinite(v) for v in (self.acc_noise, self.wz_noise, self.wz_tau_s, self.acc_dev_gain,
-                                           self.wz_max_rad_s)):
+                and self.acc_dev_gain >= 0.0 and self.wz_max_rad_s > 0.0):
             raise ValueError("acc_noise > 0; wz_noise, wz_tau_s, acc_dev_gain >= 0; wz_max_rad_s > 0 (finite)")
-        super().__init__(mode="projected", beta=beta, max_gap_s=max_gap_s, **kw)
-        self.mode = "tilt"
+        self._configure(s, s.tilt_acc_lp_tau_s)
+        self._step = _STEPS["projected"]      # the gyro-only step (ζ is refused above, so unused)
+        self.reset()
 
     def beta_at(self, t_s: float) -> float:
         """The fast initial ramp only ever raises β (the tilt standing β may exceed beta_init)."""
