@@ -187,3 +187,44 @@ def test_zeta_learns_a_constant_gyro_bias_at_rest():
         err[zeta] = inclination_rad(q)
     assert np.allclose(f.gyro_bias_rad_s[:2], bias[:2], atol=2e-3)
     assert err[0.2] < err[0.0]
+
+
+# ---- one settings structure: defaults.toml [filter] only, strictly -----------------------------
+
+def test_settings_are_exactly_the_filter_section_and_loading_is_strict():
+    import dataclasses
+    from robovie.config import ConfigError
+    from robovie.fusion.settings import FilterSettings
+    section = load_fusion_config()["filter"]
+    assert [f.name for f in dataclasses.fields(FilterSettings)] == list(section)
+    # no field has a default of its own: the numbers are defaults.toml's
+    assert all(f.default is dataclasses.MISSING for f in dataclasses.fields(FilterSettings))
+    missing = {k: v for k, v in section.items() if k != "rest_tau_s"}
+    with pytest.raises(ConfigError, match="filter.rest_tau_s"):
+        FilterSettings.from_section(missing)
+    with pytest.raises(ConfigError, match="filter.betta"):
+        FilterSettings.from_section({**section, "betta": 0.1})
+    with pytest.raises(ConfigError, match="filter.tilt_acc_nois"):
+        filter_settings(tilt_acc_nois=0.2)
+    with pytest.raises(ConfigError, match="filter.beta"):
+        filter_settings(beta="0.1")
+    s = filter_settings(mode="full", beta=0.2)
+    assert (s.mode, s.beta, s.rest_gyro_rad_s) == ("full", 0.2, section["rest_gyro_rad_s"])
+    with pytest.raises(TypeError):
+        OrientationFilter()          # the class has no defaults of its own either
+
+
+def test_fusion_core_reads_its_sections_strictly():
+    from robovie.calibration import Calibration
+    from robovie.config import ConfigError
+    from robovie.fusion.pipeline import FusionCore
+    cal = Calibration([0, 0, 0], [1000, 1000, 1000], [0, 0], [5, 5])
+    cfg = load_fusion_config()
+    for sec, key in (("rest", "max_acc_drift_counts"), ("bias", "walking_leak_tau_s"),
+                     ("conditioning", "adc_max_counts"), ("filter", "max_step_s")):
+        broken = {**cfg, sec: {k: v for k, v in cfg[sec].items() if k != key}}
+        with pytest.raises(ConfigError, match=f"{sec}.{key}"):
+            FusionCore(cal, config=broken)
+    with pytest.raises(ConfigError, match="rest.windw_samples"):
+        FusionCore(cal, config={**cfg, "rest": {**cfg["rest"], "windw_samples": 3}})
+    assert FusionCore(cal, config=cfg).filter.settings == filter_settings(cfg)

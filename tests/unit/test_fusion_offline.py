@@ -157,3 +157,25 @@ def test_orient_config_refuses_a_misspelt_key(tmp_path, capsys):
                      "--mode", "projected"]) == 0
     _, out = read(tmp_path / "g.csv")
     assert np.allclose(out[:, 5], out[0, 5]) and abs(out[-1, 5] - math.degrees(0.3)) < 1e-6
+
+
+@pytest.mark.parametrize("mode", ["thesis", "projected", "full", "tilt"])
+def test_orient_runs_the_factory_filter_with_the_shipped_settings_in_every_mode(tmp_path, mode):
+    """Every mode, not only tilt, gets every [filter] key (rest detection, the ramp, the low-pass)."""
+    from robovie.fusion.factory import make_filter
+    from robovie.fusion.settings import filter_settings
+    src = tmp_path / "in.csv"
+    write_phys(src, n=600, gz=0.3)
+    rng = np.random.default_rng(4)
+    _, rows = read(src)
+    rows[:, 1:4] += rng.normal(0.0, 0.02, (len(rows), 3))      # a little gyro noise and bias
+    rows[:, 1:3] += 0.01
+    np.savetxt(src, rows, delimiter=",", header="t,gx,gy,gz,ax,ay,az", comments="", fmt="%.17g")
+    assert cli_main(["orient", str(src), str(tmp_path / "o.csv"), "--mode", mode, "--quiet"]) == 0
+    _, out = read(tmp_path / "o.csv")
+    f = make_filter(filter_settings(mode=mode))
+    q = np.array([f.update(r[0], r[1:4], r[4:7]) for r in rows])
+    assert np.allclose(out[:, 1:5], q, rtol=0.0, atol=2e-8)
+    bare = make_filter(filter_settings(mode=mode, init_s=0.0, rest_gyro_rad_s=0.0, acc_lp_tau_s=0.0))
+    qb = np.array([bare.update(r[0], r[1:4], r[4:7]) for r in rows])
+    assert np.max(np.abs(qb - q)) > 1e-6          # the shipped features do act on this input
