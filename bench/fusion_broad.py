@@ -53,6 +53,30 @@ def run_filter(t, gyr, acc, **changes):
     return orient_samples(t, gyr, acc, filter_settings(**changes))
 
 
+_TRIALS = None
+
+
+def _rmse_job(job):
+    """RMSE of one (trial, gz dropped, [filter] changes) run; trials loaded once per process."""
+    global _TRIALS
+    if _TRIALS is None:
+        _TRIALS = {t["name"]: t for t in load_trials()}
+    name, drop, changes = job
+    tr = _TRIALS[name]
+    gyr = tr["gyr"].copy()
+    if drop:
+        gyr[:, 2] = 0.0
+    return inclination_rmse_deg(run_filter(tr["t"], gyr, tr["acc"], **changes), tr["quat"], tr["movement"])
+
+
+def _run_jobs(jobs, n_proc):
+    if n_proc <= 1:
+        return [_rmse_job(j) for j in jobs]
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(n_proc) as ex:
+        return list(ex.map(_rmse_job, jobs))
+
+
 def run_vqf(gyr, acc, ts):
     from vqf import VQF
     v = VQF(ts)
@@ -78,6 +102,7 @@ def main():
     ap.add_argument("--trials", default=None, help="comma-separated trial number prefixes (e.g. 01,11,14)")
     ap.add_argument("--betas", default=None, help="comma-separated β sweep")
     ap.add_argument("--gravity-rate-gains", default="0.5", help="projected+gravity-rate variant gains")
+    ap.add_argument("--jobs", type=int, default=1, help="processes (runs are independent; same figures)")
     args = ap.parse_args()
     betas = [float(b) for b in args.betas.split(",")] if args.betas else (
         [0.03, 0.1, 0.3] if args.quick else [0.02, 0.05, 0.1, 0.2, 0.4])
@@ -92,12 +117,11 @@ def main():
     shipped_rows = {"full / 3-axis gyro": ("full", False), "projected / 3-axis gyro": ("projected", False),
                     "thesis / gz dropped": ("thesis", True), "tilt / gz dropped": ("tilt", True)}
     shipped = {c: {} for c in shipped_rows}
-    for tr in trials:
-        gyr2 = tr["gyr"].copy()
-        gyr2[:, 2] = 0.0
+    jobs, where = [], []
+    for n in names:
         for c, (mode, drop) in shipped_rows.items():
-            q = run_filter(tr["t"], gyr2 if drop else tr["gyr"], tr["acc"], mode=mode)
-            shipped[c][tr["name"]] = inclination_rmse_deg(q, tr["quat"], tr["movement"])
+            jobs.append((n, drop, {"mode": mode}))
+            where.append((shipped[c], n))
     # variant name -> (mode, drop gz, [filter] changes over defaults.toml). "+rest": filter-level
     # rest detection (filter.rest_gyro_rad_s from defaults.toml), "+lp": the inertial-frame
     # accelerometer low-pass (filter.acc_lp_tau_s); without them those keys are 0. The fast
@@ -121,14 +145,14 @@ def main():
         configs[f"projected+gravity-rate k={k:g} / gz dropped"] = (
             "projected", True, {**off, "gravity_rate_gain": k, "gravity_rate_tau_s": 0.05})
     sweep = {c: {b: {} for b in betas} for c in configs}
-    for tr in trials:
-        gyr2 = tr["gyr"].copy()
-        gyr2[:, 2] = 0.0
+    for n in names:
         for c, (mode, drop, kw) in configs.items():
             for b in betas:
-                q = run_filter(tr["t"], gyr2 if drop else tr["gyr"], tr["acc"], mode=mode, beta=b, **kw)
-                sweep[c][b][tr["name"]] = inclination_rmse_deg(q, tr["quat"], tr["movement"])
-        print(f"{tr['name']}: {time.time() - t0:.0f}s", flush=True)
+                jobs.append((n, drop, {"mode": mode, "beta": b, **kw}))
+                where.append((sweep[c][b], n))
+    for (dest, n), rmse in zip(where, _run_jobs(jobs, args.jobs)):
+        dest[n] = rmse
+    print(f"{len(jobs)} runs: {time.time() - t0:.0f}s", flush=True)
     vqf = {"VQF / 3-axis gyro": {}, "VQF / gz dropped": {}}
     for tr in trials:
         gyr2 = tr["gyr"].copy()
