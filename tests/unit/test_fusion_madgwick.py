@@ -210,8 +210,12 @@ def test_settings_are_exactly_the_filter_section_and_loading_is_strict():
         filter_settings(beta="0.1")
     s = filter_settings(mode="full", beta=0.2)
     assert (s.mode, s.beta, s.rest_gyro_rad_s) == ("full", 0.2, section["rest_gyro_rad_s"])
-    with pytest.raises(TypeError):
-        OrientationFilter()          # the class has no defaults of its own either
+    # the classes have no defaults of their own either: one parameter, the settings
+    import inspect
+    from robovie.fusion.tilt import TiltFilter
+    for cls in (OrientationFilter, TiltFilter):
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        assert [p.name for p in params] == ["settings"] and params[0].default is inspect.Parameter.empty
 
 
 def test_fusion_core_reads_its_sections_strictly():
