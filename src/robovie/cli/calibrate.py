@@ -153,8 +153,8 @@ def _sim_hold(session, roll_deg, pitch_deg, duration_s) -> None:
 
 
 def _load_previous(args) -> C.Calibration:
-    from robovie.stages.fusion import default_calibration_path
-    return C.load_calibration(args.calibration or default_calibration_path())
+    from robovie.stages.fusion import load_calibration_or_default
+    return load_calibration_or_default(args.calibration)
 
 
 def _show(new: C.Calibration, old: C.Calibration, rel_tol: float = 0.10) -> None:

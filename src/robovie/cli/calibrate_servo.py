@@ -94,7 +94,7 @@ def _retry(fn, attempts: int):
 
 def run_servo(args) -> int:
     from robovie import bridge as B
-    from robovie.cli.calibrate import _load_previous
+    from robovie.stages.fusion import load_calibration_or_default
     from robovie.cli.usb import bridge_config, sim_backend
     from robovie.config import ConfigError
     from robovie.robot_model import load_robot_model
@@ -117,7 +117,7 @@ def run_servo(args) -> int:
     if args.drive_sim and not args.sim_socket:
         print("robovie calibrate servo: --drive-sim needs --sim-socket", file=sys.stderr)
         return 2
-    prev = _load_previous(args)
+    prev = load_calibration_or_default(args.calibration)
     out = Path(args.out or args.calibration or "calibration.toml")
     backend = sim_backend(args.sim_socket) if args.sim_socket else None
     link = B.UsbLink(cfg["usb"], backend=backend)

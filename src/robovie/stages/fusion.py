@@ -21,6 +21,12 @@ def default_calibration_path() -> str:
     return str(resources.files("robovie").joinpath("data/calibration/sim_default.toml"))
 
 
+def load_calibration_or_default(path: str | None):
+    """The calibration at `path`, or the simulated board's nominal one when none is given."""
+    from robovie.calibration import load_calibration
+    return load_calibration(path or default_calibration_path())
+
+
 class _VisualFilterAdapter:
     """Presents the OrientationFilter interface FusionCore uses over a VisualGyroFilter."""
 
