@@ -5,12 +5,12 @@ the file. A full disk or an unwritable path stops recording with a clear error a
 what was written; a SIGKILL loses at most the last second.
 """
 from robovie.bus.service import Service, exit_now
-from robovie.stages.config import service_defaults
+from robovie.stages.config import service_defaults, validator
 from robovie.stages.recorder import run_recorder
 
 
 def main(argv=None) -> int:
-    svc = Service("recorder", service_defaults("recorder"), __doc__)
+    svc = Service("recorder", service_defaults("recorder"), __doc__, validator("recorder"))
     cfg = svc.configure(argv)
     return run_recorder(svc, cfg)
 

@@ -18,7 +18,8 @@ def test_round_trip_every_key_sets_version():
     raw = dict(seq=0, t=1.0, acc_x_counts=10, acc_y_counts=-5, acc_z_counts=1000,
                gyro_x_counts=3, gyro_y_counts=-3, pose_status=2)
     out = bus.decode(bus.IMU_RAW, bus.encode(bus.IMU_RAW, raw))
-    assert out["v"] == 1 and out["acc_z_counts"] == 1000 and out["pose_status"] == 2
+    assert out["v"] == bus.SCHEMA_VERSION == 2 and out["acc_z_counts"] == 1000 and out["pose_status"] == 2
+    assert (out["pub"], out["pub_id"]) == bus.identity()      # the publisher's identity, filled in
     o = bus.decode(bus.ORIENT, bus.encode(bus.ORIENT, _orient()))
     assert o["pitch_deg"] == 1.5 and o["quality"] == "ok"
     off = dict(seq=1, t=2.0, offsets_deg={"left_ankle_pitch": 3.0}, active=True, reason="")
@@ -35,7 +36,10 @@ def test_round_trip_every_key_sets_version():
     (msgpack.packb({**_orient(), "v": 1, "roll_deg": 400.0}), "outside"),
     (msgpack.packb({**_orient(), "v": 1, "quat_wxyz": [1.0] * 60}), "4 elements"),
     (msgpack.packb({**_orient(), "v": 1, "quat_wxyz": [1.0, 1.0, 0.0, 0.0]}), "unit quat"),
-    (msgpack.packb({**_orient(), "v": 2}), "schema version"),
+    (msgpack.packb({**_orient(), "v": 3}), "schema version"),
+    (msgpack.packb({**_orient(), "v": 2}), "missing field pub"),            # v2 names its publisher
+    (msgpack.packb({**_orient(), "v": 2, "pub": "fusion", "pub_id": "xyz"}), "pub_id"),
+    (msgpack.packb({**_orient(), "v": 1, "pub": "fusion", "pub_id": "0" * 16}), "version-1"),
     (msgpack.packb({**_orient(), "v": 1, "extra": 1}), "unknown field"),
     (msgpack.packb({**_orient(), "v": 1, "seq": True}), "must be an int"),
     (msgpack.packb({**_orient(), "v": 1, "quality": "great"}), "not one of"),

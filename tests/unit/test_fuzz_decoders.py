@@ -341,7 +341,8 @@ def _stage_value(f: bus.Field):
         small = st.floats(max(lo, -10.0), min(hi, 10.0))
         return st.one_of(small, small, _field_value(f))
     if f.kind == "fmap":
-        return st.dictionaries(st.one_of(st.sampled_from(JOINTS), st.sampled_from(JOINTS), st.just("tail")),
+        # joint names only: an unknown joint no longer decodes (issue 16), the decoders' fuzz covers it
+        return st.dictionaries(st.sampled_from(JOINTS),
                                st.one_of(st.floats(-20.0, 20.0), st.floats(f.lo, f.hi)), max_size=17)
     return _field_value(f)
 

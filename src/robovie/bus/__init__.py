@@ -5,23 +5,38 @@ Nothing else in the project spells a key or packs a message by hand: publishers 
 
 Wire format: a msgpack map (Zenoh encoding ``application/msgpack``). Every message has
 ``v`` (the schema version), ``seq`` (a per-publisher counter, +1 per put, so gaps are
-visible) and ``t`` (the *source* time in seconds: when the quantity was measured or
+visible), ``t`` (the *source* time in seconds: when the quantity was measured or
 computed, on the publisher's clock — ``time.time()`` for live processes, the simulated
-clock in lockstep runs). Every other field carries its unit in its name. Frames and angle
-conventions are stated once, in :mod:`robovie.frames`.
+clock in lockstep runs) and, since version 2, the publisher's identity: ``pub`` (its
+service or tool name) and ``pub_id`` (16 hex digits, random at process start), so
+``seq`` is counted per publisher and a second publisher on a key is seen. Every other
+field carries its unit in its name. Frames and angle conventions are stated once, in
+:mod:`robovie.frames`.
 
-Decoding is strict: size, type, shape, range and finiteness are checked and a bad
-payload raises :class:`DecodeError` with a short reason, so a service can drop it, count
-it and keep running. This module is pure (no Zenoh): its modules (:mod:`robovie.bus.service`, ...) move bytes.
+Versions: this build writes :data:`SCHEMA_VERSION` and reads every version in
+:data:`READ_VERSIONS` (version 1 = no ``pub``/``pub_id``: old recordings stay readable).
+
+Decoding is strict: size, type, shape, range and finiteness are checked (joint names
+against the robot's), and a bad payload raises :class:`DecodeError` with a short reason
+and a ``kind`` to count it under, so a service can drop it, count it and keep running.
+What decoding cannot know — the receiver's clock and who else publishes — is checked by
+:class:`InputGate`, the one admission check every subscriber (the services' loop and the
+in-process pipeline) runs before a stage sees a message. This module is pure (no Zenoh):
+its modules (:mod:`robovie.bus.service`, ...) move bytes.
 """
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
 import msgpack
+
+from robovie.robot_model import JOINT_NAMES
 
 ENCODING = "application/msgpack"
 PREFIX = "robovie"
@@ -74,12 +89,18 @@ _UNPACK_LIMITS = dict(max_str_len=1024, max_bin_len=0, max_array_len=64, max_map
 
 
 class DecodeError(ValueError):
-    """A payload that does not satisfy its schema; ``reason`` is short and loggable."""
+    """A payload that does not satisfy its schema; ``reason`` is short and loggable,
+    ``kind`` is what a service counts it under (``malformed``, ``unknown_joint``)."""
 
-    def __init__(self, key: str, reason: str):
+    def __init__(self, key: str, reason: str, kind: str = "malformed"):
         super().__init__(f"{key}: {reason}")
         self.key = key
         self.reason = reason
+        self.kind = kind
+
+
+class _UnknownJoint(ValueError):
+    pass
 
 
 class EncodeError(ValueError):
@@ -109,6 +130,8 @@ class Field:
     choices: tuple[str, ...] | None = None  # str
     max_len: int = 200             # str length / fmap entries
     optional: bool = False
+    key_names: tuple[str, ...] | None = None  # fmap: the only keys allowed (joint names)
+    pattern: str | None = None     # str: a regular expression the whole value must match
 
     def check(self, value: Any) -> Any:
         """Return the normalised value or raise ValueError naming the problem."""
@@ -131,6 +154,8 @@ class Field:
                 raise ValueError(f"{self.name} longer than {self.max_len}")
             if self.choices is not None and value not in self.choices:
                 raise ValueError(f"{self.name}={value!r} not one of {self.choices}")
+            if self.pattern is not None and not re.fullmatch(self.pattern, value):
+                raise ValueError(f"{self.name}={value!r} is not {self.doc or self.pattern}")
             return value
         if k == "vec":
             if not isinstance(value, (list, tuple)):
@@ -148,6 +173,10 @@ class Field:
                 if not isinstance(key, str) or not _MAP_KEY_RE.match(key):
                     raise ValueError(f"{self.name} has a bad key {key!r}")
                 out[key] = self._float(f"{self.name}[{key}]", x)
+            if self.key_names is not None:
+                unknown = [k for k in out if k not in self.key_names]
+                if unknown:
+                    raise _UnknownJoint(f"{self.name} names unknown joint(s) {unknown[:3]}")
             return out
         raise AssertionError(f"unknown field kind {k}")
 
@@ -176,12 +205,16 @@ class Field:
             s = {"type": "string", "maxLength": self.max_len}
             if self.choices:
                 s["enum"] = list(self.choices)
+            if self.pattern:
+                s["pattern"] = f"^{self.pattern}$"
         elif k == "vec":
             s = {"type": "array", "items": {"type": "number"}, "minItems": self.length,
                  "maxItems": self.length}
         else:
             s = {"type": "object", "additionalProperties": {"type": "number"},
                  "maxProperties": self.max_len}
+            if self.key_names:
+                s["propertyNames"] = {"enum": list(self.key_names)}
         if self.lo is not None and k in ("int", "float"):
             s["minimum"] = self.lo
         if self.hi is not None and k in ("int", "float"):
@@ -192,11 +225,65 @@ class Field:
 
 
 _MAP_KEY_RE = re.compile(r"^[a-z][a-z0-9_]{0,40}$")
+
+# -- versions and the publisher's identity -----------------------------------------------
+SCHEMA_VERSION = 2          # 2: every message carries pub and pub_id (issue 16)
+READ_VERSIONS = (1, 2)      # 1: no publisher identity (recordings made before issue 16)
+_PUB_ID_RE = r"[0-9a-f]{16}"
+_PUB_FIELDS = ("pub", "pub_id")
+
 _HEADER = (
     Field("v", "int", "schema version", lo=1, hi=1000),
     Field("seq", "int", "per-publisher sequence number, +1 per put", lo=0, hi=2**63 - 1),
     Field("t", "float", "source time, s (publisher's clock)", lo=0.0, hi=1e11),
+    # required from version 2 on (Schema.validate), absent in version 1
+    Field("pub", "str", "publisher: its service or tool name (v >= 2)", max_len=41,
+          pattern=r"[a-z][a-z0-9-]{0,40}", optional=True),
+    Field("pub_id", "str", "publisher instance id, random at process start (v >= 2)",
+          pattern=_PUB_ID_RE, optional=True),
 )
+
+
+class _Identity:
+    """This process's publisher identity: a name (the service's, or a tool's) and an id
+    drawn at process start (a forked child draws its own)."""
+
+    def __init__(self):
+        self.name = "robovie"
+        self._pid = None
+        self._id = ""
+
+    @property
+    def id(self) -> str:
+        if self._pid != os.getpid():
+            self._pid, self._id = os.getpid(), os.urandom(8).hex()
+        return self._id
+
+
+_IDENTITY = _Identity()
+
+
+def identify(name: str) -> None:
+    """Name this process as a publisher (a Service calls it with its own name)."""
+    _IDENTITY.name = _check_name(name)
+
+
+def identity() -> tuple[str, str]:
+    """``(pub, pub_id)`` this process writes into every message it encodes."""
+    return _IDENTITY.name, _IDENTITY.id
+
+
+def publisher_name(text: str) -> str:
+    """``text`` as a valid ``pub`` name (lower case, "-" for anything else, ≤ 41 characters)."""
+    name = re.sub(r"[^a-z0-9-]", "-", str(text).lower())[:41]
+    return name if _NAME_RE.fullmatch(name) else "pipeline"
+
+
+def derived_id(name: str) -> str:
+    """A publisher id for one of several publishers inside this process (the stages of the
+    in-process pipeline): distinct per name, fixed for the process."""
+    return hashlib.blake2b(f"{_IDENTITY.id}/{name}".encode(), digest_size=8).hexdigest()
+
 _COUNTS = dict(lo=-32768, hi=32767)
 _ANGLE_DEG = dict(lo=-180.0, hi=180.0)
 _UNIT = dict(lo=-1.0 - 1e-6, hi=1.0 + 1e-6)
@@ -210,6 +297,7 @@ class Schema:
     doc: str
     fields: tuple[Field, ...]
     unit_quat: tuple[str, ...] = ()  # vec fields that must be unit quaternions
+    read_versions: tuple[int, ...] = READ_VERSIONS
     _by_name: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -225,15 +313,19 @@ class Schema:
         unknown = [k for k in msg if k not in self._by_name]
         if unknown:
             raise ValueError(f"unknown field(s) {unknown[:3]}")
+        v = msg.get("v")
+        if isinstance(v, int) and not isinstance(v, bool) and v not in self.read_versions:
+            raise ValueError(f"schema version {v} (this build reads "
+                             f"{', '.join(map(str, self.read_versions))})")
         out = {}
         for f in self.all_fields:
             if f.name not in msg:
-                if f.optional:
+                if f.optional and not (f.name in _PUB_FIELDS and v is not None and v >= 2):
                     continue
                 raise ValueError(f"missing field {f.name}")
             out[f.name] = f.check(msg[f.name])
-        if out["v"] != self.version:
-            raise ValueError(f"schema version {out['v']} (this build speaks {self.version})")
+        if out["v"] < 2 and any(k in out for k in _PUB_FIELDS):
+            raise ValueError("pub/pub_id in a version-1 message")
         for q in self.unit_quat:
             if q in out and abs(math.sqrt(sum(x * x for x in out[q])) - 1.0) > 1e-3:
                 raise ValueError(f"{q} is not a unit quaternion")
@@ -253,7 +345,7 @@ class Schema:
         }
 
 
-def _s(key, name, doc, *fields, unit_quat=(), version=1):
+def _s(key, name, doc, *fields, unit_quat=(), version=SCHEMA_VERSION):
     return Schema(key=key, name=name, version=version, doc=doc, fields=tuple(fields),
                   unit_quat=unit_quat)
 
@@ -299,7 +391,7 @@ SCHEMAS: dict[str, Schema] = {s.key: s for s in (
        "Per-joint offsets added to the walk's commands (SPEC §6, §7), degrees, motor sign "
        "convention. t = compute time; orient_t = time of the newest orientation used.",
        Field("offsets_deg", "fmap", "joint name → offset, deg", max_len=32, lo=-180.0,
-             hi=180.0),
+             hi=180.0, key_names=JOINT_NAMES),
        Field("active", "bool", "corrections are being applied"),
        Field("reason", "str", "why inactive or limited ('' when active)", max_len=200),
        Field("orient_t", "float", "time of the orientation used, s", lo=0.0, hi=1e11,
@@ -319,7 +411,7 @@ SCHEMAS: dict[str, Schema] = {s.key: s for s in (
        Field("plane_pitch_deg", "float", "ground tilt, slope convention", **_ANGLE_DEG),
        Field("plane_roll_deg", "float", "ground tilt, slope convention", **_ANGLE_DEG),
        Field("joints_deg", "fmap", "commanded joints (walk + offsets), deg", max_len=32,
-             lo=-360.0, hi=360.0),
+             lo=-360.0, hi=360.0, key_names=JOINT_NAMES),
        Field("pose_index", "int", "pose now playing (-1: the walk has not started)", lo=-1,
              hi=65535),
        Field("fallen", "bool", "the body is down (physics only)", optional=True),
@@ -343,10 +435,15 @@ def schema_for(key: str) -> Schema:
 
 
 def encode(key: str, msg: dict) -> bytes:
-    """Validate ``msg`` (``v`` is filled in) and pack it. Raises EncodeError."""
+    """Validate ``msg`` and pack it at this build's version; ``v``, and ``pub``/``pub_id``
+    when absent, are filled in (this process's :func:`identity`). Raises EncodeError."""
     schema = schema_for(key)
     msg = dict(msg)
     msg.setdefault("v", schema.version)
+    if msg["v"] >= 2:
+        name, pid = identity()
+        msg.setdefault("pub", name)
+        msg.setdefault("pub_id", pid)
     try:
         clean = schema.validate(msg)
     except ValueError as e:
@@ -368,9 +465,188 @@ def decode(key: str, payload: bytes) -> dict:
         raise DecodeError(key, f"not msgpack ({type(e).__name__})") from None
     try:
         return schema.validate(obj)
+    except _UnknownJoint as e:
+        raise DecodeError(key, str(e), "unknown_joint") from None
     except ValueError as e:
         raise DecodeError(key, str(e)) from None
 
 
 def data_keys() -> Iterable[str]:
     return SCHEMAS.keys()
+
+
+# -- admission: what every subscriber checks before a stage sees a message ----------------
+
+def key_class(key: str) -> str:
+    """The name a key's bounds go by in ``[bus.stale_s]``: robovie/imu/raw → imu_raw,
+    robovie/events/<service> → events."""
+    if key.startswith(EVENTS + "/"):
+        return "events"
+    return key.removeprefix(PREFIX + "/").replace("/", "_")
+
+
+def check_bus_config(cfg_bus: dict) -> None:
+    """The ``[bus]`` section's ranges (every service's config loader runs this too)."""
+    from robovie.config import ConfigError
+    if cfg_bus["clock"] not in ("loop", "source"):
+        raise ConfigError("bus.clock", f"{cfg_bus['clock']!r}: loop or source")
+    for k in ("future_s", "owner_silence_s", "stale_default_s"):
+        if not cfg_bus[k] > 0:
+            raise ConfigError(f"bus.{k}", "must be > 0")
+    for k, v in cfg_bus["stale_s"].items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
+            raise ConfigError(f"bus.stale_s.{k}", "must be a number > 0")
+
+
+MAX_PUBLISHERS_TRACKED = 16   # per key; a flood of made-up ids costs a bounded table
+
+
+@dataclass
+class PublisherSeen:
+    """One publisher of one key, as a subscriber saw it."""
+
+    name: str
+    first_recv: float
+    last_recv: float
+    received: int = 0
+    refused: int = 0
+    last_seq: int | None = None
+    warned: bool = False
+
+    def as_dict(self, now: float) -> dict:
+        return {"pub": self.name, "received": self.received, "refused": self.refused,
+                "last_seq": self.last_seq, "age_s": round(now - self.last_recv, 4)}
+
+
+class InputGate:
+    """The one admission check of decoded messages, run by every subscriber before its
+    stage sees them: :meth:`robovie.bus.service.Service.serve` (``now`` = the loop's
+    receive time) and :class:`robovie.stages.pipeline.Pipeline` (``now`` = the simulated
+    or recorded clock), so live, replayed and simulated runs refuse the same samples.
+
+    * **time**: ``t`` more than ``future_s`` ahead of ``now`` is refused as ``future``;
+      older than the key's ``stale_s`` bound as ``stale`` (a broken clock, a replay onto a
+      live bus, a forged sample: none of them describe the robot now). With
+      ``clock = "source"`` (feeding a service a recording with ``robovie play``, as ROS's
+      use_sim_time) ``now`` is the newest ``t`` accepted from the key's publisher instead
+      of the receive time, reset when that publisher starts again (``seq`` back);
+    * **publisher**: the first publisher heard on a key owns it while it is heard from
+      (``owner_silence_s``); samples from another publisher meanwhile are refused as
+      ``second_publisher`` and the first of each such publisher is reported once
+      (:attr:`notices`, a service logs them as warnings). A publisher that takes over
+      after the owner fell silent (a restarted service: a new id) is reported as such.
+
+    :meth:`observe` does the same bookkeeping without refusing (the recorder keeps what it
+    received and counts what it would have refused). Pure: no clock of its own."""
+
+    def __init__(self, cfg_bus: dict, name: str = ""):
+        check_bus_config(cfg_bus)
+        self.name = name
+        self.future_s = float(cfg_bus["future_s"])
+        self.stale_s = {k: float(v) for k, v in cfg_bus["stale_s"].items()}
+        self.default_stale_s = float(cfg_bus["stale_default_s"])
+        self.owner_silence_s = float(cfg_bus["owner_silence_s"])
+        self.source_clock = cfg_bus["clock"] == "source"
+        self.publishers: dict[str, dict[Any, PublisherSeen]] = {}
+        self.owner: dict[str, Any] = {}
+        self._source_now: dict[str, float] = {}
+        self.counts: collections.Counter = collections.Counter()   # reason → samples
+        self.notices: list[tuple[str, str]] = []                   # (level, message), drained by the caller
+        self.last_ref = 0.0
+
+    def stale_bound(self, key: str) -> float:
+        return self.stale_s.get(key_class(key), self.default_stale_s)
+
+    def _seen(self, key: str, msg: dict, now: float) -> tuple[Any, PublisherSeen]:
+        pid = msg.get("pub_id")                 # None: a version-1 publisher
+        table = self.publishers.setdefault(key, {})
+        p = table.get(pid)
+        if p is None:
+            if len(table) >= MAX_PUBLISHERS_TRACKED:   # forget the longest silent
+                del table[min(table, key=lambda k: table[k].last_recv)]
+            p = table[pid] = PublisherSeen(msg.get("pub", "?") if pid is not None else "(v1)", now, now)
+        p.received += 1
+        p.last_recv = now
+        return pid, p
+
+    def check(self, key: str, msg: dict, now: float) -> str | None:
+        """The reason ``msg`` (decoded, on ``key``, received at ``now``) is refused, or
+        None; the bookkeeping (publishers, owner, counts) is done either way."""
+        pid, p = self._seen(key, msg, now)
+        seq, t = msg["seq"], msg["t"]
+        restarted = p.last_seq is not None and seq < p.last_seq
+        p.last_seq = seq
+        ref = now
+        if self.source_clock:
+            sk = (key, pid)
+            if restarted or sk not in self._source_now:
+                self._source_now[sk] = t
+            ref = self._source_now[sk]
+        self.last_ref = ref
+        reason = None
+        if t - ref > self.future_s:
+            reason = "future"
+        elif ref - t > self.stale_bound(key):
+            reason = "stale"
+        else:
+            owner = self.owner.get(key, _NOBODY)
+            if owner is _NOBODY or owner == pid:
+                self.owner[key] = pid
+            else:
+                op = self.publishers[key].get(owner)
+                if op is None or now - op.last_recv > self.owner_silence_s:
+                    self.owner[key] = pid
+                    if owner is not _NOBODY:
+                        self.notices.append(("info", f"{key}: publisher {p.name} {pid} took over from "
+                                                     f"{op.name if op else '?'} {owner} (silent "
+                                                     f"> {self.owner_silence_s:g} s)"))
+                else:
+                    reason = "second_publisher"
+            if reason is None and self.source_clock:
+                self._source_now[(key, pid)] = max(self._source_now[(key, pid)], t)
+        if pid != self.owner.get(key, pid) and not p.warned:
+            p.warned = True
+            op = self.publishers[key].get(self.owner[key])
+            self.notices.append(("warning", f"{key}: a second publisher, {p.name} {pid}, beside "
+                                            f"{op.name if op else '?'} {self.owner[key]}; its samples "
+                                            f"are refused while {op.name if op else 'the first'} publishes"))
+        if reason is not None:
+            p.refused += 1
+            self.counts[reason] += 1
+        return reason
+
+    def admit(self, key: str, msg: dict, now: float) -> None:
+        """Raise :class:`Dropped` if the message is refused (see :meth:`check`)."""
+        reason = self.check(key, msg, now)
+        if reason is not None:
+            raise Dropped(reason, _why(reason, key, msg, now, self))
+
+    observe = check   # the recorder: the same bookkeeping, the sample kept whatever it says
+
+    def take_notices(self) -> list[tuple[str, str]]:
+        out, self.notices = self.notices, []
+        return out
+
+    def status(self, now: float) -> dict:
+        """``{key: {"owner": id, "publishers": {id: {...}}}}`` (JSON-able: a v1
+        publisher's id is shown as "v1")."""
+        return {k: {"owner": _pid_text(self.owner.get(k)),
+                    "publishers": {_pid_text(pid): p.as_dict(now) for pid, p in table.items()}}
+                for k, table in self.publishers.items()}
+
+
+_NOBODY = object()
+
+
+def _pid_text(pid) -> str:
+    return "v1" if pid is None else str(pid)
+
+
+def _why(reason: str, key: str, msg: dict, now: float, gate: InputGate) -> str:
+    now = gate.last_ref
+    if reason == "future":
+        return f"t={msg['t']:.3f} is {msg['t'] - now:.3f} s ahead of now (bound {gate.future_s:g} s)"
+    if reason == "stale":
+        return f"t={msg['t']:.3f} is {now - msg['t']:.3f} s old (bound {gate.stale_bound(key):g} s)"
+    return (f"from {msg.get('pub', '?')} {_pid_text(msg.get('pub_id'))} while "
+            f"{_pid_text(gate.owner.get(key))} publishes")

@@ -79,7 +79,8 @@ class Publisher:
     def put(self, msg: dict) -> bool:
         """Encode (validating) and publish; a message that fails validation is counted as
         an error and not sent."""
-        msg = {**msg, "seq": self.seq}
+        pub, pub_id = bus.identity()
+        msg = {**msg, "seq": self.seq, "pub": pub, "pub_id": pub_id}
         try:
             payload = bus.encode(self.key, msg)
         except bus.EncodeError as e:
@@ -100,6 +101,7 @@ class Service:
     def __init__(self, name: str, defaults: str | Path | dict | None, description: str = "",
                  validate: Callable[[dict], None] | None = None, slot: str | None = None):
         self.name = name
+        bus.identify(name)   # every message this process publishes says so (pub, pub_id)
         self.slot = slot or name
         self.description = (description or "").strip()
         self._defaults_src = defaults
@@ -124,6 +126,7 @@ class Service:
         self._on_stop: list[Callable[[], None]] = []
         self._stop_requested_at: float | None = None
         self._status_q = None
+        self.gate: bus.InputGate | None = None   # serve(): the admission check of every input
 
     # -- configuration -------------------------------------------------------------------
     def defaults(self) -> dict:
@@ -230,6 +233,11 @@ class Service:
         if self._rlog:
             self._rlog(logging.WARNING, reason, f"dropped a sample on {key}: {message or reason}")
 
+    def log_notices(self, gate: "bus.InputGate") -> None:
+        """The gate's once-per-publisher news (a second publisher: a warning)."""
+        for level, text in gate.take_notices():
+            self.log.log(logging.WARNING if level == "warning" else logging.INFO, "%s", text)
+
     def count_error(self, reason: str, message: str) -> None:
         self.counters["errors"] += 1
         if self._rlog:
@@ -257,6 +265,15 @@ class Service:
                             "rate_hz": round(p.meter.rate(now), 2)} for k, p in self._pubs.items()},
             "config": self.cfg,
         }
+        st["publisher"] = dict(zip(("pub", "pub_id"), bus.identity()))
+        if self.gate is not None:
+            # who publishes each input: a second publisher on a key shows here (issue 16)
+            for k, g in self.gate.status(now).items():
+                st["inputs"].setdefault(k, {}).update(g)
+            st["second_publishers"] = sorted(
+                k for k, g in self.gate.publishers.items() if len(g) > 1 and any(
+                    pid != self.gate.owner.get(k) and now - p.last_recv <= self.gate.owner_silence_s
+                    for pid, p in g.items()))
         if self.status_extra is not None:
             try:
                 st["extra"] = self.status_extra()
@@ -281,7 +298,7 @@ class Service:
             try:
                 msg = bus.decode(key, payload)
             except bus.DecodeError as e:
-                self.count_drop(key, "malformed", str(e))
+                self.count_drop(key, e.kind, str(e))   # malformed, unknown_joint
                 return
         try:
             sub.handler(msg, meta)
@@ -384,12 +401,18 @@ class Service:
             if st is not None:
                 self.set_state(*st)
 
+        gate = self.gate = bus.InputGate(self.cfg["bus"], self.name)
+
         def handler(key):
             def on_msg(msg, meta):
                 try:
+                    gate.admit(key, msg, meta.recv_time)   # future, stale, second_publisher
                     emit(stage.on(key, msg, meta.recv_time))
                 except bus.Dropped as e:
                     self.count_drop(key, e.reason, e.message)
+                finally:
+                    if gate.notices:
+                        self.log_notices(gate)
             return on_msg
 
         for key in stage.inputs:

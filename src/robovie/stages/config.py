@@ -89,6 +89,8 @@ VALIDATORS: dict[str, Callable[[dict], None]] = {
 
 
 def validate_service(name: str, cfg: dict) -> None:
+    from robovie.bus import check_bus_config
+    check_bus_config(cfg["bus"])
     v = VALIDATORS.get(name)
     if v is not None:
         v(cfg)

@@ -58,7 +58,8 @@ def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple 
     backend = get_inprocess_backend(board, configs["usb-bridge"]["usb"])
     holder: dict = {}
     stages = make_stages(configs, model=board.model, backend=backend, clock=lambda: holder["p"].now())
-    p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s)
+    p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s,
+                 bus_cfg={n: c["bus"] for n, c in configs.items()})
     holder["p"] = p
     if not corrections:
         p.by_name["corrector"].set_enabled(False)

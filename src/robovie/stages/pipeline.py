@@ -9,7 +9,9 @@ same way:
 * ``name``, ``inputs`` (bus keys it subscribes to), ``outputs`` (keys it publishes),
   ``tick_hz`` (its own periodic task, or None);
 * ``on(key, msg, now) -> [(key, msg), ...]``: a decoded message arrives at ``now``;
-  raising :class:`robovie.bus.Dropped` refuses it (counted by reason);
+  raising :class:`robovie.bus.Dropped` refuses it (counted by reason). Before it does,
+  the subscriber's :class:`robovie.bus.InputGate` has admitted it (time sanity against
+  ``now``, the key's one publisher), here as in the services;
 * ``tick(now) -> [(key, msg), ...]``; ``state() -> (state, detail) | None``;
   ``commands() -> {name: handler}``; ``status() -> dict``.
 
@@ -61,12 +63,21 @@ class Pipeline:
     ``clock``: a :class:`robovie.sim.clock.ManualClock` the loop sets to ``t − t0_s`` as
     events run (the simulated board reads the same clock). ``encode``: validate every
     message as a live publisher does (a message the bus refuses is not delivered, counted
-    in ``refused``, or with ``strict`` raises)."""
+    in ``refused``, or with ``strict`` raises). ``bus_cfg``: the ``[bus]`` section each
+    stage's input gate uses (one dict for all, or ``{stage name: dict}``; default the
+    shipped one); the gates' ``now`` is this loop's clock, never wall time."""
 
     def __init__(self, stages: Iterable, *, bus_delay_s: float | None = None, t0_s: float = T0_S,
-                 clock=None, encode: bool = True, strict: bool = False, manual: Iterable[str] = ()):
+                 clock=None, encode: bool = True, strict: bool = False, manual: Iterable[str] = (),
+                 bus_cfg: dict | None = None):
+        from robovie.config import common_defaults
         from robovie.sim.clock import ManualClock
         self.stages = list(stages)
+        per = bus_cfg if bus_cfg and all(isinstance(v, dict) and "future_s" in v for v in bus_cfg.values()) \
+            else None
+        default = (bus_cfg if bus_cfg and per is None else None) or common_defaults()["bus"]
+        self.gates = {s.name: bus.InputGate((per or {}).get(s.name, default), s.name) for s in self.stages}
+        self.notices: list[tuple[str, str, str]] = []      # (stage, level, text): the gates' news
         self.by_name = {s.name: s for s in self.stages}
         self.bus_delay_s = float(pipeline_defaults()["bus_delay_s"] if bus_delay_s is None else bus_delay_s)
         self.t0_s = float(t0_s)
@@ -113,6 +124,9 @@ class Pipeline:
         if key in self.rewrite:
             msg = self.rewrite[key](msg)
         msg["seq"] = self.seq.get(key, 0)
+        # each stage is its own publisher, as each service is live (one id per stage)
+        pub = bus.publisher_name(source or "pipeline")
+        msg["pub"], msg["pub_id"] = pub, bus.derived_id(pub)
         payload = None
         if self.encode:
             try:
@@ -157,7 +171,9 @@ class Pipeline:
                 self.clock.set(t - self.t0_s)
             if kind == "deliver":
                 stage, key, msg = a, b, c
+                gate = self.gates[stage.name]
                 try:
+                    gate.admit(key, msg, t)        # the same admission as a live service's
                     outs = stage.on(key, msg, t)
                 except bus.Dropped as e:
                     self.dropped[f"{stage.name} {e.reason}"] = self.dropped.get(f"{stage.name} {e.reason}", 0) + 1
@@ -165,6 +181,9 @@ class Pipeline:
                 except Exception as e:
                     raise PipelineError(f"stage {stage.name} failed on {key} seq={msg.get('seq')} "
                                         f"t={msg.get('t')}: {e!r}") from e
+                finally:
+                    if gate.notices:
+                        self.notices += [(stage.name, lvl, txt) for lvl, txt in gate.take_notices()]
                 self._emit(t, stage, outs, msg)
             else:
                 what, period = a, b
@@ -235,4 +254,4 @@ OFFLINE = ("fusion", "slope-estimator", "corrector")
 def offline_pipeline(overrides: Iterable[str] = (), walk: str = "default", **kw) -> Pipeline:
     """fusion → slope-estimator → corrector, no bridge: ``robovie replay-pipeline``'s."""
     configs = pipeline_configs(overrides, services=OFFLINE, walk=walk)
-    return Pipeline(make_stages(configs, services=OFFLINE), **kw)
+    return Pipeline(make_stages(configs, services=OFFLINE), bus_cfg={n: c["bus"] for n, c in configs.items()}, **kw)
