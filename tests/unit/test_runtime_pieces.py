@@ -81,7 +81,20 @@ def test_rate_meter():
     for i in range(101):
         m.mark(100.0 + i * 0.005)
     assert abs(m.rate(100.5) - 200.0) < 1e-6
+    assert abs(m.rate(100.503) - 200.0) < 1e-6          # between two marks of a steady stream
     assert m.rate(200.0) == 0.0
+
+
+def test_rate_meter_a_burst_is_not_a_fast_stream():
+    """Two events 1.7 ms apart (a readiness flap) read 572 Hz on the health line (issue 16)."""
+    m = RateMeter(window_s=2.0)
+    m.mark(50.0)
+    m.mark(50.0017)
+    assert m.rate(51.0) < 1.1          # two events over the last second, not 572 Hz
+    m2 = RateMeter(window_s=2.0)        # a 200 Hz stream that stopped 1 s ago: its average over the window
+    for i in range(400):
+        m2.mark(10.0 + i * 0.005)
+    assert 90 < m2.rate(13.0) < 110
 
 
 def test_hz_stats_counts_gaps_and_restarts():
@@ -91,6 +104,18 @@ def test_hz_stats_counts_gaps_and_restarts():
     s = h.summary()
     assert (s["gaps"], s["lost"], s["restarts"], s["count"]) == (1, 2, 1, 7)
     assert abs(s["rate_hz"] - 100.0) < 1e-6
+
+
+def test_hz_stats_counts_seq_per_publisher():
+    """A second publisher's own seq values interleaved with the first's are a second stream,
+    not gaps of billions (issue 16); a new id under the same name is a restart."""
+    h = HzStats()
+    for i in range(100):
+        h.add(i * 0.005, i, "a" * 16, "usb-bridge")
+        h.add(i * 0.005 + 0.001, 140000959103 + i, "b" * 16, "intruder")
+    h.add(0.6, 0, "c" * 16, "usb-bridge")
+    s = h.summary()
+    assert (s["gaps"], s["lost"], s["restarts"], s["publishers"]) == (0, 0, 1, 3)
 
 
 def test_launcher_restarts_a_crashing_child_with_backoff(tmp_path):

@@ -35,8 +35,13 @@ class RateMeter:
         self._times.append(now)
 
     def rate(self, now: float) -> float:
+        """Marks per second over the window. The span between the first and last mark
+        measures a steady stream exactly; the silence since the last mark (beyond one mean
+        interval) counts too, so a burst (two events 2 ms apart once: the health line's
+        ``events/...@572Hz``) reads as what it is over the window, not as 572 Hz."""
         ts = [t for t in self._times if now - t <= self.window_s]
         if len(ts) < 2:
             return 0.0
-        return (len(ts) - 1) / max(ts[-1] - ts[0], 1e-9)
+        n, span = len(ts) - 1, ts[-1] - ts[0]
+        return n / max(span, (now - ts[0]) - span / n, 1e-9)
 

@@ -60,38 +60,46 @@ def _fmt(v):
 
 
 class HzStats:
-    """Rate, jitter and gaps of one key from arrival times and ``seq`` (pure)."""
+    """Rate, jitter and gaps of one key from arrival times and ``seq`` (pure). ``seq`` is
+    counted per publisher (``pub_id``; None for a version-1 one), so a second publisher
+    on the key is a second stream, not a jump of its seq values."""
 
     def __init__(self):
         self.arrivals: list[float] = []
-        self.last_seq: int | None = None
+        self.last_seq: dict = {}         # pub_id → last seq
+        self.names: dict = {}            # pub_id → pub name
         self.gaps = 0
         self.lost = 0
         self.restarts = 0
 
-    def add(self, recv_time: float, seq: int | None) -> None:
+    def add(self, recv_time: float, seq: int | None, pub_id: str | None = None, pub: str | None = None) -> None:
         self.arrivals.append(recv_time)
         if seq is not None:
-            if self.last_seq is not None:
-                if seq == self.last_seq + 1:
+            last = self.last_seq.get(pub_id)
+            if last is None and pub_id is not None and pub in self.names.values():
+                self.restarts += 1       # the same service under a new id: it started again
+            if last is not None:
+                if seq == last + 1:
                     pass
-                elif seq > self.last_seq + 1:
+                elif seq > last + 1:
                     self.gaps += 1
-                    self.lost += seq - self.last_seq - 1
-                else:
+                    self.lost += seq - last - 1
+                elif seq < last:
                     self.restarts += 1  # a restarted publisher begins again at 0
-            self.last_seq = seq
+            self.last_seq[pub_id] = seq
+            self.names.setdefault(pub_id, pub)
 
     def summary(self) -> dict:
         a = self.arrivals
+        pubs = len(self.last_seq)
         if len(a) < 2:
-            return {"count": len(a), "rate_hz": 0.0}
+            return {"count": len(a), "rate_hz": 0.0, "publishers": pubs}
         dts = [b - x for x, b in zip(a, a[1:])]
         mean = statistics.fmean(dts)
         return {"count": len(a), "rate_hz": 1.0 / mean if mean > 0 else math.inf,
                 "jitter_ms": statistics.pstdev(dts) * 1e3, "min_ms": min(dts) * 1e3,
                 "max_ms": max(dts) * 1e3, "gaps": self.gaps, "lost": self.lost,
-                "restarts": self.restarts}
+                "restarts": self.restarts, "publishers": pubs}
 
 
 def add_hz_arguments(p) -> None:
@@ -112,10 +120,11 @@ def run_hz(args) -> int:
             try:
                 key, payload, _zts, recv = q.get(timeout=0.05)
                 try:
-                    seq = bus.decode(key, payload)["seq"]
+                    m = bus.decode(key, payload)
+                    seq, pub_id, pub = m["seq"], m.get("pub_id"), m.get("pub")
                 except bus.DecodeError:
-                    seq = None
-                stats.setdefault(key, HzStats()).add(recv, seq)
+                    seq = pub_id = pub = None
+                stats.setdefault(key, HzStats()).add(recv, seq, pub_id, pub)
             except queue.Empty:
                 pass
             if time.monotonic() >= next_report:
@@ -127,7 +136,9 @@ def run_hz(args) -> int:
                         continue
                     print(f"{key}: {d['rate_hz']:.1f} Hz  jitter {d['jitter_ms']:.2f} ms  "
                           f"min {d['min_ms']:.2f} ms  max {d['max_ms']:.2f} ms  gaps {d['gaps']} "
-                          f"lost {d['lost']}", flush=True)
+                          f"lost {d['lost']}"
+                          + (f"  restarts {d['restarts']}" if d["restarts"] else "")
+                          + (f"  ({d['publishers']} publishers!)" if d["publishers"] > 1 else ""), flush=True)
                 stats = {}
     return 0
 
@@ -156,8 +167,15 @@ def run_status(args) -> int:
               f"in {c['received']} out {c['published']} dropped {c['dropped']} errors {c['errors']}"
               f"{'  (' + st['detail'] + ')' if st.get('detail') else ''}")
         for k, v in st["inputs"].items():
-            age = "-" if v["age_s"] is None else f"{v['age_s'] * 1e3:.0f} ms"
-            print(f"    < {k:<22} {v['rate_hz']:7.1f} Hz  age {age}  dropped {v['dropped']}")
+            age = "-" if v.get("age_s") is None else f"{v['age_s'] * 1e3:.0f} ms"
+            print(f"    < {k:<22} {v.get('rate_hz', 0.0):7.1f} Hz  age {age}  dropped {v.get('dropped', 0)}")
+            if k in st.get("second_publishers", ()):   # issue 16: who else publishes on a key we read
+                for pid, p in v["publishers"].items():
+                    role = "owner" if pid == v.get("owner") else "REFUSED"
+                    print(f"        SECOND PUBLISHER: {p['pub']} {pid} ({role}, {p['received']} received, "
+                          f"{p['refused']} refused)")
+        if st.get("drop_reasons"):
+            print("    dropped by reason: " + ", ".join(f"{r} {n}" for r, n in sorted(st["drop_reasons"].items())))
         for k, v in st["outputs"].items():
             print(f"    > {k:<22} {v['rate_hz']:7.1f} Hz  seq {v['seq']}")
     missing = set(alive) - {d.get("service") for d in replies}

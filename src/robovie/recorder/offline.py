@@ -9,6 +9,14 @@ recording with the original raw/truth samples (exact bytes, original times) plus
 message the stages published. Orientation/slope/offsets already in the input are *not*
 copied: the output holds only what the stages computed now.
 
+The loop's clock follows the samples' source times, as the services' clocks followed
+them live, except where a sample's ``t`` runs ahead of when it was recorded (its log
+time, on the source clock) by more than the bus's ``future_s``: a forged or broken clock
+(``t = now + 1e6 s``) must not move the replay a million seconds on. Such a sample, and
+one older than the loop's clock, is delivered at the loop's clock, where the stages'
+input gates refuse it as ``future`` or ``stale`` (counted in ``dropped``) as the live
+services did.
+
 A message the bus would refuse (out of range, not finite, ...) is handled as a live
 service's publisher handles it: not written, not delivered, counted in the report's
 ``refused`` (per stage and key, with the first reason). ``strict=True`` makes it a
@@ -46,6 +54,7 @@ def replay_pipeline(in_path, out_path, make_pipeline: Callable[..., object], *,
     wall0 = clock()
     rec = pipe = None
     offset_ns = [0]              # log time − source time of the latest input: the outputs' log times
+    latency_ns = None            # the least log time − source time of the inputs the clock followed
 
     def write(t, key, msg, payload):
         rec.record(key, payload if payload is not None else bus.encode(key, msg),
@@ -64,13 +73,22 @@ def replay_pipeline(in_path, out_path, make_pipeline: Callable[..., object], *,
                 rec = McapRecorder(out_path, metadata=first_meta, compression=compression)
                 pipe.taps.append(write)
             t = float(msg["t"])
-            pipe.run_until(t)
-            offset_ns[0] = m.log_time_ns - int(round(t * 1e9))
+            lag_ns = m.log_time_ns - int(round(t * 1e9))
+            if latency_ns is None:
+                latency_ns = lag_ns
+                future_s = min(g.future_s for g in pipe.gates.values())
+            if (latency_ns - lag_ns) / 1e9 > future_s:     # t ahead of its own log time: not followed
+                t_at = max(pipe.now(), (m.log_time_ns - latency_ns) / 1e9)
+            else:
+                t_at = max(pipe.now(), t)       # an older sample is judged at the loop's clock
+                latency_ns = min(latency_ns, lag_ns)
+                offset_ns[0] = lag_ns
+            pipe.run_until(t_at)
             rec.record(m.key, m.data, m.log_time_ns, m.publish_time_ns, decoded=msg)
             counts_in[m.key] = counts_in.get(m.key, 0) + 1
             t_first = m.log_time_ns if t_first is None else t_first
             t_last = m.log_time_ns
-            pipe.inject(m.key, msg, t)
+            pipe.inject(m.key, msg, t_at)
         if rec is None:
             raise PipelineError(f"{in_path}: no {bus.IMU_RAW} or {bus.SIM_TRUTH} samples")
         pipe.run_until(pipe.now() + 4 * pipe.bus_delay_s)      # what the last samples still cause

@@ -164,8 +164,8 @@ def rec_info(path_or_paths) -> dict:
     bytes_total = 0
     for m in iter_messages(path_or_paths, (L.ROLE_RAW, L.ROLE_INVALID), report):
         if m.role == L.ROLE_RAW:
-            seq = msgpack.unpackb(m.data, raw=False)["seq"]
-            tracker.observe(m.key, seq, m.log_time_ns)
+            msg = msgpack.unpackb(m.data, raw=False)
+            tracker.observe(m.key, msg["seq"], m.log_time_ns, msg.get("pub_id"), msg.get("pub"))
             bytes_total += len(m.data)
         else:
             tracker.observe_invalid(m.key, m.log_time_ns)

@@ -1,22 +1,51 @@
-"""Lose nothing, and say so: per-key sequence accounting (pure, no I/O).
+"""Lose nothing, and say so: sequence accounting per key and per publisher (pure, no I/O).
 
-Every bus message carries ``seq`` (+1 per put, per publisher). :class:`SeqTracker` sees
-each received ``(key, seq, log_time)`` and counts, per key:
+Every bus message carries ``seq`` (+1 per put, per publisher) and, from schema version 2
+on, its publisher's identity (``pub`` name, ``pub_id`` random at process start).
+:class:`SeqTracker` sees each received ``(key, seq, log_time, pub_id, pub)`` and counts
+each publisher's stream on its own, so a second publisher on a key (its own ``seq``
+values) is a second stream, not a gap of billions:
 
 * ``gaps`` / ``lost``: a jump forward ``seq > last + 1`` loses ``seq - last - 1`` samples;
-* ``restarts``: ``seq < last`` means the publisher restarted (a new run, counting from 0),
-  not a gap of minus N. Samples before the new run's first seen seq are counted as lost
-  (``lost_at_restart``), because the recorder was listening while they were published;
-  the first run's leading seqs are not (the recorder may simply have started later);
+* ``restarts``: a new ``pub_id`` under a ``pub`` name already seen on the key (the
+  service started again), or, within one id (version-1 recordings have none, a replayed
+  file), ``seq < last``: a new run counting from 0, not a gap of minus N. Samples before
+  the new run's first seen seq are counted as lost (``lost_at_restart``), because the
+  recorder was listening while they were published; a publisher's first run's leading
+  seqs are not (the recorder may simply have started later);
 * ``duplicates``: ``seq == last``;
 * ``invalid``: payloads that failed to decode (no usable seq);
 * first/last receive time, rate.
+
+The key's figures are the sums over its publishers; ``publishers`` lists each one.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 MAX_GAPS_LISTED = 50  # per key; all gaps are counted, only the first ones are listed
+MAX_PUBLISHERS = 64   # per key; more (a flood of made-up ids) are counted together, without seq accounting
+OTHERS = "others"
+
+
+@dataclass
+class PubStats:
+    """One publisher's stream on one key."""
+
+    name: str
+    count: int = 0
+    first_seq: int | None = None
+    last_seq: int | None = None
+    gaps: int = 0
+    lost: int = 0
+    lost_at_restart: int = 0
+    restarts: int = 0
+    duplicates: int = 0
+
+    def as_dict(self) -> dict:
+        return dict(pub=self.name, count=self.count, first_seq=self.first_seq, last_seq=self.last_seq,
+                    gaps=self.gaps, lost=self.lost, lost_at_restart=self.lost_at_restart,
+                    restarts=self.restarts, duplicates=self.duplicates)
 
 
 @dataclass
@@ -35,6 +64,7 @@ class KeyStats:
     gap_list: list = field(default_factory=list)  # [after_seq, next_seq, log_time_s]
     valid_first_ns: int | None = None  # valid samples only, for the rate
     valid_last_ns: int | None = None
+    publishers: dict = field(default_factory=dict)   # pub_id (None: version 1) → PubStats
 
     def _time(self, log_time_ns: int) -> None:
         if self.first_ns is None or log_time_ns < self.first_ns:
@@ -53,7 +83,8 @@ class SeqTracker:
             s = self._keys[key] = KeyStats()
         return s
 
-    def observe(self, key: str, seq: int, log_time_ns: int) -> None:
+    def observe(self, key: str, seq: int, log_time_ns: int, pub_id: str | None = None,
+                pub: str | None = None) -> None:
         if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
             raise ValueError(f"{key}: seq must be a non-negative int, got {seq!r}")
         s = self._stats(key)
@@ -63,23 +94,49 @@ class SeqTracker:
             s.valid_first_ns = log_time_ns
         if s.valid_last_ns is None or log_time_ns > s.valid_last_ns:
             s.valid_last_ns = log_time_ns
-        last = s.last_seq
-        if last is None:
+        if s.first_seq is None:
             s.first_seq = seq
+        s.last_seq = seq
+        p = s.publishers.get(pub_id)
+        if p is None:
+            if len(s.publishers) >= MAX_PUBLISHERS:
+                p = s.publishers.setdefault(OTHERS, PubStats("(others)"))
+                p.count += 1
+                return
+            name = pub if pub_id is not None else "(v1)"
+            # the same service under a new id: it started again (a restart), its first seqs
+            # published while we listened; any other new publisher is a stream of its own
+            again = pub_id is not None and any(q.name == name for q in s.publishers.values())
+            p = s.publishers[pub_id] = PubStats(name or "?")
+            if again:
+                p.restarts += 1
+                p.lost_at_restart += seq
+                p.lost += seq
+                s.restarts += 1
+                s.lost_at_restart += seq
+                s.lost += seq
+        p.count += 1
+        last = p.last_seq
+        if last is None:
+            p.first_seq = seq
         elif seq == last + 1:
             pass
         elif seq > last + 1:
+            p.gaps += 1
+            p.lost += seq - last - 1
             s.gaps += 1
             s.lost += seq - last - 1
             if len(s.gap_list) < MAX_GAPS_LISTED:
                 s.gap_list.append([last, seq, log_time_ns / 1e9])
         elif seq == last:
+            p.duplicates += 1
             s.duplicates += 1
-        else:  # seq < last: a restarted publisher
-            s.restarts += 1
-            s.lost_at_restart += seq
-            s.lost += seq
-        s.last_seq = seq
+        else:  # seq < last within one id: a restarted (v1) publisher, a replayed file again
+            for x in (p, s):
+                x.restarts += 1
+                x.lost_at_restart += seq
+                x.lost += seq
+        p.last_seq = seq
 
     def observe_invalid(self, key: str, log_time_ns: int) -> None:
         s = self._stats(key)
@@ -91,7 +148,7 @@ class SeqTracker:
         return sorted(self._keys)
 
     def summary(self) -> dict:
-        """A JSON-able summary: totals and one entry per key."""
+        """A JSON-able summary: totals and one entry per key (with its publishers)."""
         keys = {}
         for k in self.keys:
             s = self._keys[k]
@@ -105,7 +162,9 @@ class SeqTracker:
                            last_seq=s.last_seq,
                            first_s=None if s.first_ns is None else s.first_ns / 1e9,
                            last_s=None if s.last_ns is None else s.last_ns / 1e9,
-                           duration_s=span, rate_hz=rate, gap_list=list(s.gap_list))
+                           duration_s=span, rate_hz=rate, gap_list=list(s.gap_list),
+                           publishers={"v1" if pid is None else pid: p.as_dict()
+                                       for pid, p in s.publishers.items()})
         firsts = [v["first_s"] for v in keys.values() if v["first_s"] is not None]
         lasts = [v["last_s"] for v in keys.values() if v["last_s"] is not None]
         return dict(
@@ -127,6 +186,13 @@ def format_summary(summary: dict) -> str:
         lines.append(f"{k:<28} {v['count']:>8} {v['rate_hz']:>8.1f} {v['lost']:>6} "
                      f"{v['gaps']:>5} {v['restarts']:>8} {v['duplicates']:>4} "
                      f"{v['invalid']:>7}")
+        pubs = v.get("publishers") or {}
+        names = {p["pub"] for p in pubs.values()}
+        if len(names) > 1:   # a second publisher on the key: each stream on its own line
+            for pid, p in pubs.items():
+                label = f"  by {p['pub']} {pid[:8]}"
+                lines.append(f"{label:<28} {p['count']:>8} {'':>8} {p['lost']:>6} {p['gaps']:>5} "
+                             f"{p['restarts']:>8} {p['duplicates']:>4}")
     verdict = ("nothing lost" if summary["lost"] == 0 and summary["invalid"] == 0
                else f"LOST {summary['lost']} sample(s) in {summary['gaps']} gap(s)"
                     f"{'' if not summary['restarts'] else ' (incl. restarts)'}, "

@@ -345,7 +345,7 @@ class McapRecorder:
                               L.dumps(msg), pub, seq32)
                 w.add_message(self._channel(key, L.ROLE_RAW, schema), log_time_ns,
                               payload, pub, seq32)
-                self.tracker.observe(key, msg["seq"], log_time_ns)
+                self.tracker.observe(key, msg["seq"], log_time_ns, msg.get("pub_id"), msg.get("pub"))
                 self.stored += 1
             if self._file_first_ns is None:
                 self._file_first_ns = log_time_ns

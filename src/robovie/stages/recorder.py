@@ -129,11 +129,23 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
     svc.log.info("recording %s to %s (configs of: %s)", ", ".join(keys or rc["keys"]), path,
                  ", ".join(sorted(capture.texts)) or "no service answered yet")
 
+    # A recorder keeps what it received: samples a stage would refuse (from the future, stale,
+    # from a second publisher) are recorded all the same, and counted here and in its status.
+    gate = svc.gate = bus.InputGate(cfg["bus"], svc.name)
+
     def on_sample(payload: bytes, meta) -> None:
         if failed["error"]:
             return
         try:
-            rec.record(meta.key, payload, int(meta.recv_time * 1e9))
+            msg = bus.decode(meta.key, payload)
+        except bus.DecodeError:
+            msg = None          # recorded on <key>/@invalid by the writer
+        if msg is not None:
+            gate.observe(meta.key, msg, meta.recv_time)
+            if gate.notices:
+                svc.log_notices(gate)
+        try:
+            rec.record(meta.key, payload, int(meta.recv_time * 1e9), decoded=msg)
         except RecorderError as e:
             fail(e)
 
@@ -161,7 +173,8 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
         svc.subscribe(k, on_sample, raw=True)
     svc.every(0.25, poll)
     svc.status_extra = lambda: {"path": str(rec.path), "error": failed["error"],
-                                "configs": sorted(capture.texts), **_short(rec.summary())}
+                                "configs": sorted(capture.texts), **_short(rec.summary()),
+                                "recorded_but_flagged": dict(gate.counts)}
     svc.on_stop(finish)
     if rc["config_poll_s"] > 0:
         capture.start()
@@ -173,5 +186,7 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
 
 def _short(summary: dict) -> dict:
     keys = summary.get("keys", {})
-    return {"keys": {k: {f: v.get(f) for f in ("count", "lost", "gaps", "restarts") if f in v}
+    return {"keys": {k: {**{f: v.get(f) for f in ("count", "lost", "gaps", "restarts") if f in v},
+                         "publishers": {pid: {f: p.get(f) for f in ("pub", "count", "lost", "gaps", "restarts")}
+                                        for pid, p in (v.get("publishers") or {}).items()}}
                      for k, v in keys.items()}} if isinstance(keys, dict) else {}
