@@ -1,0 +1,192 @@
+"""Issue 16, first "done when": decodable bad input moves no motor. Into a running pipeline
+(`robovie up`, the simulated robot standing on a 5° plane, real processes, real Zenoh) the
+test injects for 10 s, each from a publisher of its own:
+
+* IMU samples from the future (``t = now + 1e6 s``), on robovie/imu/raw;
+* offsets computed at ``t = 0``, 30° on every joint, on robovie/offsets;
+* a second publisher's IMU samples (plausible counts, the current time) with its own
+  ``seq`` values, on robovie/imu/raw;
+* offsets naming joints the robot does not have;
+* wrong types (a string where counts go, on robovie/imu/raw and robovie/orient).
+
+The corrector's offsets must stay where they were (compared with the baseline's own
+statistics over 10 s before, so a machine pause of ~130 ms changes nothing), and every
+kind must be counted in `robovie status --json` by the services that read it; the second
+publishers show there while they publish, and each is logged once as a warning.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from conftest import private_bus, wait_for
+from robovie import bus
+
+pytestmark = pytest.mark.integration
+INJECT_S = 10.0
+BASELINE_S = 10.0
+STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
+
+
+class Tape:
+    """Every sample on robovie/** with the probe's receive time; decoded on demand."""
+
+    def __init__(self, session):
+        self.rows: list[tuple[float, str, bytes]] = []
+        self.sub = session.declare_subscriber(
+            "robovie/**", lambda s: self.rows.append((time.time(), str(s.key_expr), s.payload.to_bytes())))
+
+    def corrector_offsets(self, t0: float, t1: float) -> list[dict]:
+        out = []
+        for r, k, p in list(self.rows):
+            if k != bus.OFFSETS or not t0 <= r <= t1:
+                continue
+            try:
+                m = bus.decode(k, p)
+            except bus.DecodeError:
+                continue            # the unknown-joint injections
+            if m.get("pub") == "corrector":
+                out.append(m)
+        return out
+
+    def latest(self, key: str, pub: str) -> dict:
+        for _r, k, p in reversed(list(self.rows)):
+            if k == key:
+                m = bus.decode(k, p)
+                if m.get("pub") == pub:
+                    return m
+        raise AssertionError(f"no {key} from {pub} yet")
+
+
+def _status_json() -> dict:
+    r = subprocess.run([sys.executable, "-m", "robovie.cli", "status", "--json", "--timeout", "3"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return {d["service"]: d for d in json.loads(r.stdout)["status"]}
+
+
+def _steady(msgs: list[dict]) -> dict[str, np.ndarray]:
+    """Per joint, the offsets of the ticks where the corrector was active and unlimited."""
+    ok = [m for m in msgs if m["active"] and m["reason"] == ""]
+    joints = sorted({j for m in ok for j in m["offsets_deg"]})
+    return {j: np.array([m["offsets_deg"].get(j, 0.0) for m in ok]) for j in joints}
+
+
+def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
+    with private_bus(tmp_path) as (procs, probe):
+        up = procs.robovie("up", "up", "--sim-socket", str(tmp_path / "sim.sock"), "--walk", "standing",
+                           "--scenario", "fixed:pitch_deg=-5", "--record-dir", str(tmp_path / "rec"),
+                           "--status-every", "0")
+        tape = Tape(probe.session)
+        try:
+            wait_for(lambda: all(probe.status(s, 0.5) for s in STAGES), 60, 0.3, "every service's status")
+
+            def correcting():
+                offs = tape.corrector_offsets(time.time() - 1.0, time.time())
+                return len(offs) > 20 and all(m["active"] and max(map(abs, m["offsets_deg"].values())) > 1.0
+                                              for m in offs[-20:])
+            wait_for(correcting, 90, 0.3, "the corrector correcting on the 5° plane")
+            time.sleep(2.0)   # the ramp-in over
+            b0 = time.time()
+            time.sleep(BASELINE_S)
+            b1 = time.time()
+            raw = tape.latest(bus.IMU_RAW, "usb-bridge")
+            counts = {k: raw[k] for k in ("acc_x_counts", "acc_y_counts", "acc_z_counts",
+                                          "gyro_x_counts", "gyro_y_counts", "pose_status")}
+            puts = {k: probe.publisher(k) for k in (bus.IMU_RAW, bus.OFFSETS, bus.ORIENT)}
+            ids = {name: os.urandom(8).hex() for name in ("inject-future", "inject-stale", "inject-foreign",
+                                                            "inject-joints", "inject-types")}
+            all30 = {j: 30.0 for j in bus.JOINT_NAMES}
+            rng = np.random.default_rng(16)
+            seqs = {name: 0 for name in ids}
+
+            def head(name):
+                seqs[name] += 1
+                return {"v": bus.SCHEMA_VERSION, "seq": seqs[name], "pub": name, "pub_id": ids[name]}
+
+            stop = threading.Event()
+            sent = {name: 0 for name in ids}
+
+            def inject():
+                while not stop.is_set():
+                    now = time.time()
+                    puts[bus.IMU_RAW](bus.encode(bus.IMU_RAW, {**head("inject-future"), "t": now + 1e6, **counts}))
+                    puts[bus.OFFSETS](bus.encode(bus.OFFSETS, {**head("inject-stale"), "t": 0.0, "offsets_deg": all30,
+                                                               "active": True, "reason": ""}))
+                    foreign = {**head("inject-foreign"), "t": now, **counts, "acc_x_counts": counts["acc_x_counts"] + 300}
+                    foreign["seq"] = int(rng.integers(0, 2**62))      # its own seq values
+                    puts[bus.IMU_RAW](bus.encode(bus.IMU_RAW, foreign))
+                    # what the contract refuses to encode, packed by hand as a stray program would
+                    puts[bus.OFFSETS](msgpack.packb({**head("inject-joints"), "t": now, "active": True, "reason": "",
+                                                     "offsets_deg": {"tail": 30.0, "left_ankle_pitch": 30.0}}))
+                    puts[bus.IMU_RAW](msgpack.packb({**head("inject-types"), "t": now, **counts, "acc_x_counts": "abc"}))
+                    puts[bus.ORIENT](msgpack.packb({**head("inject-types"), "t": now, "quat_wxyz": [1.0, 0, 0, 0],
+                                                    "roll_deg": "x", "pitch_deg": 0.0, "gyro_x_rad_s": 0.0,
+                                                    "gyro_y_rad_s": 0.0, "quality": "ok"}))
+                    for name in sent:
+                        sent[name] += 1
+                    stop.wait(0.02)       # ~50 Hz of each
+
+            th = threading.Thread(target=inject, daemon=True)
+            i0 = time.time()
+            th.start()
+            time.sleep(INJECT_S * 0.7)
+            during = _status_json()        # the second publishers show while they publish
+            time.sleep(INJECT_S * 0.3)
+            stop.set()
+            th.join(5)
+            i1 = time.time()
+            time.sleep(1.0)
+            after = _status_json()
+            assert up.poll() is None, procs.log_of("up")[-3000:]
+        finally:
+            tape.sub.undeclare()
+
+    # 1. the offsets stayed where they were: the same statistics as the baseline's
+    base, inj = _steady(tape.corrector_offsets(b0, b1)), _steady(tape.corrector_offsets(i0 + 0.2, i1))
+    assert min(len(v) for v in base.values()) > 100 and min(len(v) for v in inj.values()) > 100
+    moved = max(abs(v).max() for v in base.values())
+    assert moved > 2.0                       # the 5° plane: the corrector has something to hold
+    for j in base:
+        lo, hi = np.percentile(base[j], 1) - 0.5, np.percentile(base[j], 99) + 0.5
+        p5, p95 = np.percentile(inj[j], 5), np.percentile(inj[j], 95)
+        assert abs(np.median(inj[j]) - np.median(base[j])) < 0.5, j
+        assert lo <= p5 and p95 <= hi, (j, lo, hi, p5, p95)
+    print(f"\noffsets held: max |offset| {moved:.2f} deg; per-joint median shift "
+          f"{max(abs(np.median(inj[j]) - np.median(base[j])) for j in base):.3f} deg; sent {sent}")
+
+    # 2. every kind counted in `robovie status --json`, by the services that read it
+    def reasons(svc):
+        return after[svc]["drop_reasons"]
+    assert reasons("fusion").get("future", 0) > 0.8 * sent["inject-future"] * 0.5
+    for svc in ("fusion", "slope-estimator", "corrector"):       # the readers of robovie/imu/raw
+        assert reasons(svc).get("future", 0) > 0, (svc, reasons(svc))
+        assert reasons(svc).get("second_publisher", 0) > 0, (svc, reasons(svc))
+        assert reasons(svc).get("malformed", 0) > 0, (svc, reasons(svc))
+    for svc in ("usb-bridge", "slope-estimator"):                # the readers of robovie/offsets
+        assert reasons(svc).get("stale", 0) > 0, (svc, reasons(svc))
+        assert reasons(svc).get("unknown_joint", 0) > 0, (svc, reasons(svc))
+    flagged = after["recorder"]["extra"]["recorded_but_flagged"]  # the recorder keeps them, and counts
+    assert flagged.get("future", 0) > 0 and flagged.get("stale", 0) > 0 and flagged.get("second_publisher", 0) > 0
+    keys = after["recorder"]["extra"]["keys"]
+    raw_pubs = {p["pub"]: p for p in keys[bus.IMU_RAW]["publishers"].values()}
+    assert raw_pubs["usb-bridge"]["lost"] == 0 and raw_pubs["usb-bridge"]["gaps"] == 0   # foreign seq: not our loss
+    assert raw_pubs["inject-foreign"]["gaps"] > 0                                         # ... but its own
+
+    # 3. the second publishers, shown while they published, and warned about once each
+    for svc in ("fusion", "corrector", "slope-estimator"):
+        assert bus.IMU_RAW in during[svc]["second_publishers"], during[svc].get("second_publishers")
+        pubs = {p["pub"] for p in during[svc]["inputs"][bus.IMU_RAW]["publishers"].values()}
+        assert {"usb-bridge", "inject-foreign", "inject-future"} <= pubs
+    assert bus.OFFSETS in during["usb-bridge"]["second_publishers"]
+    log = procs.log_of("up")
+    warned = [ln for ln in log.splitlines() if " fusion WARNING " in ln and "second publisher, inject-foreign" in ln]
+    assert len(warned) == 1, warned
