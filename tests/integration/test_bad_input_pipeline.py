@@ -74,8 +74,10 @@ def _status_json() -> dict:
 
 
 def _steady(msgs: list[dict]) -> dict[str, np.ndarray]:
-    """Per joint, the offsets of the ticks where the corrector was active and unlimited."""
-    ok = [m for m in msgs if m["active"] and m["reason"] == ""]
+    """Per joint, the offsets of the ticks where the corrector was active, unlimited and on a
+    fresh orientation: a loaded machine's late inputs ramp the offsets down (the corrector's
+    max_age_s), in the baseline as under injection, and are not what is compared."""
+    ok = [m for m in msgs if m["active"] and m["reason"] == "" and m["t"] - m.get("orient_t", 0.0) < 0.05]
     joints = sorted({j for m in ok for j in m["offsets_deg"]})
     return {j: np.array([m["offsets_deg"].get(j, 0.0) for m in ok]) for j in joints}
 
@@ -151,6 +153,13 @@ def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
             tape.sub.undeclare()
 
     # 1. the offsets stayed where they were: the same statistics as the baseline's
+    per_s: dict[int, list] = {}            # what happened, second by second (printed: a failure shows it)
+    for m in tape.corrector_offsets(b0, i1 + 1):
+        per_s.setdefault(int(m["t"] - b0), []).append(max(m["offsets_deg"].values(), key=abs, default=0.0))
+    print(f"\nlargest offset per second from the baseline's start (injection from {i0 - b0:.1f} s), "
+          f"median [min, max]: " + ", ".join(f"{k}: {np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]"
+                                             for k, v in sorted(per_s.items())))
+    print("drops by reason: " + "; ".join(f"{k} {v['drop_reasons']}" for k, v in sorted(after.items())))
     base, inj = _steady(tape.corrector_offsets(b0, b1)), _steady(tape.corrector_offsets(i0 + 0.2, i1))
     assert min(len(v) for v in base.values()) > 100 and min(len(v) for v in inj.values()) > 100
     moved = max(abs(v).max() for v in base.values())

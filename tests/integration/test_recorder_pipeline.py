@@ -262,7 +262,9 @@ def test_play_max_through_the_fusion_service_is_over_10x_real_time_without_loss(
     from robovie.recorder import rec_info
     info = rec_info(recording["path"])
     n_raw = info["keys"][bus.IMU_RAW]["count"]
-    procs.service("fusion")
+    # the recording's samples are minutes old by the wall clock (stale, issue 16): fusion judges
+    # time by the replay's own clock, as a lab feeding a service a recording does
+    procs.service("fusion", "--set", 'bus.clock="source"')
     wait_for(lambda: probe.status("fusion", 0.5), 20, 0.2, "fusion's status")
     # Issue 7 wants > 10x. A throughput on 2 shared cores is only ever slowed by the machine
     # (a fresh-clone CI run measured 7.8x once; the bench, 13-19 k samples/s): the replay is

@@ -88,6 +88,19 @@ def test_a_restarted_publisher_takes_over_once_the_old_one_is_silent():
     assert any("took over" in text for _lvl, text in g.take_notices())
 
 
+def test_a_stray_publisher_does_not_win_the_key_through_a_pause():
+    """The machine (or the bridge) pauses for 1.5 s; a foreign publisher's sample comes
+    first after it: it stays refused, the owner's next sample is accepted."""
+    g = bus.InputGate(BUS)
+    assert g.check(bus.IMU_RAW, _raw(100.0), 100.0) is None
+    t = 100.0 + BUS["owner_silence_s"] * 1.5
+    assert g.check(bus.IMU_RAW, _raw(t, 5, "intruder", "d" * 16), t) == "second_publisher"
+    assert g.check(bus.IMU_RAW, _raw(t, 1), t + 0.001) is None
+    t = 100.0 + BUS["handover_s"] + 5     # the owner gone for good: another name may take over, loudly
+    assert g.check(bus.IMU_RAW, _raw(t, 6, "intruder", "d" * 16), t) is None
+    assert any(lvl == "warning" and "took over" in text for lvl, text in g.take_notices())
+
+
 def test_version_1_publishers_are_one_stream():
     g = bus.InputGate(BUS)
     m = bus.decode(bus.IMU_RAW, msgpack.packb({"v": 1, "seq": 0, "t": 5.0, **RAW}))

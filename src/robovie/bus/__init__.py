@@ -490,7 +490,7 @@ def check_bus_config(cfg_bus: dict) -> None:
     from robovie.config import ConfigError
     if cfg_bus["clock"] not in ("loop", "source"):
         raise ConfigError("bus.clock", f"{cfg_bus['clock']!r}: loop or source")
-    for k in ("future_s", "owner_silence_s", "stale_default_s"):
+    for k in ("future_s", "owner_silence_s", "handover_s", "stale_default_s"):
         if not cfg_bus[k] > 0:
             raise ConfigError(f"bus.{k}", "must be > 0")
     for k, v in cfg_bus["stale_s"].items():
@@ -530,11 +530,12 @@ class InputGate:
       ``clock = "source"`` (feeding a service a recording with ``robovie play``, as ROS's
       use_sim_time) ``now`` is the newest ``t`` accepted from the key's publisher instead
       of the receive time, reset when that publisher starts again (``seq`` back);
-    * **publisher**: the first publisher heard on a key owns it while it is heard from
-      (``owner_silence_s``); samples from another publisher meanwhile are refused as
-      ``second_publisher`` and the first of each such publisher is reported once
-      (:attr:`notices`, a service logs them as warnings). A publisher that takes over
-      after the owner fell silent (a restarted service: a new id) is reported as such.
+    * **publisher**: the first publisher heard on a key owns it; samples from another
+      publisher are refused as ``second_publisher`` and the first of each such publisher is
+      reported once (:attr:`notices`, a service logs them as warnings). A new id under the
+      owner's ``pub`` name (the service restarted) takes the key over once the owner has
+      been silent for ``owner_silence_s``; a publisher of another name only after
+      ``handover_s`` (a stray program must not win the key through a pause of the machine).
 
     :meth:`observe` does the same bookkeeping without refusing (the recorder keeps what it
     received and counts what it would have refused). Pure: no clock of its own."""
@@ -546,6 +547,7 @@ class InputGate:
         self.stale_s = {k: float(v) for k, v in cfg_bus["stale_s"].items()}
         self.default_stale_s = float(cfg_bus["stale_default_s"])
         self.owner_silence_s = float(cfg_bus["owner_silence_s"])
+        self.handover_s = float(cfg_bus["handover_s"])
         self.source_clock = cfg_bus["clock"] == "source"
         self.publishers: dict[str, dict[Any, PublisherSeen]] = {}
         self.owner: dict[str, Any] = {}
@@ -594,12 +596,16 @@ class InputGate:
                 self.owner[key] = pid
             else:
                 op = self.publishers[key].get(owner)
-                if op is None or now - op.last_recv > self.owner_silence_s:
+                # the owner's service under a new id (it restarted) takes over after a short
+                # silence; a publisher of another name only after a long one, so a stray
+                # program never wins the key through a pause of the machine or the owner
+                wait = self.owner_silence_s if op is None or op.name == p.name else self.handover_s
+                if op is None or now - op.last_recv > wait:
                     self.owner[key] = pid
                     if owner is not _NOBODY:
-                        self.notices.append(("info", f"{key}: publisher {p.name} {pid} took over from "
-                                                     f"{op.name if op else '?'} {owner} (silent "
-                                                     f"> {self.owner_silence_s:g} s)"))
+                        self.notices.append(("info" if op is None or op.name == p.name else "warning",
+                                             f"{key}: publisher {p.name} {pid} took over from "
+                                             f"{op.name if op else '?'} {owner} (silent > {wait:g} s)"))
                 else:
                     reason = "second_publisher"
             if reason is None and self.source_clock:
