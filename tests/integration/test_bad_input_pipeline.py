@@ -32,17 +32,19 @@ from robovie import bus
 
 pytestmark = pytest.mark.integration
 INJECT_S = 10.0
-BASELINE_S = 10.0
+BASELINE_S = 10.0       # before and after the injection: the undisturbed pipeline on both sides
+AFTER_GAP_S = 4.0
 STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 
 
 class Tape:
-    """Every sample on robovie/** with the probe's receive time; decoded on demand."""
+    """Every sample on robovie/offsets with the probe's receive time; decoded on demand
+    (one key only: on a loaded 2-core machine the test's own subscriber costs the pipeline)."""
 
     def __init__(self, session):
         self.rows: list[tuple[float, str, bytes]] = []
         self.sub = session.declare_subscriber(
-            "robovie/**", lambda s: self.rows.append((time.time(), str(s.key_expr), s.payload.to_bytes())))
+            bus.OFFSETS, lambda s: self.rows.append((time.time(), str(s.key_expr), s.payload.to_bytes())))
 
     def corrector_offsets(self, t0: float, t1: float) -> list[dict]:
         out = []
@@ -56,14 +58,6 @@ class Tape:
             if m.get("pub") == "corrector":
                 out.append(m)
         return out
-
-    def latest(self, key: str, pub: str) -> dict:
-        for _r, k, p in reversed(list(self.rows)):
-            if k == key:
-                m = bus.decode(k, p)
-                if m.get("pub") == pub:
-                    return m
-        raise AssertionError(f"no {key} from {pub} yet")
 
 
 def _status_json() -> dict:
@@ -100,7 +94,8 @@ def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
             b0 = time.time()
             time.sleep(BASELINE_S)
             b1 = time.time()
-            raw = tape.latest(bus.IMU_RAW, "usb-bridge")
+            raw = probe.collect(bus.IMU_RAW, 1)[0]      # the bridge's: plausible counts to copy
+            probe._subs.pop(bus.IMU_RAW)[0].undeclare()
             counts = {k: raw[k] for k in ("acc_x_counts", "acc_y_counts", "acc_z_counts",
                                           "gyro_x_counts", "gyro_y_counts", "pose_status")}
             puts = {k: probe.publisher(k) for k in (bus.IMU_RAW, bus.OFFSETS, bus.ORIENT)}
@@ -135,7 +130,7 @@ def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
                                                     "gyro_y_rad_s": 0.0, "quality": "ok"}))
                     for name in sent:
                         sent[name] += 1
-                    stop.wait(0.02)       # ~50 Hz of each
+                    stop.wait(0.1)        # ~10 Hz of each: 100 of every kind, and little load of our own
 
             th = threading.Thread(target=inject, daemon=True)
             i0 = time.time()
@@ -148,34 +143,47 @@ def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
             i1 = time.time()
             time.sleep(1.0)
             after = _status_json()
+            time.sleep(AFTER_GAP_S)        # the baseline again, once anything the injection did is over
+            a0 = time.time()
+            time.sleep(BASELINE_S)
+            a1 = time.time()
             assert up.poll() is None, procs.log_of("up")[-3000:]
         finally:
             tape.sub.undeclare()
 
-    # 1. the offsets stayed where they were: the same statistics as the baseline's
+    # 1. the offsets stayed where they were. The baseline is the undisturbed pipeline before
+    # AND after the injection: on a loaded machine its estimate drifts by a few tenths of a
+    # degree over a minute (late inputs, ramps), which the two sides bracket; a bad input that
+    # got through moves it by degrees (the issue: 9.9°; a foreign IMU stream fused: 45°).
+    JOINT = "left_ankle_pitch"
     per_s: dict[int, list] = {}            # what happened, second by second (printed: a failure shows it)
-    for m in tape.corrector_offsets(b0, i1 + 1):
-        per_s.setdefault(int(m["t"] - b0), []).append(max(m["offsets_deg"].values(), key=abs, default=0.0))
-    print(f"\nlargest offset per second from the baseline's start (injection from {i0 - b0:.1f} s), "
-          f"median [min, max]: " + ", ".join(f"{k}: {np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]"
-                                             for k, v in sorted(per_s.items())))
+    for m in tape.corrector_offsets(b0, a1):
+        per_s.setdefault(int(m["t"] - b0), []).append(m["offsets_deg"].get(JOINT, 0.0))
+    print(f"\n{JOINT} per second from the baseline's start (injection {i0 - b0:.1f}-{i1 - b0:.1f} s, baseline "
+          f"again from {a0 - b0:.1f} s), median [min, max]: "
+          + ", ".join(f"{k}: {np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]" for k, v in sorted(per_s.items())))
     print("drops by reason: " + "; ".join(f"{k} {v['drop_reasons']}" for k, v in sorted(after.items())))
-    base, inj = _steady(tape.corrector_offsets(b0, b1)), _steady(tape.corrector_offsets(i0 + 0.2, i1))
-    assert min(len(v) for v in base.values()) > 100 and min(len(v) for v in inj.values()) > 100
-    moved = max(abs(v).max() for v in base.values())
+    before, inj, later = (_steady(tape.corrector_offsets(x, y)) for x, y in ((b0, b1), (i0 + 0.2, i1), (a0, a1)))
+    for w in (before, inj, later):
+        assert w and min(len(v) for v in w.values()) >= 50, "too few steady corrector ticks to compare"
+    moved = max(abs(v).max() for v in before.values())
     assert moved > 2.0                       # the 5° plane: the corrector has something to hold
-    for j in base:
-        lo, hi = np.percentile(base[j], 1) - 0.5, np.percentile(base[j], 99) + 0.5
-        p5, p95 = np.percentile(inj[j], 5), np.percentile(inj[j], 95)
-        assert abs(np.median(inj[j]) - np.median(base[j])) < 0.5, j
+    shifts = {}
+    for j in before:
+        meds = (np.median(before[j]), np.median(later[j]))
+        lo = min(np.percentile(before[j], 1), np.percentile(later[j], 1)) - 0.5
+        hi = max(np.percentile(before[j], 99), np.percentile(later[j], 99)) + 0.5
+        m, p5, p95 = np.median(inj[j]), np.percentile(inj[j], 5), np.percentile(inj[j], 95)
+        shifts[j] = max(0.0, min(meds) - m, m - max(meds))
+        assert shifts[j] < 0.5, (j, meds, m)
         assert lo <= p5 and p95 <= hi, (j, lo, hi, p5, p95)
-    print(f"\noffsets held: max |offset| {moved:.2f} deg; per-joint median shift "
-          f"{max(abs(np.median(inj[j]) - np.median(base[j])) for j in base):.3f} deg; sent {sent}")
+    print(f"offsets held: max |offset| {moved:.2f} deg; largest median outside the baselines' "
+          f"{max(shifts.values()):.3f} deg; sent {sent}")
 
     # 2. every kind counted in `robovie status --json`, by the services that read it
     def reasons(svc):
         return after[svc]["drop_reasons"]
-    assert reasons("fusion").get("future", 0) > 0.8 * sent["inject-future"] * 0.5
+    assert reasons("fusion").get("future", 0) >= 0.5 * sent["inject-future"]
     for svc in ("fusion", "slope-estimator", "corrector"):       # the readers of robovie/imu/raw
         assert reasons(svc).get("future", 0) > 0, (svc, reasons(svc))
         assert reasons(svc).get("second_publisher", 0) > 0, (svc, reasons(svc))

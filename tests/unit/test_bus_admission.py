@@ -155,3 +155,13 @@ def test_in_process_stages_publish_with_an_identity_each():
     p.inject(bus.IMU_RAW, _raw(p.now()), p.now())
     p.run_for(0.1)
     assert got and got[0]["pub"] == "my-fusion" and got[0]["pub_id"] == bus.derived_id("my-fusion")
+
+
+def test_a_flood_of_made_up_ids_costs_a_bounded_table_and_keeps_the_owner():
+    g = bus.InputGate(BUS)
+    assert g.check(bus.IMU_RAW, _raw(100.0), 100.0) is None
+    for i in range(200):
+        assert g.check(bus.IMU_RAW, _raw(100.0, i, "flood", f"{i:016x}"), 100.0 + 1e-4 * i) == "second_publisher"
+    assert len(g.publishers[bus.IMU_RAW]) == bus.MAX_PUBLISHERS_TRACKED
+    assert g.owner[bus.IMU_RAW] == "a" * 16 and "a" * 16 in g.publishers[bus.IMU_RAW]
+    assert g.check(bus.IMU_RAW, _raw(100.03, 1), 100.03) is None

@@ -564,8 +564,11 @@ class InputGate:
         table = self.publishers.setdefault(key, {})
         p = table.get(pid)
         if p is None:
-            if len(table) >= MAX_PUBLISHERS_TRACKED:   # forget the longest silent
-                del table[min(table, key=lambda k: table[k].last_recv)]
+            others = [k for k in table if k != self.owner.get(key, _NOBODY)]
+            if len(table) >= MAX_PUBLISHERS_TRACKED and others:   # forget the longest silent, never the owner
+                gone = min(others, key=lambda k: table[k].last_recv)
+                del table[gone]
+                self._source_now.pop((key, gone), None)
             p = table[pid] = PublisherSeen(msg.get("pub", "?") if pid is not None else "(v1)", now, now)
         p.received += 1
         p.last_recv = now
