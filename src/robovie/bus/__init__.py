@@ -546,6 +546,7 @@ class InputGate:
         self.future_s = float(cfg_bus["future_s"])
         self.stale_s = {k: float(v) for k, v in cfg_bus["stale_s"].items()}
         self.default_stale_s = float(cfg_bus["stale_default_s"])
+        self._stale_by_key: dict[str, float] = {}
         self.owner_silence_s = float(cfg_bus["owner_silence_s"])
         self.handover_s = float(cfg_bus["handover_s"])
         self.source_clock = cfg_bus["clock"] == "source"
@@ -557,7 +558,10 @@ class InputGate:
         self.last_ref = 0.0
 
     def stale_bound(self, key: str) -> float:
-        return self.stale_s.get(key_class(key), self.default_stale_s)
+        b = self._stale_by_key.get(key)
+        if b is None:
+            b = self._stale_by_key[key] = self.stale_s.get(key_class(key), self.default_stale_s)
+        return b
 
     def _seen(self, key: str, msg: dict, now: float) -> tuple[Any, PublisherSeen]:
         pid = msg.get("pub_id")                 # None: a version-1 publisher
