@@ -266,6 +266,12 @@ def test_play_max_through_the_fusion_service_is_over_10x_real_time_without_loss(
     # time by the replay's own clock, as a lab feeding a service a recording does
     procs.service("fusion", "--set", 'bus.clock="source"')
     wait_for(lambda: probe.status("fusion", 0.5), 20, 0.2, "fusion's status")
+    # on that clock a jump in the recording's t of more than bus.future_s (the bridge paused
+    # while recording, on a loaded machine) costs the one sample after it ("future": a lone
+    # outlier and a gap look alike until the next sample): counted exactly, nothing else lost
+    from robovie.config import common_defaults
+    ts = [m["t"] for _t, m in _raw_messages(recording["path"], [bus.IMU_RAW])[bus.IMU_RAW]]
+    gaps = sum(1 for a, b in zip(ts, ts[1:]) if b - a > common_defaults()["bus"]["future_s"])
     # Issue 7 wants > 10x. A throughput on 2 shared cores is only ever slowed by the machine
     # (a fresh-clone CI run measured 7.8x once; the bench, 13-19 k samples/s): the replay is
     # made up to 3 times, every one without loss, and the best must be over 10x unless the
@@ -279,10 +285,11 @@ def test_play_max_through_the_fusion_service_is_over_10x_real_time_without_loss(
         n, wall = int(m.group(1)), float(m.group(2))
         assert n == n_raw
         st = wait_for(lambda: (st := probe.status("fusion")) and st["outputs"].get(bus.ORIENT, {}).get(
-            "published", 0) >= k * n and st, 20, 0.2, "fusion to have processed every replayed sample")
+            "published", 0) >= k * (n - gaps) and st, 20, 0.2, "fusion to have processed every replayed sample")
         assert st["inputs"][bus.IMU_RAW]["received"] == k * n
-        assert st["inputs"][bus.IMU_RAW]["dropped"] == 0 and st["counters"]["dropped"] == 0
-        assert st["outputs"][bus.ORIENT]["published"] == k * n
+        assert st["inputs"][bus.IMU_RAW]["dropped"] == k * gaps == st["counters"]["dropped"]
+        assert st["drop_reasons"].get("future", 0) == k * gaps
+        assert st["outputs"][bus.ORIENT]["published"] == k * (n - gaps)
         speeds.append(info["keys"][bus.IMU_RAW]["duration_s"] / wall)
         print(f"\nplay --max into fusion, run {k}: {n} raw samples in {wall:.2f} s = {speeds[-1]:.1f}x real "
               f"time, orient published {st['outputs'][bus.ORIENT]['published']} in all; "
@@ -314,7 +321,8 @@ def test_replay_pipeline_recomputes_the_recorded_orientations(recording, tmp_pat
         dq.append(float(np.max(np.abs(a - b))))
         dang.append(max(abs(live[t]["roll_deg"] - redo[t]["roll_deg"]),
                         abs(live[t]["pitch_deg"] - redo[t]["pitch_deg"])))
-        same += live[t] == {**redo[t], "seq": live[t]["seq"]}
+        # the same message but for its publisher's own counter and identity (a process of its own)
+        same += live[t] == {**redo[t], "seq": live[t]["seq"], "pub_id": live[t]["pub_id"]}
     worst = max(dang)
     # slope and offsets: same cores, but the live slope stage used arrival time as "now" and
     # the corrector ticked on the wall clock, so they agree only approximately

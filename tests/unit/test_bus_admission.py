@@ -116,6 +116,10 @@ def test_source_clock_judges_a_replay_by_its_own_time():
     assert g.check(bus.IMU_RAW, _raw(50.05 + 1e6, 10), 1e9 + 0.006) == "future"
     assert g.check(bus.IMU_RAW, _raw(1.0, 11), 1e9 + 0.007) == "stale"
     assert g.check(bus.IMU_RAW, _raw(50.0, 0), 1e9 + 0.008) is None                       # played again
+    # a gap in the recording (the stream paused 1.2 s): refused once, then the clock moves on
+    assert g.check(bus.IMU_RAW, _raw(51.2, 1), 1e9 + 0.009) == "future"
+    assert g.check(bus.IMU_RAW, _raw(51.205, 2), 1e9 + 0.010) is None
+    assert g.check(bus.IMU_RAW, _raw(51.210, 3), 1e9 + 0.011) is None
 
 
 def test_bad_bus_config_is_refused():

@@ -529,7 +529,9 @@ class InputGate:
       live bus, a forged sample: none of them describe the robot now). With
       ``clock = "source"`` (feeding a service a recording with ``robovie play``, as ROS's
       use_sim_time) ``now`` is the newest ``t`` accepted from the key's publisher instead
-      of the receive time, reset when that publisher starts again (``seq`` back);
+      of the receive time, reset when that publisher starts again (``seq`` back); a jump
+      ahead that the next sample continues (a gap in the recording) moves it on, a lone
+      outlier is refused;
     * **publisher**: the first publisher heard on a key owns it; samples from another
       publisher are refused as ``second_publisher`` and the first of each such publisher is
       reported once (:attr:`notices`, a service logs them as warnings). A new id under the
@@ -553,6 +555,7 @@ class InputGate:
         self.publishers: dict[str, dict[Any, PublisherSeen]] = {}
         self.owner: dict[str, Any] = {}
         self._source_now: dict[str, float] = {}
+        self._source_jump: dict = {}          # source clock: a jump ahead waiting for a second sample
         self.counts: collections.Counter = collections.Counter()   # reason → samples
         self.notices: list[tuple[str, str]] = []                   # (level, message), drained by the caller
         self.last_ref = 0.0
@@ -595,6 +598,15 @@ class InputGate:
         reason = None
         if t - ref > self.future_s:
             reason = "future"
+            if self.source_clock:
+                # a replay's own gap (the recorded stream paused) is a jump that the next
+                # sample continues; a lone outlier is not: re-anchor on the second one
+                sk = (key, pid)
+                cand = self._source_jump.get(sk)
+                if cand is not None and 0.0 <= t - cand <= self.future_s:
+                    self._source_now[sk] = t
+                    reason = None
+                self._source_jump[sk] = t
         elif ref - t > self.stale_bound(key):
             reason = "stale"
         else:
@@ -617,6 +629,8 @@ class InputGate:
                     reason = "second_publisher"
             if reason is None and self.source_clock:
                 self._source_now[(key, pid)] = max(self._source_now[(key, pid)], t)
+                if self._source_jump.get((key, pid)) != t:
+                    self._source_jump.pop((key, pid), None)
         if pid != self.owner.get(key, pid) and not p.warned:
             p.warned = True
             op = self.publishers[key].get(self.owner[key])
