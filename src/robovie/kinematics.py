@@ -210,25 +210,36 @@ def leg_fk(geom: "LegGeometry", side: str, joints_rad: Mapping[str, float]) -> F
                     _wrap_rad(q1 + g["ankle_roll"]), _wrap_rad(beta))
 
 
-def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
-    """``(R, p)``: rotation sole -> torso and position (m) of the sole point G relative
-    to the torso origin (the IMU), for motor angles (rad) of that leg.
-
-    Built by chaining the joint rotations and links explicitly; it agrees with
-    :func:`leg_fk` (``p = hip_roll_position + (dx, dy, dz)``, ``R = foot_rotation(fk)``),
-    which the tests check.
-    """
+def leg_chain_in_torso(model, side: str, joints_rad: Mapping[str, float]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(R, p), ...]`` of the leg's points from the torso down, in the torso frame (m):
+    the hip-roll joint, the hip-pitch joint, the knee, the ankle and the sole point G, each
+    with the rotation of the link below it (the last: sole -> torso). The live view draws
+    the leg from it (:mod:`robovie.liveview.scene`); :func:`sole_in_torso` is its last."""
     g = _geometric(side, joints_rad)
     geom = model.leg
     down = np.array([0.0, 0.0, -1.0])
     R = rot_x(g["hip_roll"])
-    p = np.asarray(model.hip_roll_position_m(side), dtype=float) + R @ (geom.hip_roll_to_pitch_m * down)
+    p = np.asarray(model.hip_roll_position_m(side), dtype=float)
+    chain = [(R, p)]
+    p = p + R @ (geom.hip_roll_to_pitch_m * down)
     for joint, link_m in (("hip_pitch", geom.thigh_m), ("knee", geom.shank_m),
                           ("ankle_pitch", geom.ankle_to_sole_m)):
         R = R @ rot_y(g[joint])
+        chain.append((R, p))
         p = p + R @ (link_m * down)
-    R = R @ rot_x(g["ankle_roll"])
-    return R, p
+    chain.append((R @ rot_x(g["ankle_roll"]), p))
+    return chain
+
+
+def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
+    """``(R, p)``: rotation sole -> torso and position (m) of the sole point G relative
+    to the torso origin (the IMU), for motor angles (rad) of that leg.
+
+    Built by chaining the joint rotations and links explicitly
+    (:func:`leg_chain_in_torso`); it agrees with :func:`leg_fk` (``p = hip_roll_position +
+    (dx, dy, dz)``, ``R = foot_rotation(fk)``), which the tests check.
+    """
+    return leg_chain_in_torso(model, side, joints_rad)[-1]
 
 
 def leg_joints_rad(model, side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:

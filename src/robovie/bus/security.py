@@ -3,8 +3,9 @@ Zenoh (the router session and each process's usrpwd config are built in
 :mod:`robovie.bus.session` and :mod:`robovie.bus.router`).
 
 * Every process has an **identity** (a Zenoh usrpwd username): the pipeline services, the
-  simulator, the visual-gyro sources (``vgyro-sim``, ``camera``), and the operators'
-  ``launcher`` and ``tools`` (CLI tools, tests' probes). ``robovie secrets init`` writes one
+  simulator, the visual-gyro sources (``vgyro-sim``, ``camera``), the live view
+  (``foxglove``: may command the corrector and the slope estimator, not the bridge), and
+  the operators' ``launcher`` and ``tools`` (CLI tools, tests' probes). ``robovie secrets init`` writes one
   random password per identity to ``<dir>/<identity>.json`` and the router's
   ``router-dictionary.txt`` (``user:password`` lines); files 0600, the directory 0700, and
   never inside the repository.
@@ -23,7 +24,7 @@ from importlib import resources
 from pathlib import Path
 
 IDENTITIES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder", "sim",
-              "vgyro-sim", "camera", "launcher", "tools")
+              "vgyro-sim", "camera", "launcher", "tools", "foxglove")
 TOOLS_IDENTITY = "tools"           # CLI tools and anything without an identity of its own
 DICTIONARY_NAME = "router-dictionary.txt"
 PASSWORD_BYTES = 24                # token_urlsafe: ~32 chars of [A-Za-z0-9_-], never ':'

@@ -31,6 +31,30 @@ def query_json(session: zenoh.Session, selector: str, payload: dict | None = Non
     return out
 
 
+def query_json_async(session: zenoh.Session, selector: str, payload: dict | None,
+                     timeout_s: float, on_done) -> None:
+    """Like :func:`query_json` without waiting: ``on_done(replies)`` is called once, from a
+    Zenoh thread, when the query is finished (every reply in, or the timeout). Keep
+    ``on_done`` short (hand the list to a queue): it runs where nothing may block."""
+    replies: list[dict] = []
+
+    def on_reply(rep):
+        if rep.ok is not None:
+            try:
+                d = json.loads(rep.ok.payload.to_bytes())
+            except ValueError:
+                return
+            if isinstance(d, dict):
+                d["_key"] = str(rep.ok.key_expr)
+                replies.append(d)
+
+    kw = {"timeout": timeout_s, "target": zenoh.QueryTarget.ALL,
+          "handler": zenoh.handlers.Callback(on_reply, lambda: on_done(list(replies)))}
+    if payload is not None:
+        kw["payload"] = json.dumps(payload)
+    session.get(selector, **kw)
+
+
 def subscribe_queue(session: zenoh.Session, pattern: str) -> tuple[Any, queue.Queue]:
     """Subscriber handing (key, payload, zenoh_time_s, recv_time) to a queue (for tools)."""
     q: queue.Queue = queue.Queue()

@@ -1,5 +1,6 @@
 """Bus tools in the spirit of `ros2 topic echo|hz` and `ros2 node info`:
-`robovie echo KEY`, `robovie hz KEY`, `robovie status`."""
+`robovie echo KEY`, `robovie hz KEY`, `robovie status`; and `robovie foxglove`, the live
+bus in Foxglove / Lichtblick (robovie.liveview)."""
 from __future__ import annotations
 
 import json
@@ -164,3 +165,13 @@ def run_status(args) -> int:
     for m in sorted(missing):
         print(f"{m:<16} alive, no status reply")
     return 0
+
+
+def add_foxglove_arguments(p) -> None:
+    from robovie.liveview.server import add_arguments
+    add_arguments(p)
+
+
+def run_foxglove(args) -> int:
+    from robovie.liveview.server import run
+    return run(args)

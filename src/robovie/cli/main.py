@@ -13,6 +13,9 @@ COMMANDS = {
     "echo": ("robovie.cli.bus_tools", "add_echo_arguments", "run_echo", "print decoded samples of a key"),
     "hz": ("robovie.cli.bus_tools", "add_hz_arguments", "run_hz", "rate, jitter and gaps of a key"),
     "status": ("robovie.cli.bus_tools", "add_status_arguments", "run_status", "every live service's status"),
+    # issue 20: the live view
+    "foxglove": ("robovie.cli.bus_tools", "add_foxglove_arguments", "run_foxglove",
+                 "serve the live bus to Foxglove / Lichtblick (WebSocket, default ws://127.0.0.1:8765)"),
     "sim": ("robovie.cli.sim", "add_arguments", "run",
             "run the simulated Robovie-X board (what `up` starts by default)"),
     "vgyro-sim": ("robovie.cli.sim", "add_vgyro_arguments", "run_vgyro",

@@ -202,6 +202,12 @@ def build_children(args) -> list[Child]:
         for kv in sets[name]:
             argv += ["--set", kv]
         children.append(Child(name, argv, env))
+    if getattr(args, "foxglove", False):   # issue 20: the live view beside the pipeline
+        fox = [sys.executable, "-m", "robovie.cli", "foxglove", "--host", args.foxglove_host,
+               "--port", str(args.foxglove_port)] + common
+        if args.walk:
+            fox += ["--walk", args.walk]
+        children.append(Child("foxglove", fox, env, f" [ws://{args.foxglove_host}:{args.foxglove_port}]"))
     return children
 
 
@@ -272,6 +278,10 @@ def add_arguments(p) -> None:
     p.add_argument("--vgyro-sim", action="store_true",
                    help="also run a simulated visual gyroscope (robovie/vgyro from the sim truth)")
     p.add_argument("--walk", help="the walk the robot plays (default: the board's); given to the sim and the stages")
+    p.add_argument("--foxglove", action="store_true",
+                   help="also serve the live bus to Foxglove / Lichtblick (`robovie foxglove`; README: Live view)")
+    p.add_argument("--foxglove-host", default="127.0.0.1", help="address of the live view (default 127.0.0.1)")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="port of the live view (default 8765)")
     p.add_argument("--without", action="append", metavar="NAME", help="leave this service out (repeatable)")
     p.add_argument("--replace", action="append", metavar="NAME=COMMAND",
                    help="run COMMAND instead of service NAME (repeatable)")

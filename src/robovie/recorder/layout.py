@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import json
 
+from robovie import bus
+
 ROLE_JSON = "json"
 ROLE_RAW = "raw"
 ROLE_INVALID = "invalid"
@@ -70,6 +72,14 @@ def topic_for(key: str, role: str) -> str:
     if role == ROLE_INVALID:
         return key + INVALID_SUFFIX
     raise ValueError(f"unknown channel role {role!r}")
+
+
+def json_channel_spec(key: str) -> tuple[str, str, bytes]:
+    """``(topic, schema name, JSON Schema bytes)`` of a key's decoded (JSON) channel: what
+    the recorder writes into MCAP and the live view (:mod:`robovie.liveview`) advertises
+    over the Foxglove WebSocket protocol, so a layout made on a recording works live."""
+    schema = bus.schema_for(key)
+    return topic_for(key, ROLE_JSON), schema.name, dumps(schema.json_schema())
 
 
 def key_role_of_topic(topic: str) -> tuple[str, str]:

@@ -270,14 +270,15 @@ class McapRecorder:
             return cid
         w = self._writer
         if role == L.ROLE_INVALID:
-            sname, sdata = L.INVALID_SCHEMA_NAME, L.INVALID_JSON_SCHEMA
+            sname, sbytes = L.INVALID_SCHEMA_NAME, L.dumps(L.INVALID_JSON_SCHEMA)
+        elif role == L.ROLE_JSON:
+            _topic, sname, sbytes = L.json_channel_spec(key)
         else:
-            sname = schema.name + (L.RAW_SCHEMA_SUFFIX if role == L.ROLE_RAW else "")
-            sdata = schema.json_schema()
+            sname = schema.name + L.RAW_SCHEMA_SUFFIX
+            sbytes = L.dumps(schema.json_schema())
         sid = self._schemas.get(sname)
         if sid is None:
-            sid = self._schemas[sname] = w.register_schema(sname, "jsonschema",
-                                                           L.dumps(sdata))
+            sid = self._schemas[sname] = w.register_schema(sname, "jsonschema", sbytes)
         meta = {"key": key, "role": role}
         if schema is not None and role != L.ROLE_INVALID:
             meta["schema_version"] = str(schema.version)
