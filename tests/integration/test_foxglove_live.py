@@ -42,6 +42,7 @@ def live(tmp_path_factory):
                  "every service's and the live view's status")
         client = FoxgloveClient(f"ws://127.0.0.1:{port}", keep_payloads=5000)
         try:
+            wait_for(lambda: all(k in client.topics() for k in PIPELINE_KEYS), 30, 0.1, "every pipeline key advertised")
             yield procs, probe, up, client, port
         finally:
             client.close()
@@ -179,3 +180,63 @@ def test_a_client_that_stops_reading_loses_only_its_own_samples(live):
         assert probe.status("usb-bridge")["outputs"][bus.IMU_RAW]["rate_hz"] > 100
     finally:
         stalled.close()
+
+
+def test_secure_live_view_is_a_client_with_its_own_identity_that_may_set_gains_not_arm_the_bridge(
+        procs, port_base, tmp_path, monkeypatch):
+    from robovie.bus import security
+    from robovie.bus.session import tool_session
+    from robovie.bus.tools import query_json
+    sdir = tmp_path / "secrets"
+    security.init_secrets(sdir)
+    monkeypatch.setenv("ROBOVIE_ZENOH_SECURE", "1")
+    monkeypatch.setenv("ROBOVIE_SECRETS_DIR", str(sdir))
+    monkeypatch.delenv("ROBOVIE_ZENOH_CREDENTIALS", raising=False)
+    port = _free_tcp_port()
+    up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--secure", "--secrets-dir", str(sdir),
+                            "--foxglove", "--foxglove-port", str(port), "--sim-socket", str(tmp_path / "sim.sock"),
+                            "--without", "recorder", "--status-every", "0"])
+
+    def status(session, name):
+        r = query_json(session, bus.status_key(name), timeout_s=1.0)
+        return r[0] if r else None
+
+    observer = wait_for(lambda: _try_session(tool_session, "tools"), 30, 0.3, "the router")
+    as_fox = tool_session(identity="foxglove")
+    c = None
+    try:
+        wait_for(lambda: all(status(observer, s) for s in ("corrector", "slope-estimator", "usb-bridge", "foxglove")),
+                 60, 0.3, "the pipeline and the live view through the router")
+        slot = status(observer, "foxglove")["config"]["zenoh"]["slots"]["foxglove"]
+        assert not _port_open(port_base + slot)          # a client of the router, no peer slot
+        c = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        wait_for(lambda: bus.ORIENT in c.topics(), 30, 0.1, "orient advertised")
+        before = status(observer, "corrector")["extra"]["params"]["c"]
+        new = 0.09 if before != 0.09 else 0.08
+        c.send_json({"op": "setParameters", "parameters": [{"name": "corrector.c", "value": new}], "id": "s"})
+        wait_for(lambda: status(observer, "corrector")["extra"]["params"]["c"] == new, 15, 0.2,
+                 "the gain set through the router under the live view's identity")
+        # the access control, not the tool, decides: as `foxglove`, the corrector answers and
+        # the bridge's arm command never arrives
+        assert query_json(as_fox, bus.cmd_key("corrector", "on"), {}, timeout_s=2.0)[0]["ok"] is True
+        assert query_json(as_fox, bus.cmd_key("usb-bridge", "arm"), {}, timeout_s=2.0) == []
+        assert query_json(observer, bus.cmd_key("usb-bridge", "arm"), {}, timeout_s=2.0)[0]["ok"] is True  # the control
+        assert up.poll() is None
+    finally:
+        if c is not None:
+            c.close()
+        as_fox.close()
+        observer.close()
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _try_session(factory, identity):
+    try:
+        return factory(identity=identity)
+    except Exception:
+        return None
