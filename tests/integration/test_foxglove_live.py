@@ -94,7 +94,9 @@ def test_streams_arrive_at_their_bus_rates_complete(live):
         # at about the stage's rate, counted on the client over the window (generous: a
         # loaded 2-core machine slows the whole pipeline, not only this tool)
         rate = len(_window(c, key, t0, t1)) / (t1 - t0)
-        assert 0.5 * nominal <= rate <= 1.25 * nominal, (key, rate)
+        bus_rate = len(on_bus) / (t1 - t0)
+        assert 0.5 * nominal <= rate <= 1.25 * nominal, \
+            f"{key}: {rate:.1f} Hz at the client, {bus_rate:.1f} Hz on the bus itself, nominal {nominal:g}"
         seqs = [m["seq"] for m in got]
         assert seqs == sorted(seqs)
 
@@ -162,6 +164,8 @@ def test_a_client_that_stops_reading_loses_only_its_own_samples(live):
     _procs, probe, _up, c, port = live
     c.ensure_subscribed([bus.IMU_RAW])
     wait_for(lambda: c.received[bus.IMU_RAW] > 50, 20, 0.1, "imu/raw flowing")
+    probe.listen(bus.IMU_RAW)
+    probe.drain(bus.IMU_RAW)
     ids = [ch["id"] for t, ch in c.topics().items() if t.startswith("robovie/") or t in ("/tf", "/scene")]
     stalled = _stalled_client(port, ids)
     try:
@@ -170,14 +174,14 @@ def test_a_client_that_stops_reading_loses_only_its_own_samples(live):
                           "the live view reporting the stalled client's losses")
         t1 = time.time()
         local = stalled.getsockname()
-        assert f"{local[0]}:{local[1]}" in events
+        assert f"{local[0]}:{local[1]}" in events and len(events) == 1     # that client, and only it
+        time.sleep(1.0)
         # meanwhile the reading client got every imu/raw sample the bus carried
-        msgs = _window(c, bus.IMU_RAW, t0, t1)
-        seqs = [m["seq"] for m in msgs]
-        assert len(msgs) >= 0.97 * (seqs[-1] - seqs[0] + 1), (len(msgs), seqs[-1] - seqs[0] + 1)
-        st = probe.status("foxglove")
-        assert st["counters"]["dropped"] == 0      # the tool's own loop kept up with the bus
-        assert probe.status("usb-bridge")["outputs"][bus.IMU_RAW]["rate_hz"] > 100
+        on_bus = [m for m in probe.drain(bus.IMU_RAW) if t0 <= m["_recv"] < t1]
+        got = {m["seq"] for m in _window(c, bus.IMU_RAW, t0 - 2.0, t1 + 1.0)}
+        missing = {m["seq"] for m in on_bus} - got
+        assert on_bus and len(missing) <= 0.03 * len(on_bus), (len(missing), len(on_bus))
+        assert probe.status("foxglove")["counters"]["dropped"] == 0    # the tool's own loop kept up
     finally:
         stalled.close()
 

@@ -93,10 +93,19 @@ def plane_quat_wxyz(slope_pitch_deg: float, slope_roll_deg: float) -> np.ndarray
     return quat_from_roll_pitch(math.radians(slope_roll_deg), math.radians(slope_pitch_deg))
 
 
+_CHAINS: dict = {}     # the last pose's chains: one scene asks for them three times
+
+
 def _leg_chains(model, joints_deg: Mapping[str, float]) -> dict:
     full = {**model.erect_pose_deg, **joints_deg}
-    return {side: kinematics.leg_chain_in_torso(model, side, kinematics.leg_joints_rad(model, side, full))
-            for side in kinematics.SIDES}
+    key = (id(model), tuple(sorted(full.items())))
+    got = _CHAINS.get(key)
+    if got is None:
+        got = {side: kinematics.leg_chain_in_torso(model, side, kinematics.leg_joints_rad(model, side, full))
+               for side in kinematics.SIDES}
+        _CHAINS.clear()
+        _CHAINS[key] = got
+    return got
 
 
 def feet_midpoint_m(model, joints_deg: Mapping[str, float]) -> np.ndarray:

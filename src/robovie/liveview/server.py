@@ -14,6 +14,12 @@ A bus tool with a service's shape (:class:`robovie.bus.service.Service` named
 * parameters and services onto the corrector's and slope estimator's queryables
   (:mod:`robovie.liveview.control`).
 
+A sample is decoded only when a client watches its channel, and the scene is built only
+when a client watches ``/tf`` or ``/scene`` (from the latest samples, decoded at the
+scene's rate; the walk's phase for the drawn pose therefore comes from the status variable
+sampled at that rate, to within a scene period): with nobody connected the tool costs the
+shared CPU almost nothing.
+
 Nothing blocks where it must not: the Zenoh subscriber only queues (the Service), the
 protocol's callbacks only read caches and queue requests, the loop sends the commands as
 asynchronous queries and serves their replies. The SDK keeps a bounded outbox per client
@@ -45,6 +51,7 @@ SCENE_TOPIC = "/scene"
 CORRECTOR_STATE_TOPIC = "/corrector/state"
 _SLOW_RE = re.compile(r"outbox for client (\S+) full")
 _SDK_SLOW_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+SCENE_INPUTS = (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS, bus.SIM_TRUTH)
 
 
 class Refused(Exception):
@@ -121,12 +128,13 @@ class LiveView:
         self.style = scene.SceneStyle.from_config(cfg["scene"])
         self.channels: dict = {}
         self.forwarded: collections.Counter = collections.Counter()
-        self.latest: dict[str, tuple[float, dict]] = {}     # key → (recv time, msg)
+        self.latest: dict[str, tuple[float, bytes]] = {}    # scene input key → (recv time, payload)
         self.params: dict = {}                              # parameter name → value in force
         self.corrector_status: dict | None = None
         self.control_q: queue.Queue = queue.Queue()         # replies and requests for the loop
         self.commands = collections.Counter(sent=0, ok=0, refused=0, no_reply=0)
         self.subscriptions: collections.Counter = collections.Counter()   # client id → channels
+        self.subscribed: collections.Counter = collections.Counter()      # channel id → clients
         self.scene_published = 0
         self.server = None
         self.slow = _SlowClientCounter()
@@ -161,16 +169,28 @@ class LiveView:
         return f"ws://{self.cfg['foxglove']['host']}:{self.server.port if self.server else self.cfg['foxglove']['port']}"
 
     # -- data: every robovie/** key ---------------------------------------------------------
-    def on_sample(self, msg: dict, meta) -> None:
+    def on_sample(self, payload: bytes, meta) -> None:
+        """Every robovie/** sample (raw bytes, in the loop). Decoded only when a client
+        watches its channel; the scene's inputs are kept as bytes and decoded at the
+        scene's rate: with nobody connected the tool costs the bus almost nothing."""
         key = meta.key
         ch = self.channels.get(key)
         if ch is None:
-            ch = self.channels[key] = self._channel(key)
-        ch.log(L.dumps(msg), log_time=int(msg["t"] * 1e9))
-        self.forwarded[key] += 1
-        self.latest[key] = (meta.recv_time, msg)
-        if key == bus.IMU_RAW:
-            self.pose.on_status(msg["t"], msg["pose_status"])
+            try:
+                ch = self.channels[key] = self._channel(key)
+            except KeyError:                  # not in the contract: nothing to show it with
+                self.svc.count_drop(key, "no_schema")
+                return
+        if key in SCENE_INPUTS:
+            self.latest[key] = (meta.recv_time, payload)
+        if ch.id() in self.subscribed:
+            try:
+                msg = bus.decode(key, payload)
+            except bus.DecodeError as e:
+                self.svc.count_drop(key, "malformed", str(e))
+                return
+            ch.log(L.dumps(msg), log_time=int(msg["t"] * 1e9))
+            self.forwarded[key] += 1
 
     def _channel(self, key: str):
         import foxglove
@@ -182,11 +202,16 @@ class LiveView:
         got = self.latest.get(key)
         if got is None or (max_age_s is not None and now - got[0] > max_age_s):
             return None
-        return got[1]
+        try:
+            return bus.decode(key, got[1])
+        except bus.DecodeError:
+            return None                       # counted when forwarded; not drawn
 
-    # -- the scene ------------------------------------------------------------------------
     def scene_now(self, now: float) -> tuple[dict, dict]:
         s = self.cfg["scene"]
+        raw = self._fresh(bus.IMU_RAW, now, None)
+        if raw is not None:       # the walk's phase from the status variable, sampled at this rate
+            self.pose.on_status(raw["t"], raw["pose_status"])
         truth = self._fresh(bus.SIM_TRUTH, now, s["truth_max_age_s"])
         if truth is not None:
             joints = truth["joints_deg"]       # the sim's commanded joints: walk + offsets
@@ -200,6 +225,8 @@ class LiveView:
                 scene.scene_update(now, self.model, joints, slope, self.style))
 
     def publish_scene(self, now: float) -> None:
+        if self.tf.id() not in self.subscribed and self.scene_ch.id() not in self.subscribed:
+            return
         tf, su = self.scene_now(now)
         ns = int(now * 1e9)
         self.tf.log(to_sdk("FrameTransforms", tf), log_time=ns)
@@ -316,7 +343,7 @@ class LiveView:
     # -- status ---------------------------------------------------------------------------
     def status(self) -> dict:
         slow = dict(self.slow.events)
-        return {"url": self.url, "channels": {k: {"forwarded": n} for k, n in sorted(self.forwarded.items())},
+        return {"url": self.url, "channels": {k: {"forwarded": self.forwarded[k]} for k in sorted(self.channels)},
                 "clients": {str(c): {"subscriptions": n} for c, n in self.subscriptions.items()},
                 "slow_client_drop_events": slow, "scene_published": self.scene_published,
                 "commands": dict(self.commands), "parameters": len(self.params),
@@ -342,12 +369,13 @@ class _Listener:
 
     def on_subscribe(self, client, channel) -> None:
         self.view.subscriptions[client.id] += 1
+        self.view.subscribed[channel.id] += 1
 
     def on_unsubscribe(self, client, channel) -> None:
-        subs = self.view.subscriptions
-        subs[client.id] -= 1
-        if subs[client.id] <= 0:
-            del subs[client.id]
+        for counter, k in ((self.view.subscriptions, client.id), (self.view.subscribed, channel.id)):
+            counter[k] -= 1
+            if counter[k] <= 0:
+                del counter[k]
 
     def on_get_parameters(self, client, param_names, request_id=None):
         return self.view.parameters(param_names)
@@ -399,7 +427,7 @@ def run(args) -> int:
     except RuntimeError as e:     # the port is taken, ...
         raise SystemExit(f"robovie foxglove: cannot serve on {cfg['foxglove']['host']}:"
                          f"{cfg['foxglove']['port']}: {e}") from None
-    svc.subscribe(f"{bus.PREFIX}/**", view.on_sample)
+    svc.subscribe(f"{bus.PREFIX}/**", view.on_sample, raw=True)
     svc.every(1.0 / cfg["scene"]["rate_hz"], view.publish_scene)
     svc.every(cfg["control"]["status_poll_s"], view.poll_status)
     svc.every(0.02, view.serve_control)
