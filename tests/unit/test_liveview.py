@@ -230,3 +230,31 @@ def _message_paths(obj):
     elif isinstance(obj, list):
         for v in obj:
             yield from _message_paths(v)
+
+
+# -- the tool's own pieces ------------------------------------------------------------------
+
+def test_slow_client_reports_from_the_sdk_log_are_counted_per_client():
+    import logging
+    from robovie.liveview.server import _SlowClientCounter
+    h = _SlowClientCounter()
+    log = logging.getLogger("test.liveview.sdk")
+    log.addHandler(h)
+    log.setLevel(logging.INFO)
+    try:
+        for addr in ("127.0.0.1:5000", "127.0.0.1:5000", "127.0.0.1:6000"):
+            log.info("outbox for client %s full", addr)
+        log.info("Registered client 127.0.0.1:7000")
+    finally:
+        log.removeHandler(h)
+    assert dict(h.events) == {"127.0.0.1:5000": 2, "127.0.0.1:6000": 1}
+
+
+def test_the_tools_config_is_range_checked():
+    from robovie.config import ConfigError, layered
+    from robovie.liveview.server import validate
+    base = defaults()
+    for bad in ("foxglove.port=70000", "scene.rate_hz=0", "foxglove.backlog_messages=0", "control.command_timeout_s=0"):
+        with pytest.raises(ConfigError):
+            layered(base, None, [bad], validate)
+    assert layered(base, None, ["foxglove.port=9000"], validate)["foxglove"]["port"] == 9000
