@@ -427,7 +427,12 @@ def run(args) -> int:
     except RuntimeError as e:     # the port is taken, ...
         raise SystemExit(f"robovie foxglove: cannot serve on {cfg['foxglove']['host']}:"
                          f"{cfg['foxglove']['port']}: {e}") from None
-    svc.subscribe(f"{bus.PREFIX}/**", view.on_sample, raw=True)
+    from robovie.bus.security import SecretsError
+    try:
+        svc.subscribe(f"{bus.PREFIX}/**", view.on_sample, raw=True)   # opens the session
+    except SecretsError as e:        # --secure with a secrets directory older than this tool
+        view.server.stop()
+        raise SystemExit(f"robovie foxglove: {e}") from None
     svc.every(1.0 / cfg["scene"]["rate_hz"], view.publish_scene)
     svc.every(cfg["control"]["status_poll_s"], view.poll_status)
     svc.every(0.02, view.serve_control)
