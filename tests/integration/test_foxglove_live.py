@@ -66,6 +66,27 @@ def test_every_pipeline_key_is_advertised_with_the_recorders_json_schema(live):
     assert up.poll() is None
 
 
+def test_a_key_that_appears_later_gets_its_channel_with_its_schema(live):
+    _procs, probe, _up, c, _port = live
+    key = bus.event_key("late-probe")
+    assert key not in c.topics()
+    put = probe.publisher(key)
+    deadline = time.monotonic() + 20
+    while key not in c.topics() and time.monotonic() < deadline:
+        put(bus.encode(key, dict(seq=0, t=time.time(), kind="test", detail="a key nobody published before")))
+        time.sleep(0.2)
+    ch = c.topics()[key]
+    assert ch["schemaName"] == bus.EVENT_SCHEMA.name and json.loads(ch["schema"]) == bus.EVENT_SCHEMA.json_schema()
+    c.ensure_subscribed([key])
+    seq = 1
+    while not c.json_messages(key) and time.monotonic() < deadline + 10:
+        put(bus.encode(key, dict(seq=seq, t=time.time(), kind="test", detail=f"sample {seq}")))
+        seq += 1
+        time.sleep(0.2)
+    msg = c.json_messages(key)[0]
+    assert msg["detail"] == f"sample {msg['seq']}" and msg["kind"] == "test" and msg["v"] == bus.EVENT_SCHEMA.version
+
+
 def _window(c: FoxgloveClient, topic: str, t0: float, t1: float) -> list[dict]:
     with c.lock:
         items = [(now, p) for now, _lt, p in c.payloads[topic] if t0 <= now < t1]
