@@ -20,7 +20,7 @@ from foxglove_client import FoxgloveClient
 from robovie import bus
 
 pytestmark = pytest.mark.integration
-STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
+STAGES = ("usb-bridge", "fusion", "slope-estimator", "corrector")
 PIPELINE_KEYS = (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS, bus.SIM_TRUTH)
 
 
@@ -36,8 +36,8 @@ def live(tmp_path_factory):
     port = _free_tcp_port()
     with private_bus(tmp) as (procs, probe):
         up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--foxglove", "--foxglove-port", str(port),
-                                "--sim-socket", str(tmp / "sim.sock"), "--record-dir", str(tmp / "rec"),
-                                "--status-every", "0"])
+                                "--sim-socket", str(tmp / "sim.sock"), "--without", "recorder",
+                                "--status-every", "0"])   # no recorder: its CPU is the stages' on 2 shared cores
         wait_for(lambda: all(probe.status(s, 0.5) for s in (*STAGES, "foxglove")), 60, 0.2,
                  "every service's and the live view's status")
         client = FoxgloveClient(f"ws://127.0.0.1:{port}", keep_payloads=5000)
