@@ -258,3 +258,18 @@ def test_the_tools_config_is_range_checked():
         with pytest.raises(ConfigError):
             layered(base, None, [bad], validate)
     assert layered(base, None, ["foxglove.port=9000"], validate)["foxglove"]["port"] == 9000
+
+
+def test_up_foxglove_starts_the_live_view_beside_the_pipeline_with_its_address_and_walk():
+    import argparse
+    from robovie.cli import up
+    p = argparse.ArgumentParser()
+    up.add_arguments(p)
+    names = lambda args: [c.name for c in up.build_children(args)]
+    assert "foxglove" not in names(p.parse_args([]))
+    kids = {c.name: c for c in up.build_children(p.parse_args(["--foxglove", "--foxglove-port", "9100",
+                                                                "--walk", "standing"]))}
+    argv = kids["foxglove"].argv
+    assert argv[argv.index("--port") + 1] == "9100" and argv[argv.index("--host") + 1] == "127.0.0.1"
+    assert argv[argv.index("--walk") + 1] == "standing" and "foxglove" in argv
+    assert set(up.PIPELINE) <= set(kids)       # beside the pipeline, not instead of a stage
