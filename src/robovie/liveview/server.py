@@ -242,7 +242,7 @@ class LiveView:
         query_json_async(self.svc.session, bus.status_key(control.CORRECTOR), None, timeout,
                          lambda replies: self.control_q.put(("status", replies)))
 
-    def send(self, req: control.Request, future: Future | None = None, client: str = "") -> None:
+    def send(self, req: control.Request, future: Future | None = None) -> None:
         from robovie.bus.tools import query_json_async
         self.commands["sent"] += 1
         query_json_async(self.svc.session, bus.cmd_key(req.service, req.command), req.payload,
