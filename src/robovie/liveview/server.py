@@ -66,6 +66,7 @@ def validate(cfg: dict) -> None:
     f, s, c = cfg["foxglove"], cfg["scene"], cfg["control"]
     require(cfg, "foxglove.port", 0 <= f["port"] <= 65535, "a TCP port (0: any free one)")
     require(cfg, "foxglove.backlog_messages", f["backlog_messages"] >= 1, "must be ≥ 1")
+    require(cfg, "foxglove.nice", 0 <= f["nice"] <= 19, "a niceness increment in [0, 19]")
     require(cfg, "scene.rate_hz", 0 < s["rate_hz"] <= 100, "must be in (0, 100]")
     require(cfg, "control.status_poll_s", c["status_poll_s"] > 0, "must be > 0")
     require(cfg, "control.command_timeout_s", c["command_timeout_s"] > 0, "must be > 0")
@@ -421,6 +422,9 @@ def run(args) -> int:
         cfg = svc.configure(argv)
     except ConfigError as e:
         raise SystemExit(f"robovie foxglove: {e}") from None
+    if cfg["foxglove"]["nice"]:
+        import os
+        os.nice(cfg["foxglove"]["nice"])   # best effort for the display; the stages come first
     view = LiveView(svc, cfg)
     try:
         view.start()
