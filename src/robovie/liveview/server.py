@@ -17,8 +17,9 @@ A bus tool with a service's shape (:class:`robovie.bus.service.Service` named
 A sample is decoded only when a client watches its channel, and the scene is built only
 when a client watches ``/tf`` or ``/scene`` (from the latest samples, decoded at the
 scene's rate; the walk's phase for the drawn pose therefore comes from the status variable
-sampled at that rate, to within a scene period): with nobody connected the tool costs the
-shared CPU almost nothing.
+sampled at that rate, to within a scene period): with nobody connected the tool only
+receives (on the loaded 2-core VM, 3–15 % of one core; with a client on every channel
+10–30 %, bench/liveview_overhead.py).
 
 Nothing blocks where it must not: the Zenoh subscriber only queues (the Service), the
 protocol's callbacks only read caches and queue requests, the loop sends the commands as
@@ -173,7 +174,7 @@ class LiveView:
     def on_sample(self, payload: bytes, meta) -> None:
         """Every robovie/** sample (raw bytes, in the loop). Decoded only when a client
         watches its channel; the scene's inputs are kept as bytes and decoded at the
-        scene's rate: with nobody connected the tool costs the bus almost nothing."""
+        scene's rate."""
         key = meta.key
         ch = self.channels.get(key)
         if ch is None:
