@@ -59,12 +59,13 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                  duration_s: float = 20.0, overrides=(), stand_s: float | None = None,
                  blend_s: float | None = None, walk: str = "", perturb: bool = True, oracle: tuple = (),
                  trace: bool = False, stop_on_fall: bool = True, on_tick=None,
-                 bus_delay_s: float | None = None, sim_overrides=()) -> RunSummary:
+                 bus_delay_s: float | None = None, sim_overrides=(), taps=()) -> RunSummary:
     """One deterministic physics run; see the module docstring. ``overrides``:
     ``SERVICE:section.key=value`` texts for the stages; ``sim_overrides``: ``sim.key=value``
     for the board (config/sim.toml). ``trace=True`` keeps a trace at the motor rate
     (truth, estimate, offsets) in ``summary.extra["trace"]``; ``on_tick(t_s, body)`` is
-    called at every monitor tick (rendering). ``oracle``: see
+    called at every monitor tick (rendering); ``taps``: observers ``tap(t, key, msg, payload)``
+    of every bus publication (golden traces). ``oracle``: see
     :func:`robovie.stages.loop.sim_pipeline` (diagnosis only)."""
     import time as _time
 
@@ -80,6 +81,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     body, motion = board.physics, board.walk_motion
     corrector = p.by_name["corrector"]
     m = _Monitor(p, board, trace, stop_on_fall, on_tick)
+    p.taps.extend(taps)
     p.every(1.0 / corrector.tick_hz, m.tick)
     t_end = p.t0_s + motion.walk_start_s + float(duration_s)
     p.run_until(t_end)
