@@ -15,6 +15,8 @@ COMMANDS = {
     "status": ("robovie.cli.bus_tools", "add_status_arguments", "run_status", "every live service's status"),
     "sim": ("robovie.cli.sim", "add_arguments", "run",
             "run the simulated Robovie-X board (what `up` starts by default)"),
+    "sim-run": ("robovie.cli.sim_run", "add_arguments", "run",
+                "the in-process closed loop (simulated board + the four stages) as fast as possible: one summary"),
     "vgyro-sim": ("robovie.cli.sim", "add_vgyro_arguments", "run_vgyro",
                   "a simulated visual gyroscope publishing robovie/vgyro from the sim truth"),
     "orient": ("robovie.cli.orient", "add_orient_arguments", "run_orient",

@@ -45,6 +45,13 @@ class RunSummary:
     heading_max_deg: float
     double_lift_share: float       # share of walking ticks with no foot on the ground
     max_offset_deg: float          # largest |offset| the corrector sent
+    # the torso's attitude while walking (robovie.frames: pitch + = forward, roll + = left side up):
+    # signed mean (which way it leans) and largest magnitude
+    torso_pitch_mean_deg: float = math.nan
+    torso_pitch_max_deg: float = math.nan
+    torso_roll_mean_deg: float = math.nan
+    torso_roll_max_deg: float = math.nan
+    body: str = "physics"          # physics (MuJoCo) | kinematic (feet on the plane: no fall, no progress)
     wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -54,13 +61,41 @@ class RunSummary:
     def success(self, min_progress_m: float) -> bool:
         return (not self.fell) and self.progress_m >= min_progress_m
 
+    def fall_cause(self) -> str | None:
+        """Which way it fell (the torso's attitude when the fall was declared), and whether
+        standing erect before the walk; None if it did not fall."""
+        if not self.fell:
+            return None
+        p, r = self.extra.get("fall_pitch_deg", 0.0), self.extra.get("fall_roll_deg", 0.0)
+        if abs(p) >= abs(r):
+            way = "forward" if p > 0 else "backward"
+        else:                         # roll + = left side up: the torso's top goes to the right
+            way = "to the right" if r > 0 else "to the left"
+        when = "standing, before the walk" if (self.fall_t_s or 0.0) < 0.0 else "walking"
+        return f"fell {way} ({when})"
+
+    def sim_run_summary(self) -> dict:
+        """``robovie sim-run``'s one summary (issue 18): ``rt_factor`` = simulated seconds
+        (stand, blend and walk) per wall second, the board's and the stages' build included."""
+        sim_s = float(self.extra.get("sim_s", math.nan))
+        return {"sim": self.body, "scenario": self.scenario, "seed": self.seed, "corrections": self.corrections,
+                "fell": self.fell, "fall_cause": self.fall_cause(), "fall_t_s": self.fall_t_s,
+                "progress_m": None if math.isnan(self.progress_m) else self.progress_m,
+                "sim_s": sim_s, "wall_s": self.wall_s,
+                "rt_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
+                "cpu_s": self.extra.get("cpu_s", math.nan),
+                "torso_pitch_mean_deg": self.torso_pitch_mean_deg, "torso_pitch_max_deg": self.torso_pitch_max_deg,
+                "torso_roll_mean_deg": self.torso_roll_mean_deg, "torso_roll_max_deg": self.torso_roll_max_deg}
+
 
 def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = None, corrections: bool = True,
                  duration_s: float = 20.0, overrides=(), stand_s: float | None = None,
                  blend_s: float | None = None, walk: str = "", perturb: bool = True, oracle: tuple = (),
                  trace: bool = False, stop_on_fall: bool = True, on_tick=None,
-                 bus_delay_s: float | None = None, sim_overrides=(), taps=()) -> RunSummary:
-    """One deterministic physics run; see the module docstring. ``overrides``:
+                 bus_delay_s: float | None = None, sim_overrides=(), taps=(), body: str = "physics") -> RunSummary:
+    """One deterministic run; see the module docstring. ``body``: ``physics`` (MuJoCo) or
+    ``kinematic`` (robovie.sim.body: the stance foot flat on the plane, so no fall and no
+    progress: ``progress_m`` is NaN). ``overrides``:
     ``SERVICE:section.key=value`` texts for the stages; ``sim_overrides``: ``sim.key=value``
     for the board (config/sim.toml). ``trace=True`` keeps a trace at the motor rate
     (truth, estimate, offsets) in ``summary.extra["trace"]``; ``on_tick(t_s, body)`` is
@@ -72,13 +107,14 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     from robovie.sim.factory import board_spec_from_config, sim_config
     from robovie.stages.loop import sim_pipeline
 
-    wall0 = _time.perf_counter()
+    wall0, cpu0 = _time.perf_counter(), _time.process_time()
     s = sim_config(list(sim_overrides))["sim"]
     kw = {k: v for k, v in (("stand_s", stand_s), ("blend_s", blend_s)) if v is not None}
-    spec = board_spec_from_config(s, body="physics", scenario=scenario, seed=int(seed), slope_deg=slope_deg,
+    spec = board_spec_from_config(s, body=body, scenario=scenario, seed=int(seed), slope_deg=slope_deg,
                                   perturb=perturb, walk=walk or s["walk"], **kw)
     p, board = sim_pipeline(spec, overrides, corrections=corrections, oracle=oracle, bus_delay_s=bus_delay_s)
-    body, motion = board.physics, board.walk_motion
+    motion = board.walk_motion
+    body = board.physics if body == "physics" else board.body
     corrector = p.by_name["corrector"]
     m = _Monitor(p, board, trace, stop_on_fall, on_tick)
     p.taps.extend(taps)
@@ -87,6 +123,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     p.run_until(t_end)
 
     tr = body.truth()
+    pitch, roll = np.asarray(m.pitches or [math.nan]), np.asarray(m.rolls or [math.nan])
     est = p.by_name["slope-estimator"].last
     ready = est is not None and est.ready and math.isfinite(est.slope_pitch_deg)
     arr = np.asarray(m.tilts) if m.tilts else np.zeros(1)
@@ -94,7 +131,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     summary = RunSummary(
         scenario=dict(board.scenario), seed=int(seed), corrections=bool(corrections),
         duration_s=float(duration_s), fell=m.fell_t is not None, fall_t_s=fall_walk_t,
-        progress_m=float(tr["progress_m"]), tilt_mean_deg=float(arr.mean()),
+        progress_m=float(tr.get("progress_m", math.nan)), tilt_mean_deg=float(arr.mean()),
         tilt_rms_deg=float(np.sqrt(np.mean(arr ** 2))), tilt_max_deg=float(arr.max()),
         slope_err_pitch_deg=float(np.mean(m.err_p)) if m.err_p else math.nan,
         slope_err_roll_deg=float(np.mean(m.err_r)) if m.err_r else math.nan,
@@ -104,8 +141,11 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         heading_final_deg=float(m.headings[-1]) if m.headings else 0.0,
         heading_max_deg=float(np.max(np.abs(m.headings))) if m.headings else 0.0,
         double_lift_share=m.lifted / m.walk_ticks if m.walk_ticks else 0.0,
-        max_offset_deg=m.max_off)
+        max_offset_deg=m.max_off, body=spec.body,
+        torso_pitch_mean_deg=float(pitch.mean()), torso_pitch_max_deg=float(np.abs(pitch).max()),
+        torso_roll_mean_deg=float(roll.mean()), torso_roll_max_deg=float(np.abs(roll).max()))
     summary.wall_s = _time.perf_counter() - wall0
+    summary.extra["cpu_s"] = _time.process_time() - cpu0     # this process's CPU: the shared machine's share left out
     summary.extra["sim_s"] = p.now() - p.t0_s
     summary.extra["dropped"] = dict(p.dropped)
     if m.fall_pose is not None:       # torso attitude when the fall was declared: which way it went
@@ -120,11 +160,13 @@ class _Monitor:
     body's truth at the motor rate."""
 
     def __init__(self, p, board, trace: bool, stop_on_fall: bool, on_tick):
-        self.p, self.board, self.body, self.motion = p, board, board.physics, board.walk_motion
+        self.p, self.board, self.motion = p, board, board.walk_motion
+        self.body = getattr(board, "physics", None) or board.body
         self.trace, self.stop_on_fall, self.on_tick = trace, stop_on_fall, on_tick
         self.orient = self.slope = None
         self.offsets: dict = {}
         self.tilts, self.err_p, self.err_r, self.headings, self.rows = [], [], [], [], []
+        self.pitches, self.rolls = [], []
         self.lifted = self.walk_ticks = 0
         self.max_off = 0.0
         self.fell_t = self.fall_pose = None
@@ -149,10 +191,13 @@ class _Monitor:
         est = self.slope
         if wt is not None:
             self.tilts.append(math.degrees(inclination_rad(np.asarray(tr["torso_quat"]))))
-            self.headings.append(math.degrees(tr["heading_rad"]))
+            self.pitches.append(math.degrees(tr["torso_pitch_rad"]))
+            self.rolls.append(math.degrees(tr["torso_roll_rad"]))
             self.walk_ticks += 1
-            if not any(tr["feet_in_contact"].values()):
-                self.lifted += 1
+            if "heading_rad" in tr:           # physics only: the kinematic body has its feet on the plane
+                self.headings.append(math.degrees(tr["heading_rad"]))
+                if not any(tr["feet_in_contact"].values()):
+                    self.lifted += 1
             if est is not None and est["ready"]:
                 self.err_p.append(abs(est["slope_pitch_deg"] - math.degrees(tr["plane_pitch_rad"])))
                 self.err_r.append(abs(est["slope_roll_deg"] - math.degrees(tr["plane_roll_rad"])))
@@ -167,10 +212,11 @@ class _Monitor:
                 "plane_roll_deg": math.degrees(tr["plane_roll_rad"]),
                 "est_pitch_deg": est["slope_pitch_deg"] if ready else math.nan,
                 "est_roll_deg": est["slope_roll_deg"] if ready else math.nan,
-                "progress_m": tr["progress_m"], "heading_deg": math.degrees(tr["heading_rad"]),
-                "feet": dict(tr["feet_in_contact"]), "pos": tr["torso_pos_m"],
+                "progress_m": tr.get("progress_m", math.nan),
+                "heading_deg": math.degrees(tr.get("heading_rad", math.nan)),
+                "feet": dict(tr.get("feet_in_contact", {})), "pos": tr["torso_pos_m"],
                 "offsets": dict(self.offsets)})
-        if self.body.fallen and self.fell_t is None:
+        if getattr(self.body, "fallen", False) and self.fell_t is None:
             self.fell_t = self.body.fall_t_s
             self.fall_pose = (math.degrees(tr["torso_pitch_rad"]), math.degrees(tr["torso_roll_rad"]))
             if self.stop_on_fall:
