@@ -29,7 +29,37 @@ import numpy as np
 GRAVITY_M_S2 = 9.80665
 
 
+# The helpers below run on every sample of every core (issue 18): they unpack to Python
+# floats (``ndarray.tolist()``) and do the arithmetic in plain float math, because numpy on
+# a 4-vector costs microseconds per call in dispatch alone. Same formulas, same IEEE operations.
+def _four(q):
+    """(w, x, y, z) as Python floats, or None for anything that is not 4 numbers."""
+    if type(q) is np.ndarray:
+        return q.tolist() if q.shape == (4,) and q.dtype.kind in "fiu" else None
+    if type(q) in (list, tuple) and len(q) == 4:
+        try:
+            return [float(v) for v in q]
+        except (TypeError, ValueError):
+            return None
+    return None
+
+
+def _normalized4(q):
+    """``quat_normalize(q)`` as four Python floats."""
+    v = _four(q)
+    if v is None:
+        return quat_normalize(q).tolist()
+    w, x, y, z = v
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"cannot normalise quaternion {np.asarray(q, dtype=float)!r}")
+    return [w / n, x / n, y / n, z / n]
+
+
 def quat_normalize(q):
+    v = _four(q)
+    if v is not None:
+        return np.array(_normalized4(v))
     q = np.asarray(q, dtype=float)
     n = float(np.linalg.norm(q))
     if not math.isfinite(n) or n == 0.0:
@@ -39,8 +69,8 @@ def quat_normalize(q):
 
 def quat_multiply(a, b):
     """Hamilton product a ⊗ b of [w, x, y, z] quaternions."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    aw, ax, ay, az = a.tolist() if type(a) is np.ndarray else a
+    bw, bx, by, bz = b.tolist() if type(b) is np.ndarray else b
     return np.array([
         aw * bw - ax * bx - ay * by - az * bz,
         aw * bx + ax * bw + ay * bz - az * by,
@@ -50,12 +80,13 @@ def quat_multiply(a, b):
 
 
 def quat_conjugate(q):
-    return np.array([q[0], -q[1], -q[2], -q[3]], dtype=float)
+    w, x, y, z = q.tolist() if type(q) is np.ndarray else q
+    return np.array([w, -x, -y, -z], dtype=float)
 
 
 def quat_to_matrix(q):
     """Rotation matrix R such that v_earth = R @ v_torso."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = _normalized4(q)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -66,26 +97,29 @@ def quat_to_matrix(q):
 def matrix_to_quat(R):
     """Inverse of :func:`quat_to_matrix` (Shepperd's method), with w ≥ 0."""
     R = np.asarray(R, dtype=float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if R.shape != (3, 3):
+        raise ValueError(f"a rotation matrix is 3x3, not {R.shape}")
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
     else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = quat_normalize(q)
-    return q if q[0] >= 0 else -q
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
+    q = _normalized4(q)
+    return np.array(q) if q[0] >= 0 else -np.array(q)
 
 
 def roll_pitch_from_quat(q):
     """(roll_rad, pitch_rad) of a sensor → earth quaternion, yaw discarded (ZYX)."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = _normalized4(q)
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     sinp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
     return roll, math.asin(sinp)
@@ -124,21 +158,26 @@ def remove_heading(q):
 
     ``q`` = twist_z ⊗ swing; returns ``swing`` with w ≥ 0. Used where yaw is unobservable.
     """
-    q = quat_normalize(q)
-    w, z = q[0], q[3]
-    n = math.hypot(w, z)
+    qw, qx, qy, qz = _normalized4(q)
+    n = math.hypot(qw, qz)
     if n < 1e-12:  # 180° swing: any twist; pick none
-        return q if q[0] >= 0 else -q
-    twist = np.array([w / n, 0.0, 0.0, z / n])
-    swing = quat_multiply(quat_conjugate(twist), q)
-    swing = swing / np.linalg.norm(swing)
-    return swing if swing[0] >= 0 else -swing
+        q = np.array([qw, qx, qy, qz])
+        return q if qw >= 0 else -q
+    # conj(twist) ⊗ q, twist = [w/n, 0, 0, z/n] (quat_multiply's formula with its zeros)
+    tw, tz = qw / n, -(qz / n)
+    sw = tw * qw - 0.0 * qx - 0.0 * qy - tz * qz
+    sx = tw * qx + 0.0 * qw + 0.0 * qz - tz * qy
+    sy = tw * qy - 0.0 * qz + 0.0 * qw + tz * qx
+    sz = tw * qz + 0.0 * qy - 0.0 * qx + tz * qw
+    m = math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+    swing = [sw / m, sx / m, sy / m, sz / m]
+    return np.array(swing) if swing[0] >= 0 else -np.array(swing)
 
 
 def inclination_rad(q):
     """Angle between the torso's z axis and the earth's vertical."""
-    R = quat_to_matrix(q)
-    return math.acos(max(-1.0, min(1.0, R[2, 2])))
+    w, x, y, z = _normalized4(q)
+    return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))     # quat_to_matrix(q)[2, 2]
 
 
 def rotvec_to_matrix(rotvec_rad) -> np.ndarray:
