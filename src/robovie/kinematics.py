@@ -218,17 +218,37 @@ def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
     :func:`leg_fk` (``p = hip_roll_position + (dx, dy, dz)``, ``R = foot_rotation(fk)``),
     which the tests check.
     """
+    # plain float math on 3x3 tuples (issue 18: numpy dispatch on 3x3 costs µs per product)
     g = _geometric(side, joints_rad)
     geom = model.leg
-    down = np.array([0.0, 0.0, -1.0])
-    R = rot_x(g["hip_roll"])
-    p = np.asarray(model.hip_roll_position_m(side), dtype=float) + R @ (geom.hip_roll_to_pitch_m * down)
+    R = _rx(g["hip_roll"])
+    hx, hy, hz = np.asarray(model.hip_roll_position_m(side), dtype=float).tolist()
+    h = -geom.hip_roll_to_pitch_m           # R @ (link · down) = −link · R[:, 2]
+    p = [hx + R[0][2] * h, hy + R[1][2] * h, hz + R[2][2] * h]
     for joint, link_m in (("hip_pitch", geom.thigh_m), ("knee", geom.shank_m),
                           ("ankle_pitch", geom.ankle_to_sole_m)):
-        R = R @ rot_y(g[joint])
-        p = p + R @ (link_m * down)
-    R = R @ rot_x(g["ankle_roll"])
-    return R, p
+        R = _ry_after(R, g[joint])
+        d = -link_m
+        p = [p[0] + R[0][2] * d, p[1] + R[1][2] * d, p[2] + R[2][2] * d]
+    R = _rx_after(R, g["ankle_roll"])
+    return np.array(R), np.array(p)
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+
+
+def _ry_after(R, a):
+    """R @ rot_y(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0] * c - r[2] * s, r[1], r[0] * s + r[2] * c) for r in R)
+
+
+def _rx_after(R, a):
+    """R @ rot_x(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0], r[1] * c + r[2] * s, -r[1] * s + r[2] * c) for r in R)
 
 
 def leg_joints_rad(model, side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:

@@ -85,7 +85,7 @@ def physics_walk() -> dict:
     s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,))
     d = s.as_dict()
     d.pop("wall_s")
-    d["extra"].pop("cpu_s", None)
+    d.pop("cpu_s")
     d["extra"] = {k: v for k, v in d["extra"].items() if k != "trace"}
     return {"messages": log, "summary": d}
 

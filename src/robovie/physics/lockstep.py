@@ -53,6 +53,7 @@ class RunSummary:
     torso_roll_max_deg: float = math.nan
     body: str = "physics"          # physics (MuJoCo) | kinematic (feet on the plane: no fall, no progress)
     wall_s: float = 0.0
+    cpu_s: float = 0.0             # this process's CPU time over the run (a loaded machine's wall time is longer)
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -83,7 +84,7 @@ class RunSummary:
                 "progress_m": None if math.isnan(self.progress_m) else self.progress_m,
                 "sim_s": sim_s, "wall_s": self.wall_s,
                 "rt_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
-                "cpu_s": self.extra.get("cpu_s", math.nan),
+                "cpu_s": self.cpu_s,
                 "torso_pitch_mean_deg": self.torso_pitch_mean_deg, "torso_pitch_max_deg": self.torso_pitch_max_deg,
                 "torso_roll_mean_deg": self.torso_roll_mean_deg, "torso_roll_max_deg": self.torso_roll_max_deg}
 
@@ -145,7 +146,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         torso_pitch_mean_deg=float(pitch.mean()), torso_pitch_max_deg=float(np.abs(pitch).max()),
         torso_roll_mean_deg=float(roll.mean()), torso_roll_max_deg=float(np.abs(roll).max()))
     summary.wall_s = _time.perf_counter() - wall0
-    summary.extra["cpu_s"] = _time.process_time() - cpu0     # this process's CPU: the shared machine's share left out
+    summary.cpu_s = _time.process_time() - cpu0
     summary.extra["sim_s"] = p.now() - p.t0_s
     summary.extra["dropped"] = dict(p.dropped)
     if m.fall_pose is not None:       # torso attitude when the fall was declared: which way it went

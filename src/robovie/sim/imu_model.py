@@ -100,28 +100,45 @@ class Vsix001Model:
         if not (0 <= self.zero_prob and 0 <= self.full_prob and self.zero_prob + self.full_prob <= 1):
             raise ValueError("dropout probabilities must be in [0, 1] and sum to at most 1")
 
+    def _plain(self):
+        """The true parameters as Python floats for :meth:`convert` (built once: numpy on
+        3-vectors costs µs per call in dispatch alone, issue 18)."""
+        c = self.__dict__.get("_plain_params")
+        if c is None:
+            c = self._plain_params = (
+                self.imu_from_torso.tolist(), self.accel_zero_counts.tolist(), self.accel_one_g_counts.tolist(),
+                self.accel_noise_counts.tolist(), self.gyro_offset_counts.tolist(),
+                self.gyro_g_sensitivity.tolist(), self.upright_f_imu_g.tolist(),
+                self.gyro_scale_deg_per_count_s2.tolist(), self.gyro_noise_counts.tolist())
+        return c
+
     def convert(self, specific_force_torso_m_s2, angular_accel_torso_rad_s2) -> tuple[int, ...]:
         """One conversion: (acc_x, acc_y, acc_z, gyro_x, gyro_y) signed counts, IMU axes."""
         f = np.asarray(specific_force_torso_m_s2, dtype=float)
         a = np.asarray(angular_accel_torso_rad_s2, dtype=float)
-        if f.shape != (3,) or a.shape != (3,) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(a))):
+        if f.shape != (3,) or a.shape != (3,):
             raise ValueError("specific force and angular acceleration must be finite 3-vectors")
-        f_imu_g = self.imu_from_torso @ f / GRAVITY_M_S2
-        alpha_imu_deg_s2 = np.degrees(self.imu_from_torso @ a)[:2]  # no Z gyro (§2.1)
-        acc = self.accel_zero_counts + self.accel_one_g_counts * f_imu_g
-        acc = acc + self.accel_noise_counts * self.rng.standard_normal(3)
-        gyro = (self.gyro_offset_counts + self.gyro_g_sensitivity @ (f_imu_g - self.upright_f_imu_g)
-                + alpha_imu_deg_s2 / self.gyro_scale_deg_per_count_s2)
-        gyro = gyro + self.gyro_noise_counts * self.rng.standard_normal(2)
-        counts = np.clip(np.rint(np.concatenate([acc, gyro])), self.adc_min_counts, self.adc_max_counts)
-        out = counts.astype(int)
+        f, a = f.tolist(), a.tolist()
+        if not all(map(math.isfinite, f + a)):
+            raise ValueError("specific force and angular acceleration must be finite 3-vectors")
+        M, zero, one_g, acc_noise, g_off, g_sens, up, g_scale, g_noise = self._plain()
+        f_imu_g = [(r[0] * f[0] + r[1] * f[1] + r[2] * f[2]) / GRAVITY_M_S2 for r in M]
+        alpha_deg_s2 = [math.degrees(r[0] * a[0] + r[1] * a[1] + r[2] * a[2]) for r in M[:2]]  # no Z gyro (§2.1)
+        n3 = self.rng.standard_normal(3).tolist()
+        acc = [zero[i] + one_g[i] * f_imu_g[i] + acc_noise[i] * n3[i] for i in range(3)]
+        df = [f_imu_g[i] - up[i] for i in range(3)]
+        n2 = self.rng.standard_normal(2).tolist()
+        gyro = [g_off[i] + (g_sens[i][0] * df[0] + g_sens[i][1] * df[1] + g_sens[i][2] * df[2])
+                + alpha_deg_s2[i] / g_scale[i] + g_noise[i] * n2[i] for i in range(2)]
+        lo, hi = self.adc_min_counts, self.adc_max_counts
+        out = [int(min(max(float(round(v)), lo), hi)) for v in acc + gyro]    # round: half to even, as np.rint
         if self.zero_prob or self.full_prob:
-            u = self.rng.random(5)
-            sign = np.where(self.rng.random(5) < 0.5, -1, 1)
-            out = np.where(u < self.zero_prob, 0, out)
-            full = (u >= self.zero_prob) & (u < self.zero_prob + self.full_prob)
-            out = np.where(full, sign * self.full_scale_counts, out)
-        return tuple(int(v) for v in out)
+            u = self.rng.random(5).tolist()
+            neg = self.rng.random(5).tolist()
+            zp, fp, fs = self.zero_prob, self.full_prob, self.full_scale_counts
+            out = [0 if u[i] < zp else ((-fs if neg[i] < 0.5 else fs) if u[i] < zp + fp else out[i])
+                   for i in range(5)]
+        return tuple(out)
 
     def nominal_calibration(self) -> dict:
         """What a perfect §6.1.3 calibration of this board finds, in the calibration-file
