@@ -1,4 +1,4 @@
-"""Per-update cost of SlopeEstimator (FK measurement + filterpy Kalman), µs p50/p99.
+"""Per-update cost of SlopeEstimator (FK measurement + the §8.3 Kalman filter), µs p50/p99.
 
 Run: .venv/bin/python bench/slope_cost.py  → bench/results/slope_cost.md
 """

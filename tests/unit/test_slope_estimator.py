@@ -120,12 +120,12 @@ def test_auto_mode_walking_when_pose_index_changes_and_noise_switches():
     e = est.update(t, q_of(2, -3), now_s=t, pose=(0, 0.0), offsets_deg={})
     e = est.update(t + 0.01, q_of(2, -3), now_s=t + 0.01, pose=(1, 0.0), offsets_deg={})
     assert e.mode == "walking"
-    assert est.kf.kf.R[0, 0] == est.cfg["walking"]["r_deg2"]
+    assert est.kf.R[0, 0] == est.cfg["walking"]["r_deg2"]
     hold = est.cfg["mode"]["walking_hold_s"]
     e = est.update(t + 0.02 + hold, q_of(2, -3), now_s=t + 0.02 + hold, pose=(1, 0.5),
                    offsets_deg={})
     assert e.mode == "standing"
-    assert est.kf.kf.R[0, 0] == est.cfg["standing"]["r_deg2"]
+    assert est.kf.R[0, 0] == est.cfg["standing"]["r_deg2"]
 
 
 def test_walking_sway_averages_to_the_slope():

@@ -32,7 +32,32 @@ def test_two_state_filter_matches_scalar_recursion_per_axis():
             assert kf.x[i] == pytest.approx(ref[i][k][0], rel=1e-12, abs=1e-12)
             assert kf.var[i] == pytest.approx(ref[i][k][1], rel=1e-12)
     # the axes are independent: no cross-covariance appears
-    assert kf.kf.P[0, 1] == pytest.approx(0.0, abs=1e-15)
+    assert kf.P[0, 1] == pytest.approx(0.0, abs=1e-15)
+
+
+def test_same_numbers_as_filterpy_kalman_filter():
+    """The scalar form is filterpy's KalmanFilter (F = H = I₂, Q, R diagonal) step for step,
+    including a change of noise and predictions without a measurement."""
+    from filterpy.kalman import KalmanFilter
+    rng = np.random.default_rng(3)
+    ref = KalmanFilter(dim_x=2, dim_z=2)
+    ref.F, ref.H = np.eye(2), np.eye(2)
+    kf = SlopeKalman(0.01, 0.5)
+    ref.Q, ref.R = np.eye(2) * 0.01, np.eye(2) * 0.5
+    kf.initialise([1.0, -2.0], [0.3, 0.05])
+    ref.x, ref.P = np.array([[1.0], [-2.0]]), np.diag([0.3, 0.05])
+    for k in range(300):
+        if k == 100:
+            kf.set_noise(1e-4, 2.0)
+            ref.Q, ref.R = np.eye(2) * 1e-4, np.eye(2) * 2.0
+        kf.predict()
+        ref.predict()
+        if k % 7:
+            z = rng.normal([4.0, -7.0], 1.0)
+            kf.update(z)
+            ref.update(z.reshape(2, 1))
+        assert np.allclose(kf.x, ref.x.ravel(), rtol=1e-13, atol=0.0)
+        assert np.allclose(kf.P, ref.P, rtol=1e-13, atol=1e-300)
 
 
 def test_predict_only_grows_variance_by_q_and_keeps_state():
@@ -55,7 +80,7 @@ def test_init_state_is_sample_mean_and_p0_the_sample_variances():
     assert var == pytest.approx(samples.var(axis=0, ddof=1))
     kf = SlopeKalman(1e-4, 0.1)
     kf.initialise(mean, var)
-    assert np.allclose(kf.kf.P, np.diag(samples.var(axis=0, ddof=1)))
+    assert np.allclose(kf.P, np.diag(samples.var(axis=0, ddof=1)))
 
 
 def test_stillness_check_rejects_a_moving_batch_and_restarts():

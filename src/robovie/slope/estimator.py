@@ -133,8 +133,9 @@ class SlopeEstimator:
     def _check(self, t_s, torso_quat, now_s):
         if not (math.isfinite(t_s) and math.isfinite(now_s)):
             return "bad_time"
-        q = np.asarray(torso_quat, dtype=float) if torso_quat is not None else np.zeros(0)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or not float(np.max(np.abs(q))) > 0:
+        q = np.asarray(torso_quat, dtype=float).tolist() if torso_quat is not None else []
+        if (type(q) is not list or len(q) != 4 or any(type(v) is not float for v in q)
+                or not all(map(math.isfinite, q)) or not max(map(abs, q)) > 0):
             return "nan_orientation"
         if now_s - t_s > self._max_age_s or t_s - now_s > self._max_age_s:
             return "stale"
@@ -154,9 +155,11 @@ class SlopeEstimator:
         z = None
         if rejected is None:
             try:
-                q = np.asarray(torso_quat, dtype=float)
-                q = q / float(np.max(np.abs(q)))  # pre-scale: huge values cannot overflow
-                pitch_rad, roll_rad = self._measure(q / math.sqrt(float(q @ q)), joints)
+                q = np.asarray(torso_quat, dtype=float).tolist()
+                m = max(map(abs, q))
+                q = [v / m for v in q]  # pre-scale: huge values cannot overflow
+                n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+                pitch_rad, roll_rad = self._measure(np.array([v / n for v in q]), joints)
                 z = (math.degrees(roll_rad), math.degrees(pitch_rad))  # state order: X, Y
                 if not (math.isfinite(z[0]) and math.isfinite(z[1])):
                     z, rejected = None, "kinematics"

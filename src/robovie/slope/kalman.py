@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 
 class RestInitializer:
@@ -52,12 +51,16 @@ class RestInitializer:
 
 
 class SlopeKalman:
-    """filterpy KalmanFilter with F = H = I₂; Q, R diagonal (deg², same value on both axes)."""
+    """§8.3 eq. 8.1 with A = C = I₂ and Q, R diagonal (the same value on both axes): two
+    independent scalar filters, in plain float math (issue 18: a general matrix Kalman filter
+    on 2×2 numpy arrays cost ~40 µs per update). Each step is written as filterpy's
+    ``KalmanFilter`` evaluates it (tests/unit/test_slope_kalman.py compares the two):
+    predict ``P ← 1·P + Q``; update ``S = P + R``, ``K = P·(1/S)``, ``x ← x + K (z − x)``,
+    ``P ← (1 − K) P (1 − K) + K R K`` (Joseph form)."""
 
     def __init__(self, q_deg2: float, r_deg2: float):
-        self.kf = KalmanFilter(dim_x=2, dim_z=2)
-        self.kf.F = np.eye(2)
-        self.kf.H = np.eye(2)
+        self._x = [0.0, 0.0]
+        self._p = [1.0, 1.0]
         self.set_noise(q_deg2, r_deg2)
         self.initialised = False
 
@@ -65,24 +68,46 @@ class SlopeKalman:
         for k, v in (("q_deg2", q_deg2), ("r_deg2", r_deg2)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{k} must be finite and > 0, got {v!r}")
-        self.kf.Q = np.eye(2) * float(q_deg2)
-        self.kf.R = np.eye(2) * float(r_deg2)
+        self._q, self._r = float(q_deg2), float(r_deg2)
 
     def initialise(self, mean_deg, var_deg2) -> None:
-        self.kf.x = np.asarray(mean_deg, dtype=float).reshape(2, 1).copy()
-        self.kf.P = np.diag(np.asarray(var_deg2, dtype=float))  # §8.3 eq. 8.2
+        x = np.asarray(mean_deg, dtype=float).reshape(2).tolist()
+        p = np.asarray(var_deg2, dtype=float).reshape(2).tolist()   # §8.3 eq. 8.2: P0 = diag(variances)
+        self._x, self._p = x, p
         self.initialised = True
 
     def predict(self) -> None:
-        self.kf.predict()
+        q = self._q
+        self._p = [1.0 * p + q for p in self._p]
 
     def update(self, z_deg) -> None:
-        self.kf.update(np.asarray(z_deg, dtype=float).reshape(2, 1))
+        z0, z1 = (float(v) for v in z_deg)
+        r = self._r
+        x, p = [], []
+        for zi, xi, pi in ((z0, self._x[0], self._p[0]), (z1, self._x[1], self._p[1])):
+            k = pi * (1.0 / (pi + r))
+            x.append(xi + k * (zi - xi))
+            ik = 1.0 - k
+            p.append(ik * pi * ik + k * r * k)
+        self._x, self._p = x, p
 
     @property
     def x(self) -> np.ndarray:
-        return self.kf.x.ravel()
+        return np.array(self._x)
 
     @property
     def var(self) -> np.ndarray:
-        return np.diag(self.kf.P).copy()
+        return np.array(self._p)
+
+    @property
+    def P(self) -> np.ndarray:
+        """The 2×2 covariance (diagonal: the axes never couple)."""
+        return np.diag(self._p)
+
+    @property
+    def Q(self) -> np.ndarray:
+        return np.eye(2) * self._q
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.eye(2) * self._r

@@ -33,10 +33,12 @@ def sole_quats_in_torso(model, joints_deg, feet: str = "both"):
 
 def average_quats(quats) -> np.ndarray:
     """Normalised sum in one hemisphere: exact for equal inputs, fine for nearby ones."""
-    acc = np.zeros(4)
-    ref = quats[0]
+    ref = np.asarray(quats[0], dtype=float).tolist()
+    acc = [0.0, 0.0, 0.0, 0.0]
     for q in quats:
-        acc += q if float(np.dot(q, ref)) >= 0 else -q
+        q = np.asarray(q, dtype=float).tolist()
+        sign = 1.0 if q[0] * ref[0] + q[1] * ref[1] + q[2] * ref[2] + q[3] * ref[3] >= 0 else -1.0
+        acc = [acc[i] + sign * q[i] for i in range(4)]
     return frames.quat_normalize(acc)
 
 

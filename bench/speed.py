@@ -1,0 +1,313 @@
+"""Speed (issue 18, point 5): the cores today against the Python before issue 18, side by side.
+
+    .venv/bin/python bench/speed.py [--base 2aaace1] [--rounds 2] [--out bench/results/speed.md]
+
+The same measurements run in child processes on two source trees: ``base`` (the commit
+before issue 18's changes, unpacked with ``git archive`` into a temporary directory and put
+first on PYTHONPATH) and this tree, alternating ``--rounds`` times (a shared machine's load
+moves; each figure is the best round). Measured in each child:
+
+- per-stage µs per update (p50/p90) in the in-process pipeline on the kinematic simulated
+  walk of tests/golden (``ClosedLoop``, 6° incline, 8 s): the bridge's cycle (USB codec,
+  the board and its IMU model), fusion, slope estimator, corrector;
+- the orientation filter alone (``make_filter``, shipped ``tilt`` and ``full``) per sample
+  on 15 s of BROAD trial 01 (gz dropped), beside imufusion's and VQF's ``update`` on the
+  same samples (both C/C++ called from Python, per sample);
+- small helpers (quat_normalize, roll_pitch_from_quat, sole_in_torso, the IMU model) per call;
+- ``replay-pipeline`` (``robovie.recorder.replay_pipeline``, the command's function) on an
+  MCAP of the walk's raw IMU samples: recording seconds per wall second;
+- ``sim-run --sim physics`` (``run_lockstep``: 6° uphill, seed 0, corrections on, 10 s of
+  walking): simulated seconds per wall second and per CPU second (this process only).
+
+Writes bench/results/speed.md (and .json beside it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+GOLDEN = REPO / "tests" / "golden"
+BROAD = Path("/work/shared/data/broad/01_undisturbed_slow_rotation_A.npz")
+
+
+# -- child: the measurements ------------------------------------------------------------------
+def _pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def _golden_raw():
+    sys.path.insert(0, str(GOLDEN))
+    import traces
+    return [m for m in traces.load("sim_walk_tilt")["messages"] if m[1] == "robovie/imu/raw"]
+
+
+def stage_costs() -> dict:
+    from robovie.stages.loop import ClosedLoop
+    loop = ClosedLoop(scenario="fixed:pitch_deg=6", walk="default", seed=0)
+    times: dict[str, list] = {}
+
+    def wrap(stage, meth):
+        f = getattr(stage, meth)
+        lst = times.setdefault(f"{stage.name}.{meth}", [])
+
+        def timed(*a, _f=f, _l=lst):
+            t0 = time.perf_counter()
+            r = _f(*a)
+            _l.append(time.perf_counter() - t0)
+            return r
+        setattr(stage, meth, timed)
+    for st in loop.pipeline.stages:
+        for meth in ("on", "tick"):
+            if callable(getattr(st, meth, None)):
+                wrap(st, meth)
+    c0 = time.process_time()
+    loop.run(8.0)
+    cpu = time.process_time() - c0
+    out = {k: {"n": len(v), "p50_us": _pct(v, 0.5) * 1e6, "p90_us": _pct(v, 0.9) * 1e6,
+               "mean_us": statistics.fmean(v) * 1e6} for k, v in times.items() if v}
+    out["_loop"] = {"sim_s": 8.0, "cpu_s": cpu}
+    return out
+
+
+def filter_costs() -> dict:
+    import numpy as np
+    from robovie.fusion import load_fusion_config
+    from robovie.fusion.factory import make_filter
+    from robovie.fusion.settings import filter_settings
+    d = np.load(BROAD)
+    fs = float(d["sampling_rate"])
+    n = int(15 * fs)
+    t = (np.arange(n) / fs).tolist()
+    gyr = d["gyr"][:n].astype(float)
+    gyr[:, 2] = 0.0
+    acc = d["acc"][:n].astype(float)
+    gl, al = gyr.tolist(), acc.tolist()
+    out = {}
+
+    def best(fn, reps=3):
+        r = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            fn()
+            r.append((time.perf_counter() - t0) / n * 1e6)
+        return min(r)
+    for mode in ("tilt", "full"):
+        s = filter_settings(load_fusion_config(), mode=mode)
+
+        def run(s=s):
+            f = make_filter(s)
+            upd = f.update
+            for i in range(n):
+                upd(t[i], gl[i], al[i])
+        out[f"robovie {mode} filter.update"] = best(run)
+    try:
+        import imufusion
+        gdeg, ag = np.degrees(gyr), acc / 9.81
+
+        def run_if():
+            a = imufusion.Ahrs()
+            for i in range(n):
+                a.update_no_magnetometer(gdeg[i], ag[i], 1.0 / fs)
+        out["imufusion Ahrs.update_no_magnetometer"] = best(run_if)
+    except ImportError:
+        pass
+    try:
+        from vqf import VQF
+
+        def run_vqf():
+            v = VQF(1.0 / fs)
+            for i in range(n):
+                v.update(gyr[i], acc[i])
+        out["vqf VQF.update"] = best(run_vqf)
+    except ImportError:
+        pass
+    return out
+
+
+def helper_costs() -> dict:
+    import timeit
+
+    import numpy as np
+    from robovie import frames, kinematics
+    from robovie.robot_model import load_robot_model
+    from robovie.sim.factory import build_board, default_spec
+    model = load_robot_model()
+    q = np.array([0.99, 0.05, -0.08, 0.02])
+    legs = kinematics.leg_joints_rad(model, "left", {n: 8.0 for n in model.leg_joint_names("left")})
+    board = build_board(default_spec(body="kinematic"))
+    f, a = np.array([0.3, -0.2, 9.7]), np.array([0.5, -1.2, 0.1])
+    cases = {"frames.quat_normalize": lambda: frames.quat_normalize(q),
+             "frames.roll_pitch_from_quat": lambda: frames.roll_pitch_from_quat(q),
+             "frames.quat_multiply": lambda: frames.quat_multiply(q, q),
+             "kinematics.sole_in_torso": lambda: kinematics.sole_in_torso(model, "left", legs),
+             "sim IMU model convert": lambda: board.imu.convert(f, a)}
+    out = {}
+    for k, fn in cases.items():
+        n = 2000
+        out[k] = min(timeit.repeat(fn, number=n, repeat=3)) / n * 1e6
+    return out
+
+
+def replay_rt() -> dict:
+    from robovie import bus
+    from robovie.recorder import replay_pipeline
+    from robovie.recorder.writer import McapRecorder
+    from robovie.stages.pipeline import offline_pipeline
+    raw = _golden_raw()
+    with tempfile.TemporaryDirectory() as td:
+        src, dst = Path(td) / "in.mcap", Path(td) / "out.mcap"
+        rec = McapRecorder(src)
+        for t, key, msg in raw:
+            rec.record(key, bus.encode(key, msg), int(round(t * 1e9)), decoded=msg)
+        rec.close()
+        c0 = time.process_time()
+        r = replay_pipeline(src, dst, lambda **kw: offline_pipeline((), walk="default", **kw))
+        cpu = time.process_time() - c0
+    return {"duration_s": r["duration_s"], "wall_s": r["wall_s"], "cpu_s": cpu,
+            "rt_wall": r["speed_x_realtime"], "rt_cpu": r["duration_s"] / cpu, "inputs": r["inputs"]}
+
+
+def simrun_rt() -> dict:
+    from robovie.physics.lockstep import run_lockstep
+    c0 = time.process_time()
+    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=10.0)
+    cpu = time.process_time() - c0
+    sim_s = s.extra["sim_s"]
+    return {"sim_s": sim_s, "wall_s": s.wall_s, "cpu_s": cpu, "rt_wall": sim_s / s.wall_s, "rt_cpu": sim_s / cpu,
+            "fell": s.fell, "progress_m": s.progress_m}
+
+
+def child(out_path: str) -> int:
+    import robovie
+    res = {"robovie_file": robovie.__file__}
+    for name, fn in (("stages", stage_costs), ("filters", filter_costs), ("helpers", helper_costs),
+                     ("replay", replay_rt), ("simrun", simrun_rt)):
+        res[name] = fn()
+    Path(out_path).write_text(json.dumps(res))
+    return 0
+
+
+# -- parent: both trees, the report ----------------------------------------------------------
+def unpack_base(commit: str) -> Path:
+    d = Path(tempfile.gettempdir()) / f"robovie-speed-base-{commit}"
+    if not (d / "src" / "robovie").exists():
+        d.mkdir(parents=True, exist_ok=True)
+        arch = subprocess.run(["git", "-C", str(REPO), "archive", commit, "src"], check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", str(d)], input=arch.stdout, check=True)
+    return d / "src"
+
+
+def run_child(src: Path | None) -> dict:
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as fh:
+        out = fh.name
+    subprocess.run([sys.executable, __file__, "--child", out], check=True, env=env)
+    r = json.loads(Path(out).read_text())
+    os.unlink(out)
+    return r
+
+
+def _best(runs: list[dict], path: tuple, low=True):
+    vals = []
+    for r in runs:
+        v = r
+        for p in path:
+            v = v.get(p) if isinstance(v, dict) else None
+        if isinstance(v, (int, float)):
+            vals.append(v)
+    return (min(vals) if low else max(vals)) if vals else None
+
+
+def report(base: list[dict], new: list[dict], args, load: str) -> str:
+    L = ["# Speed: the cores against the Python before issue 18", "",
+         f"`bench/speed.py --base {args.base} --rounds {args.rounds}`: each figure is the best of "
+         f"{args.rounds} rounds, the base tree (`{args.base}`, git archive) and this tree alternating in child "
+         "processes. **The machine was shared and loaded** (2 cores, other sessions' tests running; "
+         f"load average at the start: {load}): absolute µs and wall-clock factors are pessimistic and noisy, "
+         "the ratios within one table are what to read. CPU-time factors leave out the time other "
+         "processes took.", ""]
+    L += ["## Per-stage µs per update in the in-process pipeline (kinematic walk, 6°, 8 s)", "",
+          "| stage call | calls | base p50 | now p50 | base p90 | now p90 | speed-up (p50) |", "|---|---|---|---|---|---|---|"]
+    keys = [k for k in new[0]["stages"] if not k.startswith("_")]
+    for k in keys:
+        b50, n50 = _best(base, ("stages", k, "p50_us")), _best(new, ("stages", k, "p50_us"))
+        b90, n90 = _best(base, ("stages", k, "p90_us")), _best(new, ("stages", k, "p90_us"))
+        if b50 is None or n50 is None:
+            continue
+        L.append(f"| `{k}` | {new[0]['stages'][k]['n']} | {b50:.1f} | {n50:.1f} | {b90:.1f} | {n90:.1f} | "
+                 f"{b50 / n50:.2f}× |")
+    bc, nc = _best(base, ("stages", "_loop", "cpu_s")), _best(new, ("stages", "_loop", "cpu_s"))
+    L += ["", f"Whole loop: {bc:.2f} → {nc:.2f} CPU s for 8 s simulated ({8 / bc:.1f}× → {8 / nc:.1f}× real time "
+          f"by CPU, {bc / nc:.2f}×).", ""]
+    L += ["## Orientation filter per sample: BROAD trial 01, 15 s, gz dropped", "",
+          "| implementation | base µs | now µs | speed-up | now ÷ imufusion |", "|---|---|---|---|---|"]
+    imuf = _best(new, ("filters", "imufusion Ahrs.update_no_magnetometer"))
+    for k in new[0]["filters"]:
+        b, n = _best(base, ("filters", k)), _best(new, ("filters", k))
+        ratio = f"{n / imuf:.1f}×" if imuf else "—"
+        L.append(f"| {k} | {b:.2f} | {n:.2f} | {b / n:.2f}× | {ratio} |")
+    L += ["", "## Helpers, µs per call", "", "| call | base | now | speed-up |", "|---|---|---|---|"]
+    for k in new[0]["helpers"]:
+        b, n = _best(base, ("helpers", k)), _best(new, ("helpers", k))
+        L.append(f"| {k} | {b:.2f} | {n:.2f} | {b / n:.2f}× |")
+    L += ["", "## Real-time factors", "", "| run | base (wall) | now (wall) | base (CPU) | now (CPU) | speed-up (CPU) |",
+          "|---|---|---|---|---|---|"]
+    for name, key in (("`replay-pipeline` (8 s of the walk's raw IMU, MCAP in and out)", "replay"),
+                      ("`sim-run --sim physics` (6° uphill, 10 s walk + 4.5 s stand/blend)", "simrun")):
+        bw, nw = _best(base, (key, "rt_wall"), low=False), _best(new, (key, "rt_wall"), low=False)
+        bcpu, ncpu = _best(base, (key, "rt_cpu"), low=False), _best(new, (key, "rt_cpu"), low=False)
+        L.append(f"| {name} | {bw:.1f}× | {nw:.1f}× | {bcpu:.1f}× | {ncpu:.1f}× | {ncpu / bcpu:.2f}× |")
+    L += ["", "## Targets of issue 18", "",
+          f"- `sim-run --sim physics` ≥ 20× real time: **not met** ({_best(new, ('simrun', 'rt_cpu'), low=False):.1f}× by CPU).",
+          f"- `replay-pipeline` ≥ 300× real time: **not met** ({_best(new, ('replay', 'rt_cpu'), low=False):.1f}× by CPU).",
+          f"- FusionCore ≤ 3× imufusion: **not met** (the tilt filter alone is "
+          f"{_best(new, ('filters', 'robovie tilt filter.update')) / imuf:.0f}× imufusion's per-sample cost)."
+          if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed.",
+          "- What was done: the hot small-vector helpers in plain float math (no numpy dispatch on 3- and "
+          "4-vectors), the slope Kalman filter as two scalar filters (filterpy left as the test reference). "
+          "No compiled code yet: see the report of the speed branch for the next steps.", ""]
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--child", metavar="OUT_JSON", help=argparse.SUPPRESS)
+    ap.add_argument("--base", default="2aaace1", help="the commit before issue 18 (default 2aaace1)")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--out", default=str(HERE / "results" / "speed.md"))
+    args = ap.parse_args(argv)
+    if args.child:
+        return child(args.child)
+    load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
+    base_src = unpack_base(args.base)
+    base, new = [], []
+    for r in range(args.rounds):
+        print(f"round {r + 1}: base", file=sys.stderr, flush=True)
+        base.append(run_child(base_src))
+        assert base[-1]["robovie_file"].startswith(str(base_src)), base[-1]["robovie_file"]
+        print(f"round {r + 1}: now", file=sys.stderr, flush=True)
+        new.append(run_child(None))
+        assert not new[-1]["robovie_file"].startswith(str(base_src))
+    text = report(base, new, args, load)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps({"base": base, "now": new}, indent=1))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
