@@ -37,6 +37,9 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 GOLDEN = REPO / "tests" / "golden"
 BROAD = Path("/work/shared/data/broad/01_undisturbed_slow_rotation_A.npz")
+# per-call costs are timed in this process's CPU time: on a shared machine the wall clock also
+# counts the other processes' turns (the real-time factors give both)
+CLOCK = time.process_time
 
 
 # -- child: the measurements ------------------------------------------------------------------
@@ -61,9 +64,9 @@ def stage_costs() -> dict:
         lst = times.setdefault(f"{stage.name}.{meth}", [])
 
         def timed(*a, _f=f, _l=lst):
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             r = _f(*a)
-            _l.append(time.perf_counter() - t0)
+            _l.append(CLOCK() - t0)
             return r
         setattr(stage, meth, timed)
     for st in loop.pipeline.stages:
@@ -97,9 +100,9 @@ def filter_costs() -> dict:
     def best(fn, reps=3):
         r = []
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             fn()
-            r.append((time.perf_counter() - t0) / n * 1e6)
+            r.append((CLOCK() - t0) / n * 1e6)
         return min(r)
     for mode in ("tilt", "full"):
         s = filter_settings(load_fusion_config(), mode=mode)
@@ -117,17 +120,19 @@ def filter_costs() -> dict:
         def run_if():
             a = imufusion.Ahrs()
             for i in range(n):
-                a.update_no_magnetometer(gdeg[i], ag[i], 1.0 / fs)
+                a.update_no_magnetometer(gdeg[i], ag[i])   # this imufusion takes Δt from its settings
         out["imufusion Ahrs.update_no_magnetometer"] = best(run_if)
     except ImportError:
         pass
     try:
         from vqf import VQF
 
+        gc, ac = np.ascontiguousarray(gyr), np.ascontiguousarray(acc)
+
         def run_vqf():
             v = VQF(1.0 / fs)
             for i in range(n):
-                v.update(gyr[i], acc[i])
+                v.update(gc[i], ac[i])
         out["vqf VQF.update"] = best(run_vqf)
     except ImportError:
         pass
@@ -154,7 +159,7 @@ def helper_costs() -> dict:
     out = {}
     for k, fn in cases.items():
         n = 2000
-        out[k] = min(timeit.repeat(fn, number=n, repeat=3)) / n * 1e6
+        out[k] = min(timeit.repeat(fn, number=n, repeat=3, timer=CLOCK)) / n * 1e6
     return out
 
 
@@ -236,8 +241,9 @@ def report(base: list[dict], new: list[dict], args, load: str) -> str:
          f"{args.rounds} rounds, the base tree (`{args.base}`, git archive) and this tree alternating in child "
          "processes. **The machine was shared and loaded** (2 cores, other sessions' tests running; "
          f"load average at the start: {load}): absolute µs and wall-clock factors are pessimistic and noisy, "
-         "the ratios within one table are what to read. CPU-time factors leave out the time other "
-         "processes took.", ""]
+         "the ratios within one table are what to read. Per-call costs are this process's CPU time "
+         "(`time.process_time`), which leaves out the other processes' turns but not their cache "
+         "pressure; the real-time factors are given by wall and by CPU time.", ""]
     L += ["## Per-stage µs per update in the in-process pipeline (kinematic walk, 6°, 8 s)", "",
           "| stage call | calls | base p50 | now p50 | base p90 | now p90 | speed-up (p50) |", "|---|---|---|---|---|---|---|"]
     keys = [k for k in new[0]["stages"] if not k.startswith("_")]

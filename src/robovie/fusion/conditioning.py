@@ -41,11 +41,14 @@ class DropCounter:
 
 def condition_accel(raw_counts, zero_counts, one_g_counts):
     """Subtract per-axis zeros, rescale X and Y so 1 g reads like Z (in Z's counts)."""
-    raw = np.asarray(raw_counts, dtype=float)
-    zero = np.asarray(zero_counts, dtype=float)
-    one_g = np.abs(np.asarray(one_g_counts, dtype=float))
-    scale = one_g[2] / one_g  # Z keeps its own scale (§6.1.3: "about 1000" per g)
-    return (raw - zero) * scale
+    raw = np.asarray(raw_counts, dtype=float).tolist()
+    zero = np.asarray(zero_counts, dtype=float).tolist()
+    one_g = [abs(v) for v in np.asarray(one_g_counts, dtype=float).tolist()]
+    if not (len(raw) == len(zero) == len(one_g) == 3):
+        raise ValueError("condition_accel takes three axes of counts, zeros and 1 g")
+    # Z keeps its own scale (§6.1.3: "about 1000" per g); plain floats: a 3-vector in numpy
+    # costs µs per call in dispatch alone (issue 18)
+    return np.array([(raw[i] - zero[i]) * (one_g[2] / one_g[i]) for i in range(3)])
 
 
 class GyroIntegrator:
@@ -74,20 +77,26 @@ class GyroIntegrator:
         self.t_s = None
 
     def update(self, t_s: float, counts, valid=None) -> np.ndarray:
-        counts = np.asarray(counts, dtype=float)
         if self.t_s is not None:
             dt = t_s - self.t_s
             if 0.0 < dt <= self.max_gap_s:
-                inc = self.scale_deg_per_count_s2 * (counts - self.offset_counts) * dt
+                # plain floats per axis (issue 18: numpy on 2-vectors is µs per call)
+                c = np.asarray(counts, dtype=float).tolist()
+                sc, off = self.scale_deg_per_count_s2.tolist(), self.offset_counts.tolist()
+                if len(c) != len(sc):
+                    raise ValueError(f"expected {len(sc)} gyro axes, got {len(c)}")
+                inc = [sc[i] * (c[i] - off[i]) * dt for i in range(len(c))]
                 if valid is not None:
-                    inc = np.where(valid, inc, 0.0)
-                w = self.omega_deg_s
+                    inc = [x if ok else 0.0 for x, ok in zip(inc, valid)]
+                w = self.omega_deg_s.tolist()
                 if self.leak_tau_s > 0.0:
-                    w = w * math.exp(-dt / self.leak_tau_s)
-                self.omega_deg_s = w + inc
-                if self.max_rate_deg_s > 0.0 and float(np.max(np.abs(self.omega_deg_s))) > self.max_rate_deg_s:
-                    self.omega_deg_s = np.zeros_like(self.omega_deg_s)
+                    k = math.exp(-dt / self.leak_tau_s)
+                    w = [x * k for x in w]
+                w = [w[i] + inc[i] for i in range(len(w))]
+                if self.max_rate_deg_s > 0.0 and max(map(abs, w)) > self.max_rate_deg_s:
+                    w = [0.0] * len(w)
                     self.rate_resets += 1
+                self.omega_deg_s = np.array(w)
         if self.t_s is None or t_s > self.t_s:
             self.t_s = t_s
         return self.omega_deg_s.copy()

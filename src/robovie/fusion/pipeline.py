@@ -213,14 +213,18 @@ class FusionCore:
             omega_deg_s = w_stand
         if at_rest:
             omega_deg_s = np.zeros(2)
-        omega_imu = np.radians([omega_deg_s[0], omega_deg_s[1], 0.0])
-        self._omega_torso = self._imu_to_torso_corr @ omega_imu
+        # the 3x3 products stay numpy's (BLAS, fused multiply-add): plain Python floats round
+        # differently in the last bit, and the closed loop in mode full grows that past 1e-9
+        # (tests/golden). Python 3.13's math.fma would allow it.
+        M = self._imu_to_torso_corr
+        self._omega_torso = M @ np.array([math.radians(float(omega_deg_s[0])),
+                                          math.radians(float(omega_deg_s[1])), 0.0])
 
         if a_imu is not None and self.skip_zero_accel and any(v == 0.0 for v in acc):
             self.counters["acc_zero"] += 1
             a_imu = None      # no correction from this sample, gyro propagation only
         if a_imu is not None:
-            a_torso = self._imu_to_torso_corr @ a_imu
+            a_torso = M @ a_imu
         else:
             a_torso = (0.0, 0.0, 0.0)  # zero norm: the filter skips the correction
         if at_rest and self.recover_error_rad > 0.0 and self.filter.initialised and a_imu is not None:
