@@ -283,7 +283,9 @@ def report(base: list[dict], new: list[dict], args, load: str) -> str:
           if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed.",
           "- What was done: the hot small-vector helpers in plain float math (no numpy dispatch on 3- and "
           "4-vectors), the slope Kalman filter as two scalar filters (filterpy left as the test reference). "
-          "No compiled code yet: see the report of the speed branch for the next steps.", ""]
+          "No compiled code yet; what is left is Python interpretation in the filters (the tilt EKF is "
+          "plain floats already), the bus validation of every in-process message, the USB codec and the "
+          "board: the compiled-core step of the issue.", ""]
     return "\n".join(L)
 
 
