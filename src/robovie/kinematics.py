@@ -210,36 +210,63 @@ def leg_fk(geom: "LegGeometry", side: str, joints_rad: Mapping[str, float]) -> F
                     _wrap_rad(q1 + g["ankle_roll"]), _wrap_rad(beta))
 
 
+def _leg_chain(model, side: str, joints_rad: Mapping[str, float]) -> list[tuple[tuple, list]]:
+    """The leg's points from the torso down as plain floats ``[(R, p), ...]``: the hip-roll
+    joint, the hip-pitch joint, the knee, the ankle and the sole point G, each with the
+    rotation of the link below it (the last: sole -> torso)."""
+    # plain float math on 3x3 tuples (issue 18: numpy dispatch on 3x3 costs µs per product)
+    g = _geometric(side, joints_rad)
+    geom = model.leg
+    R = _rx(g["hip_roll"])
+    p = np.asarray(model.hip_roll_position_m(side), dtype=float).tolist()
+    chain = [(R, p)]
+    h = -geom.hip_roll_to_pitch_m           # R @ (link · down) = −link · R[:, 2]
+    p = [p[0] + R[0][2] * h, p[1] + R[1][2] * h, p[2] + R[2][2] * h]
+    for joint, link_m in (("hip_pitch", geom.thigh_m), ("knee", geom.shank_m),
+                          ("ankle_pitch", geom.ankle_to_sole_m)):
+        R = _ry_after(R, g[joint])
+        chain.append((R, p))
+        d = -link_m
+        p = [p[0] + R[0][2] * d, p[1] + R[1][2] * d, p[2] + R[2][2] * d]
+    chain.append((_rx_after(R, g["ankle_roll"]), p))
+    return chain
+
+
 def leg_chain_in_torso(model, side: str, joints_rad: Mapping[str, float]) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[(R, p), ...]`` of the leg's points from the torso down, in the torso frame (m):
     the hip-roll joint, the hip-pitch joint, the knee, the ankle and the sole point G, each
     with the rotation of the link below it (the last: sole -> torso). The live view draws
     the leg from it (:mod:`robovie.liveview.scene`); :func:`sole_in_torso` is its last."""
-    g = _geometric(side, joints_rad)
-    geom = model.leg
-    down = np.array([0.0, 0.0, -1.0])
-    R = rot_x(g["hip_roll"])
-    p = np.asarray(model.hip_roll_position_m(side), dtype=float)
-    chain = [(R, p)]
-    p = p + R @ (geom.hip_roll_to_pitch_m * down)
-    for joint, link_m in (("hip_pitch", geom.thigh_m), ("knee", geom.shank_m),
-                          ("ankle_pitch", geom.ankle_to_sole_m)):
-        R = R @ rot_y(g[joint])
-        chain.append((R, p))
-        p = p + R @ (link_m * down)
-    chain.append((R @ rot_x(g["ankle_roll"]), p))
-    return chain
+    return [(np.array(R), np.array(p)) for R, p in _leg_chain(model, side, joints_rad)]
 
 
 def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
     """``(R, p)``: rotation sole -> torso and position (m) of the sole point G relative
     to the torso origin (the IMU), for motor angles (rad) of that leg.
 
-    Built by chaining the joint rotations and links explicitly
-    (:func:`leg_chain_in_torso`); it agrees with :func:`leg_fk` (``p = hip_roll_position +
-    (dx, dy, dz)``, ``R = foot_rotation(fk)``), which the tests check.
+    The last point of the leg's chain (:func:`leg_chain_in_torso`); it agrees with
+    :func:`leg_fk` (``p = hip_roll_position + (dx, dy, dz)``, ``R = foot_rotation(fk)``),
+    which the tests check.
     """
-    return leg_chain_in_torso(model, side, joints_rad)[-1]
+    R, p = _leg_chain(model, side, joints_rad)[-1]
+    return np.array(R), np.array(p)
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+
+
+def _ry_after(R, a):
+    """R @ rot_y(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0] * c - r[2] * s, r[1], r[0] * s + r[2] * c) for r in R)
+
+
+def _rx_after(R, a):
+    """R @ rot_x(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0], r[1] * c + r[2] * s, -r[1] * s + r[2] * c) for r in R)
 
 
 def leg_joints_rad(model, side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:
