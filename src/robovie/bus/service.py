@@ -98,9 +98,15 @@ class Publisher:
 
 class Service:
     def __init__(self, name: str, defaults: str | Path | dict | None, description: str = "",
-                 validate: Callable[[dict], None] | None = None, slot: str | None = None):
+                 validate: Callable[[dict], None] | None = None, slot: str | None = None,
+                 tool: str | None = None):
+        """``tool``: run as a CLI tool beside a pipeline (``robovie record``) rather than as
+        the service ``name``: configured as ``name``, but listening on no slot (a peer that
+        connects to the pipeline's endpoints, so any number can run) and seen on the bus as
+        ``<tool>-<pid>``, so its status and liveliness never stand in for the service's."""
         self.name = name
-        self.slot = slot or name
+        self.slot = None if tool else (slot or name)
+        self.bus_name = f"{tool}-{os.getpid()}" if tool else name
         self.description = (description or "").strip()
         self._defaults_src = defaults
         self._validate = validate
@@ -176,7 +182,7 @@ class Service:
         if self.session is None:
             if not self.cfg:
                 self.configure([])
-            self.session = open_session(self.cfg, self.slot)
+            self.session = open_session(self.cfg, self.slot, who=f"robovie-{self.bus_name}")
         return self.session
 
     def publisher(self, key: str, block: bool = False) -> Publisher:
@@ -211,7 +217,7 @@ class Service:
         ``{}``) goes to ``handler`` in the service loop; its dict is the JSON reply. A
         ValueError from the handler becomes ``{"ok": false, "error": ...}``."""
         s = self._ensure_session()
-        key = bus.cmd_key(self.name, command)
+        key = bus.cmd_key(self.bus_name, command)
         self._commands[key] = (handler, s.declare_queryable(key))
 
     def every(self, period_s: float, fn: Callable[[float], None]) -> None:
@@ -245,7 +251,7 @@ class Service:
         now = time.time()
         self.counters["published"] = sum(p.published for p in self._pubs.values())
         st = {
-            "service": self.name, "version": __version__, "pid": os.getpid(),
+            "service": self.bus_name, "version": __version__, "pid": os.getpid(),
             "state": self.state, "detail": self.state_detail,
             "uptime_s": round(now - self._started, 3),
             "counters": dict(self.counters), "drop_reasons": dict(self.drop_reasons),
@@ -295,7 +301,7 @@ class Service:
             if q is None:
                 break
             # reply on our own key: replies to robovie/@status/* must not collapse into one
-            q.reply(bus.status_key(self.name), json.dumps(self.status(), default=str),
+            q.reply(bus.status_key(self.bus_name), json.dumps(self.status(), default=str),
                     encoding=zenoh.Encoding("application/json"))
         for key, (handler, zq) in self._commands.items():
             while True:
@@ -321,8 +327,8 @@ class Service:
         s = self._ensure_session()
         signal.signal(signal.SIGINT, self.stop)
         signal.signal(signal.SIGTERM, self.stop)
-        token = s.liveliness().declare_token(bus.alive_key(self.name))
-        self._status_q = s.declare_queryable(bus.status_key(self.name))
+        token = s.liveliness().declare_token(bus.alive_key(self.bus_name))
+        self._status_q = s.declare_queryable(bus.status_key(self.bus_name))
         if self.state == "starting":
             self.set_state("running")
         poll = self.cfg["runtime"]["poll_s"]

@@ -18,7 +18,7 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
     path = zcfg.get("config_file") or os.environ.get("ZENOH_CONFIG", "")
     if path:
         return zenoh.Config.from_file(path)
-    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
+    base = port_base(zcfg)
     host = zcfg["host"]
     slots = zcfg["slots"]
     listen, connect = list(zcfg["listen"]), list(zcfg["connect"])
@@ -48,6 +48,46 @@ def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
         c.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
         c.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
     return c
+
+
+PORT_BASE_ENV = "ROBOVIE_ZENOH_PORT_BASE"
+PORT_BASE_HINT = f"choose another base with `robovie up --port-base N` or {PORT_BASE_ENV}=N"
+
+
+def port_base(zcfg: dict | None = None) -> int:
+    """The peer ports' base: ``ROBOVIE_ZENOH_PORT_BASE`` or ``[zenoh] port_base``."""
+    if zcfg is None:
+        zcfg = common_defaults()["zenoh"]
+    return int(os.environ.get(PORT_BASE_ENV, zcfg["port_base"]))
+
+
+def ports_in_use(host: str, ports) -> list[int]:
+    """The ports of ``ports`` something on ``host`` is bound to now. A bind test, not a
+    connect: a running pipeline sees nothing of the check. SO_REUSEADDR as a listener
+    has, so a closed connection's TIME_WAIT is not taken for a running pipeline."""
+    import socket
+    busy = []
+    for port in ports:
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind((host, port))
+            except OSError:
+                busy.append(port)
+    return busy
+
+
+class ListenError(SystemExit):
+    """A listen endpoint is taken: one line on stderr and exit status 3, not a traceback
+    (a second pipeline on the same port base, a stale process)."""
+
+    EXIT_CODE = 3
+
+    def __init__(self, who: str, endpoints: list[str], error: str):
+        self.line = (f"{who}: cannot listen on {', '.join(endpoints) or 'its endpoint'}: address already "
+                     f"in use (another pipeline on this port base?); {PORT_BASE_HINT}")
+        super().__init__(self.EXIT_CODE)
+        self.detail = error
 
 
 def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 32768) -> int:
@@ -92,8 +132,23 @@ def apply_zenoh_arguments(cfg: dict, args: argparse.Namespace) -> dict:
     return {**cfg, "zenoh": z}
 
 
-def open_session(cfg: dict, slot_name: str | None = None) -> zenoh.Session:
-    return zenoh.open(zenoh_config(cfg["zenoh"], slot_name))
+def open_session(cfg: dict, slot_name: str | None = None, who: str | None = None) -> zenoh.Session:
+    """Open the session; a taken listen endpoint ends the process with one line
+    (:class:`ListenError`), every other Zenoh error is raised as is."""
+    zc = zenoh_config(cfg["zenoh"], slot_name)
+    try:
+        return zenoh.open(zc)
+    except zenoh.ZError as e:
+        if "in use" not in str(e).lower():
+            raise
+        try:
+            endpoints = json.loads(zc.get_json("listen/endpoints"))
+        except Exception:
+            endpoints = []
+        err = ListenError(who or f"robovie-{slot_name or 'tool'}", endpoints, str(e))
+        import sys
+        print(err.line, file=sys.stderr, flush=True)
+        raise err from None
 
 
 def tool_session(args: argparse.Namespace | None = None, identity: str | None = None) -> zenoh.Session:

@@ -30,30 +30,32 @@ def _clear_errors(command: str):
 def add_record_arguments(p) -> None:
     p.add_argument("-o", "--output", help="MCAP file (default: recordings/robovie-<time>.mcap)")
     p.add_argument("--keys", nargs="+", metavar="PATTERN", help="key expressions (default: robovie/**)")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds")
+    p.add_argument("--duration", type=float, default=0.0,
+                   help="record this many seconds, counted from the first sample (0: until Ctrl-C)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     from robovie.bus.session import add_zenoh_arguments
     add_zenoh_arguments(p)
 
 
 def run_record(args) -> int:
-    import threading
-
     from robovie.stages.config import service_defaults
     from robovie.bus.service import Service
     from robovie.stages.recorder import run_recorder
 
-    svc = Service("recorder", service_defaults("recorder"), "robovie record")
+    # a tool beside the pipeline: the recorder's config and loop, but no service's port slot
+    # and its own name on the bus, so it runs next to `robovie up` (and its recorder), many at once
+    svc = Service("recorder", service_defaults("recorder"), "robovie record", tool="record")
     argv = [x for s in args.set for x in ("--set", s)]
     for k in ("connect", "listen"):
         for e in getattr(args, k) or []:
             argv += [f"--{k}", e]
     if args.mode:
         argv += ["--mode", args.mode]
+    if args.duration < 0 or args.duration != args.duration:
+        print(f"robovie record: error: --duration must be ≥ 0 s, got {args.duration}", file=sys.stderr)
+        return 2
     cfg = svc.configure(argv)
-    if args.duration:
-        threading.Timer(args.duration, svc.stop).start()
-    return run_recorder(svc, cfg, out=args.output, keys=args.keys)
+    return run_recorder(svc, cfg, out=args.output, keys=args.keys, duration_s=args.duration)
 
 
 # ----------------------------------------------------------------------------- rec

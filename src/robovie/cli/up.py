@@ -134,7 +134,34 @@ class Launcher:
 
 
 def _port_base() -> int:
-    return int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", common_defaults()["zenoh"]["port_base"]))
+    from robovie.bus.session import port_base
+    return port_base()
+
+
+def records(args) -> bool:
+    """`robovie up` records only when asked (``--record`` or ``--record-dir DIR``): a
+    pipeline started to try something must not fill the disk where it was started."""
+    return bool(getattr(args, "record", False) or getattr(args, "record_dir", None))
+
+
+def refuse_busy_port_base(children: list[Child], out=sys.stderr) -> None:
+    """A second pipeline on a port base in use is refused before anything starts (exit 2,
+    one line naming the port and the way to another base): its services could not listen,
+    would crash-loop, and the running pipeline's would see them come and go. A bind test:
+    the running pipeline sees nothing of it."""
+    from robovie.bus.session import PORT_BASE_HINT, ports_in_use
+    z = common_defaults()["zenoh"]
+    if z.get("config_file") or os.environ.get("ZENOH_CONFIG"):
+        return    # the user's own Zenoh config says where to listen
+    base = _port_base()
+    slots = [z["slots"][c.name] for c in children if c.name in z["slots"]]
+    if any(c.name == "router" for c in children):
+        slots.append(z["router_slot"])
+    busy = ports_in_use(z["host"], sorted(base + s for s in set(slots)))
+    if busy:
+        print(f"robovie up: port base {base} is in use (tcp/{z['host']}:{busy[0]} taken{' and more' if len(busy) > 1 else ''}"
+              f": another pipeline running?); {PORT_BASE_HINT}", file=out, flush=True)
+        raise SystemExit(2)
 
 
 def build_children(args) -> list[Child]:
@@ -179,7 +206,7 @@ def build_children(args) -> list[Child]:
         if args.vgyro_sim:
             children.append(Child("vgyro-sim", [sys.executable, "-m", "robovie.cli", "vgyro-sim"] + common, env))
     for name in PIPELINE:
-        if name in without:
+        if name in without or name == "recorder" and not records(args) and name not in replaced:
             continue
         if name in replaced:
             children.append(Child(name, shlex.split(replaced[name]), env,
@@ -223,6 +250,85 @@ def check_sets(args, replaced=(), without=()) -> dict[str, list[str]]:
         print(f"robovie up: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     return sets
+
+
+def _child_config_args(c: Child) -> tuple[str | None, list[str]]:
+    """The ``--config FILE`` and ``--set`` texts of a robovie service's command line."""
+    file, sets, argv = None, [], c.argv
+    for i, a in enumerate(argv[:-1]):
+        if a == "--config":
+            file = argv[i + 1]
+        elif a == "--set":
+            sets.append(argv[i + 1])
+    return file, sets
+
+
+def child_configs(children: list[Child]) -> dict[str, dict]:
+    """Each launched robovie service's effective config, exactly as it will load it (its
+    --config-dir file, the launcher's own --set and the user's), by the one loader: what
+    cannot load is refused here, before anything starts, not in a restart loop."""
+    from robovie.config import ConfigError
+    from robovie.stages.config import SERVICES, service_config
+    out = {}
+    for c in children:
+        if c.name not in SERVICES or c.shell_note:     # a --replace'd program has its own config
+            continue
+        file, sets = _child_config_args(c)
+        try:
+            out[c.name] = service_config(c.name, sets, file)
+        except ConfigError as e:
+            print(f"robovie up: {c.name}: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+    return out
+
+
+def _flat(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def print_config(children: list[Child], args, out=sys.stdout) -> int:
+    """`robovie up --print-config`: every service's effective config as
+    ``service:section.key = value`` lines (the spelling ``--set`` takes), with the
+    fusion keys the configured mode does not read marked ``# ignored: ...``."""
+    import json
+    from robovie.fusion.settings import ignored_keys
+    for name, cfg in child_configs(children).items():
+        ignored = {}
+        if name == "fusion":
+            ignored = {f"filter.{k}": why for k, why in ignored_keys(cfg["filter"]["mode"]).items()}
+        print(f"# {name}", file=out)
+        for key, v in _flat(cfg):
+            note = f"    # ignored: {ignored[key]} (filter.mode = {cfg['filter']['mode']!r})" if key in ignored else ""
+            print(f"{name}:{key} = {json.dumps(v)}{note}", file=out)
+    for c in children:
+        if c.shell_note:
+            print(f"# {c.name}:{c.shell_note}", file=out)
+    return 0
+
+
+# what each pipeline service publishes: the health of a --replace'd program that answers no
+# status query is read off its consumers' inputs (the bus contract names the keys)
+OUTPUTS = {"usb-bridge": (bus.IMU_RAW,), "fusion": (bus.ORIENT,), "slope-estimator": (bus.SLOPE,),
+           "corrector": (bus.OFFSETS,)}
+
+
+def replaced_health(c: Child, status: dict, alive: bool) -> str:
+    """A replaced service's real health: its process, and the rate at which the services
+    downstream receive what it should publish (it need not speak the status protocol)."""
+    if c.proc is None or c.proc.poll() is not None:
+        return "DOWN (replaced)"
+    rates = []
+    for key in OUTPUTS.get(c.name, ()):
+        seen = [st["inputs"][key]["rate_hz"] for st in status.values()
+                if key in (st.get("inputs") or {}) and st["inputs"][key].get("rate_hz") is not None]
+        if seen:
+            rates.append(f"{key.split('robovie/')[-1]}@{max(seen):.0f}Hz")
+    state = "alive" if alive else "running"
+    return f"{state} (replaced, pid {c.pid}){' ' + ','.join(rates) if rates else ''}"
 
 
 def shadow_note(status: dict) -> str:
@@ -276,9 +382,18 @@ def add_arguments(p) -> None:
     p.add_argument("--replace", action="append", metavar="NAME=COMMAND",
                    help="run COMMAND instead of service NAME (repeatable)")
     p.add_argument("--set", dest="service_set", action="append", metavar="SERVICE:KEY=VALUE",
-                   help="override a service's config key, e.g. fusion:filter.beta=0.2")
+                   help="override a service's config key, e.g. fusion:filter.tilt_beta_walking=0.2 "
+                        "(`--print-config` marks the keys the configured fusion mode ignores)")
     p.add_argument("--config-dir", help="directory with <service>.toml files layered over the defaults")
-    p.add_argument("--record-dir", help="where the recorder writes (default: its config)")
+    p.add_argument("--record", action="store_true",
+                   help="also run the recorder service (writes its recorder.directory, default ./recordings)")
+    p.add_argument("--record-dir", metavar="DIR", help="run the recorder service, writing into DIR")
+    p.add_argument("--port-base", type=int, metavar="N",
+                   help="the Zenoh peer ports' base (default: $ROBOVIE_ZENOH_PORT_BASE or 7450); "
+                        "each process listens on N + its slot, so two pipelines need bases ≥ 16 apart")
+    p.add_argument("--print-config", action="store_true",
+                   help="print each service's effective config (after --config-dir and --set) and exit; "
+                        "keys the configured fusion mode ignores are marked")
     p.add_argument("--status-every", type=float, default=5.0, help="seconds between health lines (0: never)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
     p.add_argument("--start-timeout", type=float, default=30.0,
@@ -289,7 +404,16 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from robovie.bus.tools import alive_services, query_json
     from robovie.bus.session import tool_session
+    if args.port_base is not None:
+        if not 1024 <= args.port_base <= 65535 - 16:
+            print(f"robovie up: --port-base wants a port in 1024…65519, got {args.port_base}", file=sys.stderr)
+            return 2
+        os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(args.port_base)
     children = build_children(args)
+    if args.print_config:
+        return print_config(children, args)
+    refuse_busy_port_base(children)  # first: it needs no config, and a second `up` is told at once
+    child_configs(children)          # what a service could not load is refused now, not in a restart loop
     if getattr(args, "secure", False):
         os.environ.update({k: children[0].env[k] for k in ("ROBOVIE_ZENOH_SECURE", "ROBOVIE_SECRETS_DIR")})
     launcher = Launcher(children)
@@ -336,7 +460,9 @@ def run(args) -> int:
                             parts.append(f"router: {'up' if c.proc and c.proc.poll() is None else 'DOWN'}")
                             continue
                         st = status.get(c.name)
-                        if st is None:
+                        if st is None and c.shell_note:
+                            parts.append(f"{c.name}: {replaced_health(c, status, c.name in alive)}")
+                        elif st is None:
                             parts.append(f"{c.name}: {'alive' if c.name in alive else 'DOWN'}")
                         else:
                             outs = ",".join(f"{k.split('robovie/')[-1]}@{v['rate_hz']:.0f}Hz"

@@ -100,6 +100,28 @@ def _check_known(keys) -> None:
         raise ConfigError(f"filter.{unknown[0]}", "unknown key (not in defaults.toml [filter])")
 
 
+_TILT_KEYS = tuple(f.name for f in dataclasses.fields(FilterSettings) if f.name.startswith("tilt_"))
+
+
+def ignored_keys(mode: str) -> dict[str, str]:
+    """``{[filter] key: why}`` for the keys the live fusion stage in ``mode`` does not read,
+    so `robovie up --print-config` can say that an override of one changes nothing."""
+    if mode not in FILTER_MODES:
+        raise ConfigError("filter.mode", f"must be one of {FILTER_MODES}, not {mode!r}")
+    if mode == "tilt":
+        out = {"beta": "tilt uses tilt_beta_walking", "beta_standing": "tilt uses tilt_beta_standing",
+               "acc_lp_tau_s": "tilt uses tilt_acc_lp_tau_s"}
+        out.update({k: "Madgwick modes only (must be 0 in tilt)" for k in ("gravity_rate_gain", "bias_gain_zeta")})
+        out["gravity_rate_tau_s"] = "projected mode only"
+        return out
+    out = {k: "tilt mode only" for k in _TILT_KEYS}
+    if mode != "projected":
+        out.update({k: "projected mode only" for k in ("gravity_rate_gain", "gravity_rate_tau_s")})
+    if mode != "full":
+        out["acc_lp_tau_s"] = "full mode only"
+    return out
+
+
 def filter_settings(config: dict | None = None, **changes) -> FilterSettings:
     """``[filter]`` of ``config`` (default: the shipped defaults.toml) with ``changes``."""
     if config is None:
@@ -108,4 +130,4 @@ def filter_settings(config: dict | None = None, **changes) -> FilterSettings:
     return FilterSettings.from_config(config).changed(**changes)
 
 
-__all__ = ["FILTER_MODES", "FilterSettings", "filter_settings"]
+__all__ = ["FILTER_MODES", "FilterSettings", "filter_settings", "ignored_keys"]

@@ -21,27 +21,32 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable, Iterable
 
-from robovie.config import (ConfigError, common_defaults, deep_merge, layered, load_toml, merge, require,
-                            split_overrides)
+from robovie.config import (ConfigError, common_defaults, deep_merge, layered, load_core_defaults, load_toml, merge,
+                            require, split_overrides)
 
 PIPELINE = ("usb-bridge", "fusion", "slope-estimator", "corrector")
 SERVICES = (*PIPELINE, "recorder")
 
 
+def _package_file(rel: str) -> Path:
+    return Path(str(resources.files("robovie").joinpath(rel)))
+
+
 def _own_defaults(name: str) -> dict:
-    return load_toml(Path(str(resources.files("robovie").joinpath(f"stages/defaults/{name}.toml"))))
+    return load_toml(_package_file(f"stages/defaults/{name}.toml"))
 
 
 def _core_defaults(name: str) -> dict:
     if name == "fusion":
         from robovie.fusion import load_fusion_config
         return load_fusion_config()
+    # the slope and corrector cores' defaults.toml read as their loaders do (load_core_defaults)
+    # without importing the cores: `robovie up` checks every --set in well under a second,
+    # not after filterpy/scipy load (5 s on a busy machine)
     if name == "slope-estimator":
-        from robovie.slope import load_slope_config
-        return load_slope_config()
+        return load_core_defaults(_package_file("slope/defaults.toml"))
     if name == "corrector":
-        from robovie.corrector import load_corrector_config
-        return load_corrector_config()
+        return load_core_defaults(_package_file("corrector/defaults.toml"))
     if name == "usb-bridge":
         from robovie.sim.config import load_usb_config
         return {"usb": load_usb_config()["usb"]}

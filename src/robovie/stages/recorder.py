@@ -87,9 +87,16 @@ class ConfigCapture:
             self._thread.join(timeout=3.0)
 
 
-def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None = None) -> int:
+def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None = None,
+                 duration_s: float = 0.0) -> int:
     """Declare subscriptions, record until stopped; returns the process exit code
-    (0, 3: could not start, 4: recording failed — full disk, I/O error)."""
+    (0, 3: could not start, 4: recording failed — full disk, I/O error).
+
+    ``duration_s`` (``robovie record --duration``): the recording covers that long from the
+    first sample, by the publishers' Zenoh timestamps, so the time spent connecting and
+    asking for configs is not taken out of it: a sample stamped at or after the first
+    one's time + ``duration_s`` is not recorded, and recording stops once the loop's clock
+    passes that end by ``recorder.duration_grace_s`` (what was in flight has arrived)."""
     import json
 
     from robovie import bus
@@ -99,7 +106,7 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
     session = svc._ensure_session()
     time.sleep(rc["status_wait_s"])  # let the services started with us come up
     statuses = [d for d in query_json(session, f"{bus.STATUS_PREFIX}/*", timeout_s=rc["status_wait_s"])
-                if d.get("service") and d.get("service") != svc.name]
+                if d.get("service") and d.get("service") != svc.bus_name]
     configs = {svc.name: json.dumps(cfg, sort_keys=True)}
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -111,7 +118,7 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
         svc.log.error("cannot record: %s", e)
         return 3
     failed = {"error": None}
-    capture = ConfigCapture(session, rec, svc.name, rc["config_poll_s"], svc.log, query_json, alive_services)
+    capture = ConfigCapture(session, rec, svc.bus_name, rc["config_poll_s"], svc.log, query_json, alive_services)
 
     def fail(e: RecorderError) -> None:  # full disk, I/O error: stop, keep what was written
         if failed["error"]:
@@ -129,15 +136,26 @@ def run_recorder(svc, cfg: dict, out: str | None = None, keys: list[str] | None 
     svc.log.info("recording %s to %s (configs of: %s)", ", ".join(keys or rc["keys"]), path,
                  ", ".join(sorted(capture.texts)) or "no service answered yet")
 
+    window = {"end": None}   # the first sample's time + duration_s, once it has come
+
     def on_sample(payload: bytes, meta) -> None:
         if failed["error"]:
             return
+        if duration_s:
+            t = meta.zenoh_time if meta.zenoh_time is not None else meta.recv_time
+            if window["end"] is None:
+                window["end"] = t + duration_s
+                svc.log.info("first sample: recording %g s from it", duration_s)
+            elif t >= window["end"]:
+                return
         try:
             rec.record(meta.key, payload, int(meta.recv_time * 1e9))
         except RecorderError as e:
             fail(e)
 
-    def poll(_now):
+    def poll(now):
+        if window["end"] is not None and now >= window["end"] + rc["duration_grace_s"]:
+            svc.stop()
         if not failed["error"]:
             try:
                 rec.poll()
