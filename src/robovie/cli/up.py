@@ -144,7 +144,18 @@ def records(args) -> bool:
     return bool(getattr(args, "record", False) or getattr(args, "record_dir", None))
 
 
-def refuse_busy_port_base(children: list[Child], out=sys.stderr) -> None:
+def launched_names(args) -> list[str]:
+    """The processes `robovie up` will start, from its arguments alone (nothing loaded)."""
+    names = ["router"] if getattr(args, "secure", False) else []
+    if not args.robot:
+        names += ["sim"] + (["vgyro-sim"] if args.vgyro_sim else [])
+    replaced = {r.split("=", 1)[0] for r in args.replace or [] if "=" in r}
+    names += [n for n in PIPELINE if n not in (args.without or [])
+              and (n != "recorder" or records(args) or n in replaced)]
+    return names
+
+
+def refuse_busy_port_base(names: list[str], out=sys.stderr) -> None:
     """A second pipeline on a port base in use is refused before anything starts (exit 2,
     one line naming the port and the way to another base): its services could not listen,
     would crash-loop, and the running pipeline's would see them come and go. A bind test:
@@ -154,8 +165,8 @@ def refuse_busy_port_base(children: list[Child], out=sys.stderr) -> None:
     if z.get("config_file") or os.environ.get("ZENOH_CONFIG"):
         return    # the user's own Zenoh config says where to listen
     base = _port_base()
-    slots = [z["slots"][c.name] for c in children if c.name in z["slots"]]
-    if any(c.name == "router" for c in children):
+    slots = [z["slots"][n] for n in names if n in z["slots"]]
+    if "router" in names:
         slots.append(z["router_slot"])
     busy = ports_in_use(z["host"], sorted(base + s for s in set(slots)))
     if busy:
@@ -409,10 +420,13 @@ def run(args) -> int:
             print(f"robovie up: --port-base wants a port in 1024…65519, got {args.port_base}", file=sys.stderr)
             return 2
         os.environ["ROBOVIE_ZENOH_PORT_BASE"] = str(args.port_base)
+    if not args.print_config:
+        # first, before any config is loaded: a second `up` is told at once, and costs the
+        # running pipeline (sharing the CPU) next to nothing
+        refuse_busy_port_base(launched_names(args))
     children = build_children(args)
     if args.print_config:
         return print_config(children, args)
-    refuse_busy_port_base(children)  # first: it needs no config, and a second `up` is told at once
     child_configs(children)          # what a service could not load is refused now, not in a restart loop
     if getattr(args, "secure", False):
         os.environ.update({k: children[0].env[k] for k in ("ROBOVIE_ZENOH_SECURE", "ROBOVIE_SECRETS_DIR")})
