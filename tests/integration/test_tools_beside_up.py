@@ -1,0 +1,71 @@
+"""Issue 16 part B, points 4 and 5: tools join a running pipeline without taking a
+service's port slot, any number at once, and `robovie up` records only when asked.
+
+`robovie record -o run.mcap --duration 10` beside `robovie up` (two of them at once, with
+echo, hz and status running too) records 10 s counted from its first sample: at least
+1,990 samples of the 200 Hz IMU, none lost."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO, private_bus, wait_for
+from robovie import bus
+
+pytestmark = pytest.mark.integration
+
+IMU_HZ = 200             # the bridge's shipped bridge.rate_hz
+RECORD_S = 10
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("beside")
+    with private_bus(tmp) as (procs, probe):
+        up = procs.start("up", [sys.executable, "-m", "robovie.cli", "up", "--sim-socket", str(tmp / "sim.sock"),
+                                "--status-every", "2"])
+        wait_for(lambda: (st := probe.status("corrector", 0.5)) and st["state"] == "active", 60, 0.2,
+                 "the corrector active")
+        yield procs, probe, up, tmp
+
+
+def test_up_records_only_when_asked(pipeline):
+    procs, probe, up, _tmp = pipeline
+    from robovie.bus.tools import alive_services
+    alive = alive_services(probe.session, 1.0)
+    assert "corrector" in alive and "recorder" not in alive
+    assert "started recorder" not in procs.log_of("up")
+
+
+def test_record_beside_up_records_ten_seconds_from_the_first_sample_with_no_loss(pipeline):
+    from robovie.recorder import rec_info
+    procs, probe, up, tmp = pipeline
+    runs = [tmp / "run-a.mcap", tmp / "run-b.mcap"]
+    recs = [procs.robovie(f"record-{i}", "record", "-o", str(p), "--duration", str(RECORD_S))
+            for i, p in enumerate(runs)]
+    # more tools at once, none taking a slot
+    echo = procs.robovie("echo", "echo", "orient", "--count", "20", "--timeout", "60")
+    hz = procs.robovie("hz", "hz", "imu/raw", "--window", "1", "--duration", "6")
+    status = subprocess.run([sys.executable, "-m", "robovie.cli", "status", "--json"], capture_output=True,
+                            text=True, timeout=60, cwd=REPO)
+    assert status.returncode == 0 and '"corrector"' in status.stdout
+    for p in (*recs, echo, hz):
+        assert p.wait(timeout=90) == 0
+    for name in ("record-0", "record-1", "echo", "hz"):
+        log = procs.log_of(name)
+        assert "Traceback" not in log and "in use" not in log, log[-2000:]
+    assert procs.log_of("echo").count("robovie/orient:") == 20
+    assert " Hz " in procs.log_of("hz")
+    for path in runs:
+        imu = rec_info(str(path))["keys"][bus.IMU_RAW]
+        assert imu["lost"] == 0 and imu["gaps"] == 0 and imu["restarts"] == 0, imu
+        assert imu["count"] == imu["last_seq"] - imu["first_seq"] + 1
+        # 10 s of a 200 Hz stream from the first sample: 2000, less 0.5 % for the window's edges
+        assert imu["count"] >= int(RECORD_S * IMU_HZ * 0.995), (
+            f"{imu['count']} IMU samples over {imu['duration_s']:.2f} s ({imu['rate_hz']:.1f} Hz published)")
+        assert imu["duration_s"] < RECORD_S          # nothing from after the window
+    # the pipeline was not disturbed: the same services, never restarted by the launcher
+    assert "restarted" not in procs.log_of("up")
+    assert probe.status("corrector") is not None
