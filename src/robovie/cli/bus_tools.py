@@ -32,7 +32,7 @@ def run_echo(args) -> int:
         _sub, q = subscribe_queue(s, _pattern(args.key))
         while (not args.count or n < args.count) and time.monotonic() < t_end:
             try:
-                key, payload, _zts, _recv = q.get(timeout=0.1)
+                key, payload, _zts, recv = q.get(timeout=0.1)
             except queue.Empty:
                 continue
             try:
@@ -44,9 +44,31 @@ def run_echo(args) -> int:
             if args.json:
                 print(json.dumps({"key": key, **msg}), flush=True)
             else:
-                body = "  ".join(f"{k}={_fmt(v)}" for k, v in msg.items())
+                body = "  ".join(f"{k}={fmt_time(v, recv) if is_time_field(k) else _fmt(v)}"
+                                 for k, v in msg.items())
                 print(f"{key}: {body}", flush=True)
     return 0 if (not args.count or n >= args.count) else 1
+
+
+def is_time_field(name: str) -> bool:
+    """The contract's times: ``t`` (source time) and ``<what>_t`` (e.g. ``orient_t``), s since the epoch."""
+    return name == "t" or name.endswith("_t")
+
+
+def fmt_time(t, now: float) -> str:
+    """A bus time as a person reads it: UTC ISO 8601 with milliseconds, and its age at
+    ``now`` (``2026-12-17T13:38:05.123Z (4 ms old)``); a time ahead of ``now`` says so."""
+    import datetime as dt
+    if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t) or t <= 0:
+        return _fmt(t)
+    try:
+        iso = dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+    except (OverflowError, OSError, ValueError):
+        return _fmt(t)
+    age = now - t
+    a = abs(age)
+    span = f"{a * 1e3:.0f} ms" if a < 1 else f"{a:.1f} s" if a < 3600 else f"{a / 3600:.1f} h"
+    return f"{iso} ({span} {'old' if age >= 0 else 'AHEAD'})"
 
 
 def _fmt(v):
