@@ -12,6 +12,17 @@ import time
 from robovie import bus
 
 
+def _stop_on_ctrl_c():
+    """An event set by Ctrl-C (or SIGTERM): an open-ended echo or hz ends normally, its
+    session closed, exit status 0, as the README's commands are stopped."""
+    import signal
+    import threading
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: ev.set())
+    return ev
+
+
 def _pattern(key: str) -> str:
     return key if key.startswith("robovie/") or key.startswith("@") else f"robovie/{key}"
 
@@ -30,7 +41,8 @@ def run_echo(args) -> int:
     t_end = time.monotonic() + args.timeout if args.timeout else math.inf
     with tool_session(args) as s:
         _sub, q = subscribe_queue(s, _pattern(args.key))
-        while (not args.count or n < args.count) and time.monotonic() < t_end:
+        stop = _stop_on_ctrl_c()
+        while (not args.count or n < args.count) and time.monotonic() < t_end and not stop.is_set():
             try:
                 key, payload, _zts, recv = q.get(timeout=0.1)
             except queue.Empty:
@@ -130,7 +142,8 @@ def run_hz(args) -> int:
         _sub, q = subscribe_queue(s, _pattern(args.key))
         stats: dict[str, HzStats] = {}
         next_report = t0 + args.window
-        while not args.duration or time.monotonic() - t0 < args.duration:
+        stop = _stop_on_ctrl_c()
+        while (not args.duration or time.monotonic() - t0 < args.duration) and not stop.is_set():
             try:
                 key, payload, _zts, recv = q.get(timeout=0.05)
                 try:

@@ -1,0 +1,221 @@
+"""Issue 16 part B, point 6: every `robovie …` and `scripts/…` line of README.md's sh blocks
+runs as written.
+
+Each line is looked up in PLAN, which says how it runs here: to completion with a timeout
+("short", expected exit status), for a few seconds and then SIGINT ("long", must exit 0),
+or not at all, with the reason ("marked": root, a recursion into this suite). A README line
+with no PLAN entry fails the test, so a new example cannot go untested silently. A line
+fails on a traceback anywhere in its output or an unexpected exit status.
+
+Everything runs in a scratch directory (run.mcap, recordings/, figs/ land there) on private
+port bases: the `robovie up` lines one after another on one base, the bus tools against a
+pipeline of their own on another. Options the README writes in ``[...]`` are optional: the
+line runs once without them and once with all of them."""
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, wait_for
+
+pytestmark = pytest.mark.integration
+
+README = REPO / "README.md"
+ROBOVIE = str(Path(sys.executable).with_name("robovie"))      # the installed console script
+SHORT_TIMEOUT_S = 180     # a hang, not a speed limit
+READY_TIMEOUT_S = 90
+
+
+def readme_lines() -> list[str]:
+    """The README's sh-block lines that run `robovie` or `scripts/`, comments stripped."""
+    out = []
+    for block in re.findall(r"```sh\n(.*?)```", README.read_text(), re.S):
+        for line in block.splitlines():
+            tokens = shlex.split(line, comments=True)
+            if tokens and (tokens[0] == "robovie" or tokens[0].startswith("scripts/")):
+                out.append(" ".join(tokens))
+    return out
+
+
+@dataclass
+class Run:
+    """One concrete command. kind: short | long. ``ready``: text in its output after which a
+    long command has run for ``then_s`` more and gets SIGINT. ``bus``: "up" (a base with
+    nothing on it: the line starts the pipeline) or "pipeline" (the tools' running one)."""
+    cmd: str
+    kind: str = "short"
+    codes: tuple = (0,)
+    ready: str = ""
+    then_s: float = 3.0
+    bus: str = "pipeline"
+    expect: str = ""           # text the output must hold
+
+
+def up(cmd: str, ready: str = "started sim", then_s: float = 4.0, expect: str = "") -> Run:
+    return Run(cmd, "long", ready=ready, then_s=then_s, bus="up", expect=expect)
+
+
+# README line → how it runs here (a list of Runs), or the reason it does not run
+PLAN: dict[str, list[Run] | str] = {
+    "scripts/up": [up("scripts/up")],
+    "scripts/test": "runs this very test suite (it would recurse); CI runs it as .ci/run",
+    "robovie up": [up("robovie up")],
+    "robovie up --scenario incline_uphill:slope_deg=6": [up("robovie up --scenario incline_uphill:slope_deg=6",
+                                                            expect="scenario incline_uphill")],
+    "robovie up --sim physics": [up("robovie up --sim physics", expect="physics")],
+    # no robot here: the bridge says it finds none and keeps retrying, the rest runs
+    "robovie up --robot": [up("robovie up --robot", ready="started corrector", then_s=5.0)],
+    "robovie up --without fusion": [up("robovie up --without fusion")],
+    # the test provides my_fusion.py (the shipped fusion shell); its real health is on the health line
+    "robovie up --replace fusion=python my_fusion.py": [
+        up('robovie up --status-every 2 --replace fusion="python my_fusion.py"', ready="fusion: ",
+           then_s=0.5, expect="[replaced: python my_fusion.py]")],
+    "robovie up --set corrector:gains.c_walking=0.02": [up("robovie up --set corrector:gains.c_walking=0.02")],
+    "robovie echo orient --count 5": [Run("robovie echo orient --count 5", expect="robovie/orient:")],
+    "robovie hz imu/raw": [Run("robovie hz imu/raw", "long", ready=" Hz ", then_s=1.0)],
+    "robovie status": [Run("robovie status", expect="corrector")],
+    "robovie udev-rule --config robot/usb-bridge.toml | sudo tee /etc/udev/rules.d/99-robovie-x.rules": [
+        # the robovie half, with the README's own robot/usb-bridge.toml; `sudo tee` needs root
+        Run("robovie udev-rule --config robot/usb-bridge.toml", expect='ATTR{idVendor}=="1234"')],
+    "robovie up --record-dir recordings": [up("robovie up --record-dir recordings", then_s=5.0)],
+    # 12 s of it (the play line below starts at 10 s), then Ctrl-C
+    "robovie record -o run.mcap --duration 60": [Run("robovie record -o run.mcap --duration 60", "long",
+                                                     ready="first sample", then_s=12.0)],
+    "robovie rec info run.mcap": [Run("robovie rec info run.mcap", expect="robovie/imu/raw")],
+    "robovie rec export run.mcap --csv out/": [Run("robovie rec export run.mcap --csv out/", expect=".csv")],
+    "robovie plot run.mcap -o figs/": [Run("robovie plot run.mcap -o figs/", expect="orientation.png")],
+    "robovie play run.mcap [--rate 2] [--start 10 --end 40] [--keys robovie/imu/raw] [--loop]": [
+        Run("robovie play run.mcap", expect="replayed"),
+        Run("robovie play run.mcap --rate 2 --start 10 --end 40 --keys robovie/imu/raw --loop", "long",
+            then_s=4.0)],
+    "robovie play run.mcap --max --keys robovie/imu/raw": [
+        Run("robovie play run.mcap --max --keys robovie/imu/raw", expect="replayed")],
+    "robovie replay-pipeline run.mcap -o redo.mcap [--set fusion:filter.tilt_beta_walking=0.2]": [
+        Run("robovie replay-pipeline run.mcap -o redo.mcap", expect="refused"),
+        Run("robovie replay-pipeline run.mcap -o redo.mcap --set fusion:filter.tilt_beta_walking=0.2",
+            expect="refused")],
+}
+
+
+def test_every_readme_line_has_a_plan():
+    lines = readme_lines()
+    assert len(lines) >= 15, lines
+    missing = [ln for ln in lines if ln not in PLAN]
+    assert not missing, f"README lines with no entry in PLAN (say how they run, or why not): {missing}"
+    stale = [k for k in PLAN if k not in lines]
+    assert not stale, f"PLAN entries for lines no longer in the README: {stale}"
+
+
+def _argv(cmd: str) -> list[str]:
+    argv = shlex.split(cmd)
+    if argv[0] == "robovie":
+        argv[0] = ROBOVIE
+    elif argv[0].startswith("scripts/"):
+        argv[0] = str(REPO / argv[0])
+    return argv
+
+
+def _run(r: Run, cwd: Path, env: dict) -> tuple[int, str]:
+    log = cwd / f"cmd-{abs(hash(r.cmd))}.log"
+    with log.open("wb") as f:
+        p = subprocess.Popen(_argv(r.cmd), cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+        try:
+            if r.kind == "short":
+                rc = p.wait(timeout=SHORT_TIMEOUT_S)
+            else:
+                if r.ready:
+                    wait_for(lambda: r.ready in log.read_text(errors="replace") or p.poll() is not None,
+                             READY_TIMEOUT_S, 0.2, f"{r.ready!r} from {r.cmd}")
+                assert p.poll() is None, f"{r.cmd} ended before its Ctrl-C:\n{log.read_text()[-3000:]}"
+                time.sleep(r.then_s)
+                p.send_signal(signal.SIGINT)                      # Ctrl-C, to the command itself
+                rc = p.wait(timeout=60)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    return rc, log.read_text(errors="replace")
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    """The scratch directory the README's commands run in, with the files the README
+    assumes: robot/usb-bridge.toml (as step 2 writes it) and a `my_fusion.py`."""
+    d = tmp_path_factory.mktemp("readme")
+    (d / "robot").mkdir()
+    (d / "robot" / "usb-bridge.toml").write_text("[usb]\nvendor_id = 0x1234\nproduct_id = 0x5678\n")
+    # "your program in fusion's place": here the shipped fusion shell, run as the user's file
+    (d / "my_fusion.py").write_text(f"import runpy\nrunpy.run_path({str(REPO / 'services/fusion/main.py')!r}, "
+                                    "run_name='__main__')\n")
+    return d
+
+
+@pytest.fixture(scope="module")
+def buses(scratch):
+    """Two private port bases: one empty (the `up` lines start their own pipeline), one with
+    a pipeline running for the bus tools (`robovie up` itself, on the simulated robot)."""
+    from robovie.bus.session import free_port_base
+    base_up = free_port_base()
+    base_tools = free_port_base()
+    while abs(base_tools - base_up) < 16:
+        base_tools = free_port_base()
+    env = dict(os.environ)
+    env.pop("ROBOVIE_ZENOH_PORT_BASE", None)
+    envs = {"up": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_up), "ROBOVIE_SIM_SOCKET": str(scratch / "up.sock")},
+            "pipeline": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_tools),
+                         "ROBOVIE_SIM_SOCKET": str(scratch / "tools.sock")}}
+    log = (scratch / "pipeline.log").open("wb")
+    pipe = subprocess.Popen([ROBOVIE, "up", "--status-every", "0"], cwd=scratch, env=envs["pipeline"],
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for(lambda: "started sim" in (scratch / "pipeline.log").read_text() or pipe.poll() is not None,
+                 READY_TIMEOUT_S, 0.2, "the tools' pipeline")
+        assert pipe.poll() is None, (scratch / "pipeline.log").read_text()[-3000:]
+        time.sleep(3.0)   # the robot's stand, samples flowing
+        yield envs
+    finally:
+        pipe.send_signal(signal.SIGINT)
+        try:
+            pipe.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(pipe.pid, signal.SIGKILL)
+            pipe.wait()
+        log.close()
+
+
+# the README's order: `rec info` and the rest read what `record` wrote
+RUNNABLE = [(line, i, r) for line, plan in PLAN.items() if not isinstance(plan, str)
+            for i, r in enumerate(plan)]
+
+
+@pytest.mark.parametrize("line, i, r", RUNNABLE, ids=[f"{r.cmd}" for _l, _i, r in RUNNABLE])
+def test_readme_line_runs(line, i, r: Run, scratch, buses):
+    if line == "robovie up --record-dir recordings":
+        # `robovie up` records only when asked: none of the earlier `up` lines wrote anything
+        assert not (scratch / "recordings").exists()
+    rc, out = _run(r, scratch, buses[r.bus])
+    assert "Traceback" not in out, out[-4000:]
+    assert rc in r.codes, f"{r.cmd}: exit status {rc}\n{out[-3000:]}"
+    if r.expect:
+        assert r.expect in out, f"{r.expect!r} not in the output of {r.cmd}:\n{out[-3000:]}"
+    if line == "robovie up --record-dir recordings":
+        assert list((scratch / "recordings").glob("robovie-*.mcap"))
+    if "--replace" in r.cmd:
+        health = [ln for ln in out.splitlines() if ln.startswith("[robovie up] ") and "fusion: " in ln]
+        assert health and "fusion: DOWN" not in health[-1], health[-1:]
+
+
+def test_the_marked_lines_say_why():
+    for line, plan in PLAN.items():
+        if isinstance(plan, str):
+            assert len(plan) > 20, line
