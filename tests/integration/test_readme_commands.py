@@ -58,9 +58,10 @@ class Run:
     then_s: float = 3.0
     bus: str = "pipeline"
     expect: str = ""           # text the output must hold
+    fresh: str = ""            # a file of an earlier line's run, removed first (outputs are never overwritten)
 
 
-def up(cmd: str, ready: str = "started sim", then_s: float = 4.0, expect: str = "") -> Run:
+def up(cmd: str, ready: str = "simulated Robovie-X", then_s: float = 3.0, expect: str = "") -> Run:
     return Run(cmd, "long", ready=ready, then_s=then_s, bus="up", expect=expect)
 
 
@@ -70,8 +71,8 @@ PLAN: dict[str, list[Run] | str] = {
     "scripts/test": "runs this very test suite (it would recurse); CI runs it as .ci/run",
     "robovie up": [up("robovie up")],
     "robovie up --scenario incline_uphill:slope_deg=6": [up("robovie up --scenario incline_uphill:slope_deg=6",
-                                                            expect="scenario incline_uphill")],
-    "robovie up --sim physics": [up("robovie up --sim physics", expect="physics")],
+                                                            expect="scenario incline_uphill:slope_deg=6")],
+    "robovie up --sim physics": [up("robovie up --sim physics", expect="physics body")],
     # no robot here: the bridge says it finds none and keeps retrying, the rest runs
     "robovie up --robot": [up("robovie up --robot", ready="started corrector", then_s=5.0)],
     "robovie up --without fusion": [up("robovie up --without fusion")],
@@ -85,7 +86,7 @@ PLAN: dict[str, list[Run] | str] = {
     "robovie status": [Run("robovie status", expect="corrector")],
     "robovie udev-rule --config robot/usb-bridge.toml | sudo tee /etc/udev/rules.d/99-robovie-x.rules": [
         # the robovie half, with the README's own robot/usb-bridge.toml; `sudo tee` needs root
-        Run("robovie udev-rule --config robot/usb-bridge.toml", expect='ATTR{idVendor}=="1234"')],
+        Run("robovie udev-rule --config robot/usb-bridge.toml", expect='ATTRS{idVendor}=="1234", ATTRS{idProduct}=="5678"')],
     "robovie up --record-dir recordings": [up("robovie up --record-dir recordings", then_s=5.0)],
     # 12 s of it (the play line below starts at 10 s), then Ctrl-C
     "robovie record -o run.mcap --duration 60": [Run("robovie record -o run.mcap --duration 60", "long",
@@ -102,7 +103,7 @@ PLAN: dict[str, list[Run] | str] = {
     "robovie replay-pipeline run.mcap -o redo.mcap [--set fusion:filter.tilt_beta_walking=0.2]": [
         Run("robovie replay-pipeline run.mcap -o redo.mcap", expect="refused"),
         Run("robovie replay-pipeline run.mcap -o redo.mcap --set fusion:filter.tilt_beta_walking=0.2",
-            expect="refused")],
+            expect="refused", fresh="redo.mcap")],
 }
 
 
@@ -125,6 +126,8 @@ def _argv(cmd: str) -> list[str]:
 
 
 def _run(r: Run, cwd: Path, env: dict) -> tuple[int, str]:
+    if r.fresh:
+        (cwd / r.fresh).unlink(missing_ok=True)
     log = cwd / f"cmd-{abs(hash(r.cmd))}.log"
     with log.open("wb") as f:
         p = subprocess.Popen(_argv(r.cmd), cwd=cwd, env=env, stdout=f, stderr=subprocess.STDOUT,
@@ -141,9 +144,13 @@ def _run(r: Run, cwd: Path, env: dict) -> tuple[int, str]:
                 p.send_signal(signal.SIGINT)                      # Ctrl-C, to the command itself
                 rc = p.wait(timeout=60)
         finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+            if p.poll() is None:      # a failed wait: Ctrl-C first, so `up` stops its own children
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
     return rc, log.read_text(errors="replace")
 
 
@@ -160,37 +167,74 @@ def scratch(tmp_path_factory):
     return d
 
 
+class Buses:
+    """Two private port bases: ``up`` stays empty (the `robovie up` lines start their own
+    pipeline there), ``pipeline`` gets a running pipeline (`robovie up` itself, on the
+    simulated robot) for the bus tools' lines. Only one pipeline runs at a time: the tools'
+    is stopped while an `up` line runs (two on the shared 2-core machine starve each other)."""
+
+    def __init__(self, scratch: Path):
+        from robovie.bus.session import free_port_base
+        self.scratch = scratch
+        base_up = free_port_base()
+        base_tools = free_port_base()
+        while abs(base_tools - base_up) < 16:
+            base_tools = free_port_base()
+        # as in a shell with the project's .venv active (how `robovie` is on PATH): `python` in
+        # the README's --replace example is that interpreter
+        env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+        env.pop("ROBOVIE_ZENOH_PORT_BASE", None)
+        self.envs = {"up": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_up),
+                            "ROBOVIE_SIM_SOCKET": str(scratch / "up.sock")},
+                     "pipeline": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_tools),
+                                  "ROBOVIE_SIM_SOCKET": str(scratch / "tools.sock")}}
+        self.pipe: subprocess.Popen | None = None
+        self.n = 0
+
+    def env_for(self, r: Run) -> dict:
+        if r.bus == "pipeline":
+            self.start()
+        else:
+            self.stop()
+        return self.envs[r.bus]
+
+    def start(self) -> None:
+        if self.pipe is not None and self.pipe.poll() is None:
+            return
+        self.n += 1
+        log = self.scratch / f"pipeline-{self.n}.log"
+        with log.open("wb") as f:
+            self.pipe = subprocess.Popen([ROBOVIE, "up", "--status-every", "0"], cwd=self.scratch,
+                                         env=self.envs["pipeline"], stdout=f, stderr=subprocess.STDOUT,
+                                         start_new_session=True)
+        wait_for(lambda: "simulated Robovie-X" in log.read_text() or self.pipe.poll() is not None,
+                 READY_TIMEOUT_S, 0.2, "the tools' pipeline")
+        assert self.pipe.poll() is None, log.read_text()[-3000:]
+        # samples flowing from the robot through the bridge (what the tools' lines show)
+        r = subprocess.run([ROBOVIE, "echo", "imu/raw", "--count", "1", "--timeout", "60"], cwd=self.scratch,
+                           env=self.envs["pipeline"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (r.stderr, log.read_text()[-3000:])
+
+    def stop(self) -> None:
+        if self.pipe is None:
+            return
+        if self.pipe.poll() is None:
+            self.pipe.send_signal(signal.SIGINT)
+            try:
+                self.pipe.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.pipe.pid, signal.SIGKILL)
+                self.pipe.wait()
+        self.pipe = None
+
+
 @pytest.fixture(scope="module")
 def buses(scratch):
-    """Two private port bases: one empty (the `up` lines start their own pipeline), one with
-    a pipeline running for the bus tools (`robovie up` itself, on the simulated robot)."""
-    from robovie.bus.session import free_port_base
-    base_up = free_port_base()
-    base_tools = free_port_base()
-    while abs(base_tools - base_up) < 16:
-        base_tools = free_port_base()
-    env = dict(os.environ)
-    env.pop("ROBOVIE_ZENOH_PORT_BASE", None)
-    envs = {"up": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_up), "ROBOVIE_SIM_SOCKET": str(scratch / "up.sock")},
-            "pipeline": {**env, "ROBOVIE_ZENOH_PORT_BASE": str(base_tools),
-                         "ROBOVIE_SIM_SOCKET": str(scratch / "tools.sock")}}
-    log = (scratch / "pipeline.log").open("wb")
-    pipe = subprocess.Popen([ROBOVIE, "up", "--status-every", "0"], cwd=scratch, env=envs["pipeline"],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    b = Buses(scratch)
     try:
-        wait_for(lambda: "started sim" in (scratch / "pipeline.log").read_text() or pipe.poll() is not None,
-                 READY_TIMEOUT_S, 0.2, "the tools' pipeline")
-        assert pipe.poll() is None, (scratch / "pipeline.log").read_text()[-3000:]
-        time.sleep(3.0)   # the robot's stand, samples flowing
-        yield envs
+        yield b
     finally:
-        pipe.send_signal(signal.SIGINT)
-        try:
-            pipe.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(pipe.pid, signal.SIGKILL)
-            pipe.wait()
-        log.close()
+        b.stop()
 
 
 # the README's order: `rec info` and the rest read what `record` wrote
@@ -203,7 +247,7 @@ def test_readme_line_runs(line, i, r: Run, scratch, buses):
     if line == "robovie up --record-dir recordings":
         # `robovie up` records only when asked: none of the earlier `up` lines wrote anything
         assert not (scratch / "recordings").exists()
-    rc, out = _run(r, scratch, buses[r.bus])
+    rc, out = _run(r, scratch, buses.env_for(r))
     assert "Traceback" not in out, out[-4000:]
     assert rc in r.codes, f"{r.cmd}: exit status {rc}\n{out[-3000:]}"
     if r.expect:

@@ -59,3 +59,25 @@ def test_a_tool_service_has_no_slot_and_its_own_bus_name():
     from robovie.bus.service import Service
     svc = Service("recorder", None, tool="record")
     assert svc.slot is None and svc.bus_name == f"record-{os.getpid()}" and svc.name == "recorder"
+
+
+def test_a_replaced_program_s_health_is_its_process_and_what_its_consumers_receive():
+    from robovie import bus
+    from robovie.cli.up import Child, replaced_health
+
+    class Proc:
+        pid = 4242
+
+        def __init__(self, rc):
+            self.rc = rc
+
+        def poll(self):
+            return self.rc
+
+    c = Child("fusion", ["python", "my_fusion.py"], {}, " [replaced: python my_fusion.py]", proc=Proc(None))
+    status = {"slope-estimator": {"inputs": {bus.ORIENT: {"rate_hz": 199.6}}},
+              "corrector": {"inputs": {bus.ORIENT: {"rate_hz": 198.0}}}}
+    h = replaced_health(c, status, alive=False)
+    assert "DOWN" not in h and "pid 4242" in h and "orient@200Hz" in h
+    c.proc = Proc(1)
+    assert replaced_health(c, status, alive=False).startswith("DOWN")

@@ -182,7 +182,11 @@ class Service:
         if self.session is None:
             if not self.cfg:
                 self.configure([])
-            self.session = open_session(self.cfg, self.slot, who=f"robovie-{self.bus_name}")
+            cfg = self.cfg
+            if self.slot is None and not cfg["zenoh"].get("user"):
+                # a tool (`robovie record`) still authenticates as its service in secure mode
+                cfg = {**cfg, "zenoh": {**cfg["zenoh"], "user": self.name}}
+            self.session = open_session(cfg, self.slot, who=f"robovie-{self.bus_name}")
         return self.session
 
     def publisher(self, key: str, block: bool = False) -> Publisher:
