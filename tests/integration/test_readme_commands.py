@@ -104,6 +104,19 @@ PLAN: dict[str, list[Run] | str] = {
         Run("robovie replay-pipeline run.mcap -o redo.mcap", expect="refused"),
         Run("robovie replay-pipeline run.mcap -o redo.mcap --set fusion:filter.tilt_beta_walking=0.2",
             expect="refused", fresh="redo.mcap")],
+    # the live view: the tool beside the tools' pipeline, and as a child of `robovie up`
+    "robovie foxglove": [Run("robovie foxglove", "long", ready="Foxglove WebSocket server", then_s=2.0)],
+    "robovie foxglove --port 8765": [Run("robovie foxglove --port 8765", "long", ready="ws://127.0.0.1:8765",
+                                         then_s=1.0)],
+    "robovie up --foxglove": [up("robovie up --foxglove", expect="Foxglove WebSocket server")],
+    # the in-process closed loop: runs to its end and prints its summary
+    "robovie sim-run --sim physics --scenario incline_uphill --slope 6 --seed 0 --corrections on --duration 10 --json": [
+        Run("robovie sim-run --sim physics --scenario incline_uphill --slope 6 --seed 0 --corrections on "
+            "--duration 10 --json", expect='"rt_factor"')],
+    "robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5": [
+        Run("robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5", expect="simulated in")],
+    "robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02": [
+        Run("robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02", expect="simulated in")],
 }
 
 
