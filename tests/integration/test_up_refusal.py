@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-from conftest import REPO, StallWatch, private_bus, wait_for
+from conftest import REPO, private_bus, wait_for
 from robovie import bus
 
 pytestmark = pytest.mark.integration
@@ -49,55 +49,30 @@ def first(tmp_path_factory):
         yield procs, probe, tmp
 
 
-def _episodes(offsets, stalls) -> int:
-    """How often the corrector went from active to inactive, leaving out the times the
-    machine's own pause (StallWatch) explains: inputs older than 100 ms make any pipeline's
-    corrector inactive on a pause."""
-    n, was = 0, True
-    for m in offsets:
-        if was and not m["active"] and not stalls.explains(m["_recv"] - 0.3, m["_recv"]):
-            n += 1
-        was = m["active"]
-    return n
-
-
-def _watch(probe, action, min_s: float):
-    """``action()`` while collecting the corrector's offsets for at least ``min_s``:
-    (result, offsets, stall windows, seconds watched)."""
-    import time
-    probe.drain(bus.OFFSETS)
-    t0 = time.monotonic()
-    with StallWatch() as stalls:
-        result = action()
-        seen = probe.drain(bus.OFFSETS)
-        # and a second after: a disturbance shows as stale inputs within 100 ms
-        seen += probe.collect(bus.OFFSETS, 50, 15)
-        while time.monotonic() - t0 < min_s:
-            time.sleep(0.05)
-        seen += probe.drain(bus.OFFSETS)
-    return result, seen, stalls, time.monotonic() - t0
+PIPELINE = ("usb-bridge", "fusion", "slope-estimator", "corrector")
 
 
 def _watch_while(probe, action):
-    """Run ``action()`` while watching the running corrector; fail if it went inactive more
-    often than it does, watched as long, without the action (on a quiet machine: never),
-    or if it was restarted. Returns the action's result."""
-    pid = probe.status("corrector")["pid"]
-    result, offsets, stalls, dt = _watch(probe, action, 0.0)
-    assert len(offsets) >= 20
-    episodes = _episodes(offsets, stalls)
-    if episodes:
-        # On the shared machine under load (several sessions on 2 cores) the CPU a second
-        # process takes to start makes a lone pipeline's corrector flap too (inputs 100 ms
-        # old). That is sharing the CPU, not touching the pipeline: compare with as long a
-        # watch while a process of the same cost runs (`robovie up --help`: the interpreter,
-        # argparse and the command's imports, no bus, no port check).
-        _, alone, alone_stalls, _ = _watch(probe, lambda: _robovie("up", "--help"), dt)
-        baseline = _episodes(alone, alone_stalls)
-        assert episodes <= 2 * baseline + 1, (f"corrector went inactive {episodes} time(s) during the refusal, "
-                                              f"{baseline} in {dt:.1f} s beside `robovie up --help`",
-                                              [m["reason"] for m in offsets if not m["active"]][:5])
-    assert probe.status("corrector")["pid"] == pid, "the first pipeline's corrector was restarted"
+    """Run ``action()`` beside the running pipeline and check it touched nothing there: no
+    service restarted (same pid), the corrector's offsets kept coming from the same publisher
+    throughout and a second after (a second `up`'s corrector would publish under an id of its
+    own), and no service saw a second publisher on any of its inputs. Returns the result.
+
+    Whether the corrector stays *active* is not judged here: on the shared VM a lone
+    pipeline's corrector goes inactive on a machine pause (inputs > 100 ms old) without any
+    second process; that is timing, which bench/ measures, not what a refused start does."""
+    before = {s: probe.status(s, 2.0) for s in PIPELINE}
+    assert all(before.values()), {s: bool(v) for s, v in before.items()}
+    probe.drain(bus.OFFSETS)
+    result = action()
+    seen = probe.drain(bus.OFFSETS) + probe.collect(bus.OFFSETS, 50, 15)
+    assert len(seen) >= 20, len(seen)
+    assert {m["pub_id"] for m in seen} == {before["corrector"]["publisher"]["pub_id"]}, \
+        "offsets from a second publisher during the refused start"
+    for s in PIPELINE:
+        now = probe.status(s, 2.0)
+        assert now and now["pid"] == before[s]["pid"], f"the first pipeline's {s} was restarted"
+        assert not now.get("second_publishers"), (s, now.get("second_publishers"))
     return result
 
 
