@@ -22,7 +22,8 @@ import pytest
 import zenoh
 
 from conftest import REPO, wait_for
-from robovie import bus, security
+from robovie import bus
+from robovie.bus import security
 from robovie.config import common_defaults
 from robovie.bus.session import open_session
 from robovie.bus.tools import query_json, raw_publisher, subscribe_queue
