@@ -22,7 +22,20 @@ from . import bus
 from .config import common_defaults
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-SERVICES_DIR = Path(os.environ.get("ROBOVIE_SERVICES_DIR", REPO_ROOT / "services"))
+
+
+def _services_dir() -> Path:
+    """``$ROBOVIE_SERVICES_DIR``, else the repository's services/ (a checkout, an editable
+    install), else the copy a non-editable install carries (pyproject's data-files, under
+    ``<prefix>/share/robovie-stab/services``: the Docker image)."""
+    env = os.environ.get("ROBOVIE_SERVICES_DIR")
+    if env:
+        return Path(env)
+    repo = REPO_ROOT / "services"
+    return repo if repo.is_dir() else Path(sys.prefix) / "share" / "robovie-stab" / "services"
+
+
+SERVICES_DIR = _services_dir()
 PIPELINE = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 
 

@@ -108,6 +108,8 @@ def router_config(listen: list[str], dictionary_file: str | None, acl_json5: str
 
 def run_router_session(args) -> int:
     """``robovie router``: hold a router-mode session open until SIGINT/SIGTERM."""
+    if getattr(args, "config", None):
+        return _run_router_from_file(args)
     zcfg = common_defaults()["zenoh"]
     base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
     listen = args.listen or [f"tcp/{zcfg['host']}:{base + zcfg['router_slot']}"]
@@ -137,6 +139,56 @@ def run_router_session(args) -> int:
         while not stop["flag"]:
             time.sleep(0.1)
     return 0
+
+
+def _hold_router(cfg: zenoh.Config, banner: str, what: str) -> int:
+    stop = {"flag": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as e:
+        print(f"robovie router: cannot open {what}: {e}", file=sys.stderr)
+        return 3
+    with session as s:
+        print(f"robovie router {s.zid()} {banner}", file=sys.stderr, flush=True)
+        while not stop["flag"]:
+            time.sleep(0.1)
+    return 0
+
+
+def _run_router_from_file(args) -> int:
+    """``robovie router --config FILE``: a complete Zenoh config, as ``zenohd --config`` takes
+    it (compose runs deploy/zenoh/router.json5 this way when the router is the project's image)."""
+    path = Path(args.config)
+    if not path.is_file():
+        print(f"robovie router: no config file {path}", file=sys.stderr)
+        return 2
+    try:
+        cfg = zenoh.Config.from_file(str(path))
+    except (zenoh.ZError, ValueError) as e:
+        print(f"robovie router: {path} is not a valid Zenoh config: {e}", file=sys.stderr)
+        return 2
+    def get(key):
+        try:
+            return json.loads(cfg.get_json(key))
+        except Exception:  # absent key
+            return None
+    if get("mode") != "router":
+        print(f"robovie router: {path} sets mode {get('mode')!r}, not \"router\"", file=sys.stderr)
+        return 2
+    dic = get("transport/auth/usrpwd/dictionary_file")
+    if dic and not Path(dic).is_file():
+        print(f"robovie router: no {dic} (named by {path}); run `robovie secrets init` first", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(cfg.to_json5() if hasattr(cfg, "to_json5") else str(cfg))
+        return 0
+    acl = get("access_control/enabled")
+    listen = get("listen/endpoints") or []
+    return _hold_router(cfg, f"listening on {', '.join(map(str, listen))} ({path}); usrpwd "
+                        f"{dic or 'OFF'}; access control {'on' if acl else 'OFF'}",
+                        f"a router from {path} (listening on {', '.join(map(str, listen))})")
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:

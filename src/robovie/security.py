@@ -184,6 +184,9 @@ def add_router_arguments(p) -> None:
     p.add_argument("--acl", help="a JSON5 access_control object (default: robovie/config/acl.json5)")
     p.add_argument("--no-acl", action="store_true", help="authenticate only (for debugging the rules)")
     p.add_argument("--print-config", action="store_true", help="print the router's Zenoh config and exit")
+    p.add_argument("--config", metavar="FILE",
+                   help="a complete Zenoh router config (JSON5) instead of the options above, e.g. "
+                        "deploy/zenoh/router.json5 (the compose router's, as `zenohd --config` reads it)")
 
 
 def run_router(args) -> int:

@@ -1,0 +1,381 @@
+"""Corrector: standing (§7.1.4) and walking (§8.4–8.5) offsets with a safety layer.
+
+Sign conventions (robovie.frames; motor senses from the robot model / robovie.kinematics):
+
+* Inputs: slope pitch/roll (deg, frames: pitch + = ground falls away ahead, roll + = left
+  side higher) drive the LEGS; the torso's measured roll/pitch (deg, frames) drives the ARMS
+  (§7.1.4 "ciclo di comando", eq. 7.1: the arms answer the torso's absolute inclination).
+  Thesis θ = frames pitch; thesis φ (+ = right side up) = −frames roll.
+* Ankles (§7.1.4, time-invariant §8.1): each sole is turned relative to the torso by the
+  slope, i.e. about torso +y by slope pitch and about +x by slope roll, so the torso can
+  stand vertical on the plane. Motor value = geometric angle × the motor axis' sign.
+* Uphill leg (§7.1.4 "alzare il piede a monte", time-variant §8.5): slope roll > 0 → the left
+  leg is raised by hip_spacing·tan|roll|/cos(pitch) along torso z (FK of the commanded leg → dz += Δh →
+  IK → offsets = IK − commanded); the downhill leg is never lowered.
+* Feet on a pitched plane (ours, the same FK → dz → IK; walking only): each foot, dx ahead of its
+  hip, also gets dz += −foot_follow_pitch·dx·tan(slope pitch), so the level walk's feet land on
+  the incline (uphill: leading foot raised, trailing lowered).
+* Arms: both shoulder pitches turn about torso +y by arm_pitch_deg(θ) (eq. 7.2: backward,
+  i.e. uphill, when falling forward); the uphill arm's shoulder roll is raised sideways by
+  eq. 7.3 (right arm, φ > 0) or eq. 7.4 (left arm, φ < 0), the downhill arm stays at the side.
+
+Smoothing (eq. 7.6) is applied to the four correction drivers (slope pitch/roll, arm θ/φ),
+not to the joint offsets: for the ankles and arms the offsets are linear in the drivers, so
+this is the thesis' filter on those targets; while walking it keeps the time-variant offsets
+in phase with the walk (filtering them would lag the gait itself).
+
+Safety, in this order every tick: targets capped to ±max_offset_deg, scaled by an envelope
+(ramps 1 → 0 over ramp_s when inputs are stale/not ready/invalid, on a fall or when disabled;
+0 → 1 over ramp_in_s when good again), rate-limited to rate_limit_deg_per_tick against the
+previous output, then clamped so commanded + offset stays inside the joint's limits.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from robovie import frames
+from robovie.corrector import load_corrector_config
+from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
+                                    arm_roll_right_deg, raise_height_m)
+
+SIDES = ("left", "right")
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
+            "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
+            "fall_clear_deg", "tick_s")
+
+
+@dataclass(frozen=True, slots=True)
+class CorrectorOutput:
+    offsets_deg: dict            # all 17 joints, deg, motor convention
+    active: bool                 # computed from fresh, valid inputs this tick
+    reason: str                  # why inactive or limited ("" when fully active)
+    fall: bool                   # a fall is in progress (hysteresis state)
+    fall_event: bool             # the fall was detected on this tick
+    envelope: float              # 0..1 share of the corrections applied
+    mode: str                    # standing (pose None) | walking
+    tilt_deg: float              # torso tilt from vertical (nan if no valid orientation)
+    raised_side: str | None      # the uphill leg being raised
+    raise_m: float
+    limited: tuple               # joints cut by the rate limit or the joint limits this tick
+    orient_t: float              # time of the orientation used (nan if none)
+
+
+def _num(v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+        raise TypeError
+    return float(v)
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+class Corrector:
+    """``tick(now_s, orient, slope, pose=None) -> CorrectorOutput``.
+
+    * ``orient``: ``(torso_quat_wxyz, t_s)`` or None.
+    * ``slope``: ``(estimate, t_s)`` or None; ``estimate`` has ``slope_pitch_deg``,
+      ``slope_roll_deg``, ``ready`` (a :class:`robovie.slope.SlopeEstimate`).
+    * ``pose``: ``(pose_index, since_s)`` of the walk now playing, or None = standing
+      (commanded = the robot model's erect pose).
+    """
+
+    def __init__(self, model=None, walk=None, config: dict | None = None):
+        if model is None:
+            from robovie.robot_model import load_robot_model
+            model = load_robot_model()
+        from robovie import kinematics
+        self._kin = kinematics
+        self.model, self.walk = model, walk
+        cfg = config if config is not None else load_corrector_config()
+        self._bounds = {k: (float(v[0]), float(v[1])) for k, v in cfg["bounds"].items()}
+        p = {}
+        for sec in ("gains", "limits", "safety"):
+            p.update(cfg[sec])
+        self._validate(p)
+        self.params = p
+        joints = list(model.joints.values()) if hasattr(model.joints, "values") else list(model.joints)
+        self.names = tuple(j.name for j in joints)
+        self._limits = {j.name: (float(j.min_deg), float(j.max_deg)) for j in joints}
+        self.erect_deg = {n: float(model.erect_pose_deg.get(n, 0.0)) for n in self.names}
+        self.hip_spacing_m = float(model.leg.hip_spacing_m)
+        self._leg = {s: tuple(model.leg_joint_names(s)) for s in SIDES}
+        # Motor sign of a rotation about torso +y (pitch) / +x (roll), from the motor axes.
+        self._s_ap = {s: kinematics.motor_axis_in_torso(s, "ankle_pitch")[1] for s in SIDES}
+        self._s_ar = {s: kinematics.motor_axis_in_torso(s, "ankle_roll")[0] for s in SIDES}
+        axes = {j.name: getattr(j, "axis_in_torso", None) for j in joints}
+        self._s_sp, self._s_sr = {}, {}
+        for s in SIDES:
+            a_p, a_r = axes.get(f"{s}_shoulder_pitch"), axes.get(f"{s}_shoulder_roll")
+            if a_p is None or a_r is None:
+                raise ValueError("robot model joints need axis_in_torso for the shoulders")
+            self._s_sp[s] = float(a_p[1])
+            self._s_sr[s] = float(a_r[0])
+        self.enabled = True
+        self.falls = 0
+        self.reset()
+
+    # -- run-time control -----------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget all state: offsets at zero, corrections fade in again."""
+        self._smooth = Smoother(self.params["c"], 4)
+        self._envelope = 0.0
+        self._held = {n: 0.0 for n in self.names}
+        self._out = {n: 0.0 for n in self.names}
+        self._last_now = None
+        self._fallen = False
+        self._last_cmd = dict(self.erect_deg)
+
+    def set_enabled(self, enabled: bool) -> None:
+        """Switch corrections on/off; off ramps the offsets to zero over ramp_s."""
+        self.enabled = bool(enabled)
+
+    def set_params(self, **kw) -> None:
+        """Change gains/limits at run time (atomically); ValueError naming the bad key."""
+        new = dict(self.params)
+        for k, v in kw.items():
+            if k not in new:
+                raise ValueError(f"unknown corrector parameter {k!r}")
+            new[k] = v
+        self._validate(new)
+        self.params = new
+        self._smooth.c = float(new["c"])
+
+    def _validate(self, p: dict) -> None:
+        for k in _NUMERIC:
+            if k not in p:
+                raise ValueError(f"{k}: missing")
+            try:
+                v = _num(p[k])
+            except TypeError:
+                raise ValueError(f"{k}: must be a number, got {p[k]!r}") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{k}: must be finite, got {v!r}")
+            if k in self._bounds:
+                lo, hi = self._bounds[k]
+                if not lo <= v <= hi:
+                    raise ValueError(f"{k}: {v!r} outside [{lo}, {hi}]")
+            elif v <= 0:
+                raise ValueError(f"{k}: must be > 0, got {v!r}")
+            p[k] = v
+        if p.get("arm_input") not in ("torso", "slope"):
+            raise ValueError(f"arm_input: must be 'torso' or 'slope', got {p.get('arm_input')!r}")
+        if p["c_r"] < p["c_b"]:
+            raise ValueError(f"c_r: {p['c_r']} must be ≥ c_b ({p['c_b']}) (§7.1.4: one arm does the roll)")
+        if p["fall_clear_deg"] >= p["fall_tilt_deg"]:
+            raise ValueError(f"fall_clear_deg: {p['fall_clear_deg']} must be < fall_tilt_deg "
+                             f"({p['fall_tilt_deg']}) for hysteresis")
+        need = p["max_offset_deg"] * p["tick_s"] / p["ramp_s"]
+        if p["rate_limit_deg_per_tick"] < need - 1e-12:
+            raise ValueError(f"rate_limit_deg_per_tick: {p['rate_limit_deg_per_tick']} is below "
+                             f"max_offset_deg·tick_s/ramp_s = {need:.3f}; the ramp to zero could "
+                             f"not finish within ramp_s")
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _orientation(self, now_s, orient):
+        """(quat, t, reason)."""
+        if orient is None:
+            return None, math.nan, "no orientation"
+        try:
+            q, t = orient
+            q = np.asarray(q, dtype=float)
+            t = float(t)
+        except (TypeError, ValueError):
+            return None, math.nan, "orientation invalid"
+        if q.shape != (4,) or not np.all(np.isfinite(q)):
+            return None, t, "orientation invalid"
+        m = float(np.max(np.abs(q)))
+        if not m > 0:
+            return None, t, "orientation invalid"
+        q = q / m  # pre-scale so huge components cannot overflow the norm
+        q = q / math.sqrt(float(q @ q))
+        if not math.isfinite(t) or not math.isfinite(now_s):
+            return q, t, "orientation time invalid"
+        age = now_s - t
+        if age > self.params["max_age_s"]:
+            return q, t, f"orientation stale ({age:.3f} s > {self.params['max_age_s']:.3f} s)"
+        return q, t, ""
+
+    def _slope(self, now_s, slope):
+        """(pitch_deg, roll_deg, reason)."""
+        if slope is None:
+            return 0.0, 0.0, "no slope"
+        try:
+            est, t = slope
+            pitch, roll, ready, t = (float(est.slope_pitch_deg), float(est.slope_roll_deg),
+                                     bool(est.ready), float(t))
+        except (TypeError, ValueError, AttributeError):
+            return 0.0, 0.0, "slope invalid"
+        if not ready:
+            return 0.0, 0.0, "slope not ready"
+        if not (math.isfinite(pitch) and math.isfinite(roll)):
+            return 0.0, 0.0, "slope invalid"
+        if not (math.isfinite(t) and math.isfinite(now_s)):
+            return 0.0, 0.0, "slope time invalid"
+        age = now_s - t
+        if age > self.params["max_age_s"]:
+            return 0.0, 0.0, f"slope stale ({age:.3f} s > {self.params['max_age_s']:.3f} s)"
+        return pitch, roll, ""
+
+    def _commanded(self, pose):
+        """(commanded joints deg for all joints, reason) — the walk at this instant (§8.5)."""
+        if pose is None:
+            return self.erect_deg, ""
+        if self.walk is None:
+            return self._last_cmd, "pose given but no walk loaded"
+        try:
+            idx, since = pose
+            since = float(since)
+            if not math.isfinite(since):
+                raise ValueError
+            t = self.walk.time_of(int(idx), since)
+            raw = self.walk.joints_deg_at(t)
+            cmd = {n: float(raw.get(n, self.erect_deg[n])) for n in self.names}
+        except Exception:  # noqa: BLE001 - any bad pose must not stop the safety layer
+            return self._last_cmd, "pose invalid"
+        if not all(math.isfinite(v) for v in cmd.values()):
+            return self._last_cmd, "pose invalid"
+        return cmd, ""
+
+    # -- corrections ----------------------------------------------------------------------
+    def _corrections(self, cmd, sp, sr, theta, phi, walking=False):
+        """Target offsets (deg) for all joints, the raised side and Δh."""
+        p, kin, off = self.params, self._kin, {n: 0.0 for n in self.names}
+        for s in SIDES:  # time-invariant: ankles follow the slope (§7.1.4, §8.4)
+            _hr, _hp, _kn, ap, ar = self._leg[s]
+            off[ap] += self._s_ap[s] * sp
+            off[ar] += self._s_ar[s] * sr
+        side = "left" if sr > 0 else "right" if sr < 0 else None
+        dh = raise_height_m(self.hip_spacing_m, sr, sp) if side else 0.0
+        # Walking only: the level walk puts the swing foot down where flat ground would be; on
+        # the pitched plane the ground dx ahead of the hip is −dx·tan(pitch) higher (uphill =
+        # pitch < 0: the leading foot is raised, the trailing one lowered). Without it the swing
+        # foot struck the incline early (downhill: late) and the walk lost its lateral balance
+        # (bench/results/slopes_diagnosis.md). Standing, both feet are under the hips (§7.1.4 unchanged).
+        follow = p["foot_follow_pitch"] * math.tan(math.radians(sp)) if walking else 0.0
+        notes = []
+        for s in SIDES:  # time-variant: FK of the commanded leg → dz → IK (§8.5)
+            raise_m = dh if s == side else 0.0
+            if raise_m <= 0.0 and follow == 0.0:
+                continue
+            q_cmd = kin.leg_joints_rad(self.model, s, cmd)
+            foot = kin.leg_fk(self.model.leg, s, q_cmd)
+            dz = raise_m - foot.dx_m * follow
+            if dz == 0.0:
+                continue
+            target = replace(foot, dz_m=foot.dz_m + dz)
+            try:
+                q = kin.leg_ik(self.model.leg, s, target)
+            except kin.UnreachableError:
+                q = kin.leg_ik(self.model.leg, s, target, clamp=True)
+                notes.append(f"{s} leg {'raise' if s == side else 'pitch follow'} clamped to reach")
+            for short, name in zip(kin.LEG_JOINTS, self._leg[s]):
+                off[name] += _wrap_deg(math.degrees(q[short] - q_cmd[short]))
+        note = "; ".join(notes)
+        th_arm = arm_pitch_deg(theta, p["c_b"])  # eq. 7.2, about torso +y
+        for s in SIDES:
+            off[f"{s}_shoulder_pitch"] += self._s_sp[s] * th_arm
+        # eq. 7.3/7.4: raising sideways = rotation about torso +x by −φ_arm
+        off["right_shoulder_roll"] += self._s_sr["right"] * -arm_roll_right_deg(phi, p["c_r"])
+        off["left_shoulder_roll"] += self._s_sr["left"] * -arm_roll_left_deg(phi, p["c_r"])
+        return off, side, dh, note
+
+    # -- main -----------------------------------------------------------------------------
+    def tick(self, now_s, orient, slope, pose=None) -> CorrectorOutput:
+        p = self.params
+        try:
+            now_s = float(now_s)
+        except (TypeError, ValueError):
+            now_s = math.nan
+        dt = p["tick_s"]
+        if self._last_now is not None and math.isfinite(now_s):
+            d = now_s - self._last_now
+            dt = d if d >= 0 else 0.0
+        if math.isfinite(now_s):
+            self._last_now = now_s
+
+        q, orient_t, r_orient = self._orientation(now_s, orient)
+        tilt = math.nan
+        fall_event = False
+        if q is not None:  # fall detector with hysteresis, runs whatever the other inputs
+            tilt = math.degrees(frames.inclination_rad(q))
+            if not self._fallen and tilt > p["fall_tilt_deg"]:
+                self._fallen, fall_event = True, True
+                self.falls += 1
+            elif self._fallen and tilt < p["fall_clear_deg"]:
+                self._fallen = False
+        sp, sr, r_slope = self._slope(now_s, slope)
+        cmd, r_pose = self._commanded(pose)
+        if not r_pose:
+            self._last_cmd = cmd
+        reasons = []
+        if not self.enabled:
+            reasons.append("disabled")
+        if self._fallen:
+            reasons.append(f"fall (tilt {tilt:.1f}° > clear {p['fall_clear_deg']:.1f}°)"
+                           if math.isfinite(tilt) else "fall")
+        reasons += [r for r in (r_orient, r_slope, r_pose) if r]
+        if not math.isfinite(now_s):
+            reasons.append("time invalid")
+
+        side, dh, note = None, 0.0, ""
+        if not reasons:
+            roll_t, pitch_t = frames.roll_pitch_from_quat(q)
+            if p["arm_input"] == "torso":
+                theta, phi = math.degrees(pitch_t), -math.degrees(roll_t)
+            else:
+                theta, phi = sp, -sr
+            sp = max(-p["max_slope_pitch_deg"], min(p["max_slope_pitch_deg"], sp))
+            sr = max(-p["max_slope_roll_deg"], min(p["max_slope_roll_deg"], sr))
+            # eq. 7.6; slower while the gait plays (§8.6: fast settings oscillate and lift
+            # the feet; and the walking gyro bias removal cannot follow a fast torso turn)
+            gait = pose is not None and self.walk is not None and len(self.walk.poses) > 1
+            self._smooth.c = p["c_walking"] if gait else p["c"]
+            sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
+            try:
+                raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi, walking=gait)
+                if not all(math.isfinite(v) for v in raw.values()):
+                    raise ValueError("non-finite offsets")
+            except Exception as e:  # noqa: BLE001 - kinematics failure: stop correcting
+                reasons.append(f"correction failed ({e.__class__.__name__})")
+                side, dh = None, 0.0
+            else:
+                self._held = raw
+        active = not reasons
+        if active:
+            self._envelope = min(1.0, self._envelope + dt / p["ramp_in_s"])
+        else:
+            self._envelope = max(0.0, self._envelope - dt / p["ramp_s"])
+
+        cap, rate, env = p["max_offset_deg"], p["rate_limit_deg_per_tick"], self._envelope
+        out, limited = {}, []
+        for n in self.names:
+            target = max(-cap, min(cap, env * self._held[n]))
+            prev = self._out[n]
+            y = prev + max(-rate, min(rate, target - prev))
+            lo, hi = self._limits[n]
+            c = cmd[n]
+            y = max(lo - c, min(hi - c, y))
+            if abs(y - target) > 1e-9:
+                limited.append(n)
+            out[n] = y
+        self._out = out
+        if reasons:
+            reason = "; ".join(reasons)
+        else:
+            parts = []
+            if env < 1.0:
+                parts.append("ramping in")
+            if note:
+                parts.append(note)
+            if limited:
+                parts.append("limited: " + ", ".join(limited))
+            reason = "; ".join(parts)
+        return CorrectorOutput(
+            offsets_deg=dict(out), active=active, reason=reason, fall=self._fallen,
+            fall_event=fall_event, envelope=env, mode="standing" if pose is None else "walking",
+            tilt_deg=tilt, raised_side=side, raise_m=dh, limited=tuple(limited),
+            orient_t=orient_t)

@@ -1,0 +1,66 @@
+"""The thesis' correction laws as pure functions (§7.1.4, eq. 7.2–7.6).
+
+Angles here use the thesis' senses: θ positive = falling forward (= frames pitch);
+φ positive = the robot's RIGHT side up (= −frames roll, see robovie.frames).
+"""
+from __future__ import annotations
+
+import math
+
+
+def arm_pitch_deg(theta_deg: float, c_b: float) -> float:
+    """Arm pitch relative to the torso, eq. 7.2: c_b·θ, saturated so θ + θ_arm stays in ±90°.
+
+    The thesis prints ``c_p θ`` (read c_b, eq. 7.1) and ``θ − 90°`` for the negative case,
+    which would put the arm at 2θ − 90° in the world; the symmetric ``−90° − θ`` (as in
+    eq. 7.4) is what "no arm past 90° from vertical" requires.
+    """
+    w = theta_deg * (1.0 + c_b)
+    if w > 90.0:
+        return 90.0 - theta_deg
+    if w < -90.0:
+        return -90.0 - theta_deg
+    return c_b * theta_deg
+
+
+def arm_roll_right_deg(phi_deg: float, c_r: float) -> float:
+    """Right arm (φ_dx), eq. 7.3: raised by c_r·φ only when the right side is up (φ > 0)."""
+    if phi_deg < 0.0:
+        return 0.0
+    if phi_deg * (1.0 + c_r) > 90.0:
+        return 90.0 - phi_deg
+    return c_r * phi_deg
+
+
+def arm_roll_left_deg(phi_deg: float, c_r: float) -> float:
+    """Left arm (φ_sx), eq. 7.4: c_r·φ (≤ 0) only when the left side is up (φ < 0)."""
+    if phi_deg > 0.0:
+        return 0.0
+    if phi_deg * (1.0 + c_r) < -90.0:
+        return -90.0 - phi_deg
+    return c_r * phi_deg
+
+
+def raise_height_m(hip_spacing_m: float, roll_deg: float, pitch_deg: float = 0.0) -> float:
+    """§7.1.1/§7.1.4: height (torso z, torso upright) between two sole points ``hip_spacing_m``
+    apart sideways on a plane of slope (pitch, roll): spacing·tan|roll| / cos(pitch).
+
+    The thesis writes ΔH = Δ_A·tan(roll) (pure roll); the 1/cos(pitch) makes it exact when
+    the plane is also pitched (the plane's normal is Ry(pitch)·Rx(roll)·z).
+    """
+    return hip_spacing_m * math.tan(math.radians(abs(roll_deg))) / math.cos(math.radians(pitch_deg))
+
+
+class Smoother:
+    """First-order filter of eq. 7.6, y(t) = (1 − c)·y(t−1) + c·x(t), on a fixed-size vector."""
+
+    __slots__ = ("c", "y")
+
+    def __init__(self, c: float, n: int, y0: float = 0.0):
+        self.c = float(c)
+        self.y = [float(y0)] * n
+
+    def step(self, x) -> list[float]:
+        c, k = self.c, 1.0 - self.c
+        self.y = [k * yi + c * xi for yi, xi in zip(self.y, x)]
+        return self.y

@@ -1,0 +1,300 @@
+"""`robovie up`: start the pipeline as separate processes, watch them, restart the ones
+that crash (with back-off), stop them all on Ctrl-C.
+
+Swapping a stage is the lab's daily workflow: ``--without fusion`` runs the rest with the
+fusion stage taken out; ``--replace fusion="python my_fusion.py"`` runs the user's program
+in its place (it gets ``ROBOVIE_ZENOH_PORT_BASE`` and ``ROBOVIE_ZENOH_ENDPOINTS`` in its
+environment, so a Zenoh program of any language can join the bus).
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+from pathlib import Path
+
+from . import bus
+from .config import common_defaults
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _services_dir() -> Path:
+    """``$ROBOVIE_SERVICES_DIR``, else the repository's services/ (a checkout, an editable
+    install), else the copy a non-editable install carries (pyproject's data-files, under
+    ``<prefix>/share/robovie-stab/services``: the Docker image)."""
+    env = os.environ.get("ROBOVIE_SERVICES_DIR")
+    if env:
+        return Path(env)
+    repo = REPO_ROOT / "services"
+    return repo if repo.is_dir() else Path(sys.prefix) / "share" / "robovie-stab" / "services"
+
+
+SERVICES_DIR = _services_dir()
+PIPELINE = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
+
+
+def service_command(name: str) -> list[str]:
+    main = SERVICES_DIR / name / "main.py"
+    if not main.exists():
+        raise FileNotFoundError(f"service {name!r}: {main} not found (set ROBOVIE_SERVICES_DIR)")
+    return [sys.executable, str(main)]
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    env: dict
+    shell_note: str = ""
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    quick_crashes: int = 0
+    next_start: float = 0.0
+    last_exit: int | None = None
+    log: list = field(default_factory=list)
+    ready: Callable[[], bool] | None = None   # start_all waits for it (the secure router's port)
+
+    def start(self, now: float) -> None:
+        self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
+        self.started_at = now
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc else None
+
+
+class Launcher:
+    """Process supervision, independent of Zenoh (the health display uses the bus)."""
+
+    def __init__(self, children: list[Child], backoff_s: float = 0.5, backoff_max_s: float = 10.0,
+                 healthy_after_s: float = 10.0, out=sys.stderr):
+        self.children = children
+        self.backoff_s, self.backoff_max_s, self.healthy_after_s = backoff_s, backoff_max_s, healthy_after_s
+        self.out = out
+        self._stopping = False
+
+    def say(self, text: str) -> None:
+        print(f"[robovie up] {text}", file=self.out, flush=True)
+
+    def start_all(self) -> None:
+        now = time.monotonic()
+        for c in self.children:
+            c.start(now)
+            self.say(f"started {c.name} (pid {c.pid}){c.shell_note}")
+            if c.ready is not None:
+                deadline = time.monotonic() + 10.0
+                while not c.ready() and time.monotonic() < deadline and c.proc.poll() is None:
+                    time.sleep(0.05)
+
+    def poll(self) -> None:
+        """Restart children that exited, with exponential back-off on repeated crashes."""
+        now = time.monotonic()
+        for c in self.children:
+            if c.proc is None:
+                if now >= c.next_start:
+                    c.start(now)
+                    c.restarts += 1
+                    self.say(f"restarted {c.name} (pid {c.pid}, restart #{c.restarts})")
+                continue
+            rc = c.proc.poll()
+            if rc is None:
+                if now - c.started_at > self.healthy_after_s:
+                    c.quick_crashes = 0
+                continue
+            if self._stopping:
+                continue
+            c.last_exit = rc
+            c.quick_crashes += 1
+            delay = min(self.backoff_max_s, self.backoff_s * 2 ** (c.quick_crashes - 1))
+            c.next_start = now + delay
+            c.proc = None
+            self.say(f"{c.name} exited with code {rc}; restarting in {delay:.1f} s")
+
+    # The robot (or its simulator) and the router go last: the bridge writes every offset
+    # back to zero on exit, which needs the board and the bus still there.
+    INFRASTRUCTURE = ("sim", "router")
+
+    def stop_all(self, grace_s: float = 3.0) -> None:
+        self._stopping = True
+        first = [c for c in self.children if c.name not in self.INFRASTRUCTURE]
+        last = [c for c in self.children if c.name in self.INFRASTRUCTURE]
+        for group in (first, last):
+            for c in group:
+                if c.proc and c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            for c in group:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(timeout=max(0.05, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.say(f"{c.name} did not stop in {grace_s} s; killing it")
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                    c.proc.wait()
+        self.say("all stopped")
+
+
+def _port_base() -> int:
+    return int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", common_defaults()["zenoh"]["port_base"]))
+
+
+def build_children(args) -> list[Child]:
+    replaced = {}
+    for r in args.replace or []:
+        if "=" not in r:
+            raise SystemExit(f"--replace wants NAME=COMMAND, got {r!r}")
+        name, cmd = r.split("=", 1)
+        if name not in PIPELINE:
+            raise SystemExit(f"--replace: unknown service {name!r} (one of {', '.join(PIPELINE)})")
+        replaced[name] = cmd
+    without = set(args.without or [])
+    for w in without:
+        if w not in PIPELINE:
+            raise SystemExit(f"--without: unknown service {w!r} (one of {', '.join(PIPELINE)})")
+    z = common_defaults()["zenoh"]
+    base = _port_base()
+    env = dict(os.environ, ROBOVIE_ZENOH_PORT_BASE=str(base),
+               ROBOVIE_ZENOH_ENDPOINTS=",".join(f"tcp/{z['host']}:{base + s}" for s in z["slots"].values()))
+    common = []
+    if args.log_level:
+        common += ["--log-level", args.log_level]
+    children: list[Child] = []
+    if getattr(args, "secure", False):  # issue 9: every process a client of a local router
+        env.update(_secure_env(args, z, base))
+        router_port = base + z["router_slot"]
+        children.append(Child("router", [sys.executable, "-m", "robovie.cli", "router"] + common, env,
+                              ready=lambda: _port_open(z["host"], router_port)))
+    sim = not args.robot
+    if sim:
+        sim_argv = [sys.executable, "-m", "robovie.cli", "sim", "--socket", args.sim_socket,
+                    "--body", args.sim, "--scenario", args.scenario]
+        for s in args.sim_set or []:
+            sim_argv += ["--set", s]
+        if args.walk:
+            sim_argv += ["--walk", args.walk]
+        children.append(Child("sim", sim_argv + common, env))
+        if args.vgyro_sim:
+            children.append(Child("vgyro-sim", [sys.executable, "-m", "robovie.cli", "vgyro-sim"] + common, env))
+    for name in PIPELINE:
+        if name in without:
+            continue
+        if name in replaced:
+            children.append(Child(name, shlex.split(replaced[name]), env,
+                                  f" [replaced: {replaced[name]}]"))
+            continue
+        argv = service_command(name) + common
+        cfg_file = Path(args.config_dir) / f"{name}.toml" if args.config_dir else None
+        if cfg_file and cfg_file.exists():
+            argv += ["--config", str(cfg_file)]
+        if name == "usb-bridge" and sim:
+            argv += ["--set", 'usb.backend="sim"', "--set", f'usb.sim_socket="{args.sim_socket}"']
+        if name in ("slope-estimator", "corrector") and args.walk:
+            argv += ["--set", f'walk.name="{args.walk}"']
+        if name == "recorder" and args.record_dir:
+            argv += ["--set", f'recorder.directory="{args.record_dir}"']
+        for s in args.service_set or []:
+            target, _, kv = s.partition(":")
+            if target == name:
+                argv += ["--set", kv]
+        children.append(Child(name, argv, env))
+    return children
+
+
+def _secure_env(args, z: dict, base: int) -> dict:
+    from .security import credentials_path, default_secrets_dir, dictionary_path
+    sdir = Path(args.secrets_dir).expanduser() if args.secrets_dir else default_secrets_dir()
+    if not dictionary_path(sdir).exists() or not credentials_path(sdir, "launcher").exists():
+        raise SystemExit(f"--secure: no credentials in {sdir}; run `robovie secrets init` first")
+    return {"ROBOVIE_ZENOH_SECURE": "1", "ROBOVIE_SECRETS_DIR": str(sdir),
+            "ROBOVIE_ZENOH_ENDPOINTS": f"tcp/{z['host']}:{base + z['router_slot']}"}
+
+
+def _port_open(host: str, port: int) -> bool:
+    import socket
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--secure", action="store_true",
+                   help="start a local `robovie router` (usrpwd + access control); every process is "
+                        "its client with its own credentials (docs/security.md)")
+    p.add_argument("--secrets-dir", help="credentials for --secure (default: ~/.config/robovie/secrets)")
+    p.add_argument("--robot", action="store_true", help="use the real robot over USB (default: simulated)")
+    p.add_argument("--sim", choices=("kinematic", "physics"), default="kinematic",
+                   help="simulated body (default: kinematic)")
+    p.add_argument("--scenario", default="flat", help="simulated ground: flat | KIND[:key=value,...], KIND one of fixed, ramp, hand_tilt, "
+                        "flat_then_incline (e.g. fixed:pitch_deg=-10)")
+    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="override a simulator config key, e.g. sim.walk_start_s=5")
+    p.add_argument("--sim-socket", default=os.environ.get("ROBOVIE_SIM_SOCKET", "/tmp/robovie-sim.sock"),
+                   help="Unix socket of the simulated board")
+    p.add_argument("--vgyro-sim", action="store_true",
+                   help="also run a simulated visual gyroscope (robovie/vgyro from the sim truth)")
+    p.add_argument("--walk", help="the walk the robot plays (default: the board's); given to the sim and the stages")
+    p.add_argument("--without", action="append", metavar="NAME", help="leave this service out (repeatable)")
+    p.add_argument("--replace", action="append", metavar="NAME=COMMAND",
+                   help="run COMMAND instead of service NAME (repeatable)")
+    p.add_argument("--set", dest="service_set", action="append", metavar="SERVICE:KEY=VALUE",
+                   help="override a service's config key, e.g. fusion:filter.beta=0.2")
+    p.add_argument("--config-dir", help="directory with <service>.toml files layered over the defaults")
+    p.add_argument("--record-dir", help="where the recorder writes (default: its config)")
+    p.add_argument("--status-every", type=float, default=5.0, help="seconds between health lines (0: never)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: run until Ctrl-C)")
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+
+
+def run(args) -> int:
+    from .runtime import alive_services, query_json, tool_session
+
+    children = build_children(args)
+    if getattr(args, "secure", False):
+        os.environ.update({k: children[0].env[k] for k in ("ROBOVIE_ZENOH_SECURE", "ROBOVIE_SECRETS_DIR")})
+    launcher = Launcher(children)
+    stop = {"flag": False}
+
+    def on_signal(*_):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    launcher.start_all()
+    t0 = time.monotonic()
+    next_health = t0 + max(args.status_every, 1.0)
+    try:
+        with tool_session(identity="launcher" if getattr(args, "secure", False) else None) as session:
+            while not stop["flag"]:
+                launcher.poll()
+                now = time.monotonic()
+                if args.duration and now - t0 >= args.duration:
+                    break
+                if args.status_every and now >= next_health:
+                    next_health = now + args.status_every
+                    alive = set(alive_services(session, 0.5))
+                    status = {d.get("service"): d for d in query_json(session, f"{bus.STATUS_PREFIX}/*", timeout_s=0.5)}
+                    parts = []
+                    for c in children:
+                        if c.name == "router":
+                            parts.append(f"router: {'up' if c.proc and c.proc.poll() is None else 'DOWN'}")
+                            continue
+                        st = status.get(c.name)
+                        if st is None:
+                            parts.append(f"{c.name}: {'alive' if c.name in alive else 'DOWN'}")
+                        else:
+                            outs = ",".join(f"{k.split('robovie/')[-1]}@{v['rate_hz']:.0f}Hz"
+                                            for k, v in st["outputs"].items())
+                            parts.append(f"{c.name}: {st['state']}{' ' + outs if outs else ''}"
+                                         f"{' drop=' + str(st['counters']['dropped']) if st['counters']['dropped'] else ''}")
+                    launcher.say(" | ".join(parts))
+                time.sleep(0.1)
+    finally:
+        launcher.stop_all()
+    return 0

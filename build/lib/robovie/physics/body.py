@@ -1,0 +1,303 @@
+"""``PhysicsBody``: the simulated board's ``Body`` backed by MuJoCo (issue 8).
+
+Implements ``robovie.sim.body.Body`` (``step``, ``imu_inputs``, ``truth``) so the
+simulated board, the bridge and every service run unchanged on top of it.
+
+* Servos (VS-S092J): the board's command is held between servo updates
+  (``[sim] servo_update_hz``, 50 Hz, thesis §2.1); each physics step a P controller on
+  (command + per-servo calibration offset − sensed position) gives a torque saturated at
+  the stall torque; the joint's damping (stall / no-load speed, in the MJCF) is the
+  motor's back-EMF, so the torque falls to zero at the no-load speed.  Options: a
+  deadband (error below it gives no torque) and backlash (the sensed position lags the
+  output inside the gear play).
+* IMU: the accelerometer is MuJoCo's accelerometer at the IMU site (specific force,
+  torso frame), averaged over the physics steps since the last board step (the ADC's
+  anti-alias); the VS-IX001 "gyro" input is the angular acceleration, by differencing
+  the site's angular velocity between board steps.  The board feeds both through the
+  VS-IX001 quirk model (``robovie.sim.imu_model``) unchanged.
+* ``truth()``: torso orientation, plane tilt under the robot, commanded and actual
+  joints, fallen (and when), torso position, forward progress, heading, foot contacts.
+"""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from robovie import kinematics
+from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
+from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
+from robovie.sim.body import plane_matrix
+
+SIDES = ("left", "right")
+
+
+class PhysicsBody:
+    """The robot in MuJoCo on a floor.
+
+    ``floor``: a :class:`robovie.physics.mjcf.Floor`; ``tilt_fn(t_s) -> (pitch, roll)``
+    drives a ``moving`` floor (hand tilt).  ``perturb``: per-servo arrays
+    ``offset_deg``, ``kp_scale``, ``torque_scale`` (len 17, board order) and a
+    ``friction_scale`` float, or None for the nominal robot.
+    """
+
+    def __init__(self, model=None, cfg: dict | None = None, floor: Floor | None = None,
+                 tilt_fn=None, perturb: dict | None = None, initial_joints_deg: dict | None = None):
+        if model is None:
+            from robovie.robot_model import load_robot_model
+            model = load_robot_model()
+        self.robot = model
+        self.cfg = cfg = cfg or load_physics_config()
+        self.floor = floor or Floor.fixed()
+        if self.floor.kind == "moving" and tilt_fn is None:
+            raise ValueError("a moving floor needs tilt_fn(t_s) -> (pitch_rad, roll_rad)")
+        self.tilt_fn = tilt_fn
+        self.xml = build_mjcf(model, cfg, self.floor)
+        self.m = mujoco.MjModel.from_xml_string(self.xml)
+        self.d = mujoco.MjData(self.m)
+        self.names = tuple(model.joints)
+        m = self.m
+        self._qadr = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
+        self._vadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
+        self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.names])
+        self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
+        self._sole_site = {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{s}_sole") for s in SIDES}
+        self._foot_geom = {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}_foot_geom") for s in SIDES}
+        self._floor_geoms = {i for i in range(m.ngeom)
+                             if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith("floor")}
+        self._acc_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")]
+        self._gyr_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")]
+        self._mocap = (m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "floor_body")]
+                       if self.floor.kind == "moving" else None)
+        self.pivot = np.asarray(cfg["floor"]["pivot_m"], dtype=float)
+
+        s, n = cfg["servo"], len(self.names)
+        p = perturb or {}
+        self.kp = float(s["kp_nm_per_rad"]) * np.asarray(p.get("kp_scale", np.ones(n)), dtype=float)
+        self.tau_max = float(s["stall_torque_nm"]) * np.asarray(p.get("torque_scale", np.ones(n)), dtype=float)
+        self.cal_offset = np.radians(np.asarray(p.get("offset_deg", np.zeros(n)), dtype=float))
+        self.deadband = math.radians(float(s["deadband_deg"]))
+        self.backlash = math.radians(float(s["backlash_deg"]))
+        m.actuator_ctrlrange[self._act] = np.column_stack([-self.tau_max, self.tau_max])
+        fscale = float(p.get("friction_scale", 1.0))
+        for side in SIDES:
+            m.geom_friction[self._foot_geom[side], 0] *= fscale
+        for gid in self._floor_geoms:
+            m.geom_friction[gid, 0] *= fscale
+
+        self.dt = float(m.opt.timestep)
+        self.servo_period_s = 1.0 / float(cfg["sim"]["servo_update_hz"])
+        fall = cfg["fall"]
+        self.fall_tilt_rad = math.radians(float(fall["tilt_deg"]))
+        self.fall_min_height_m = float(fall["min_imu_height_m"])
+
+        erect = dict(model.erect_pose_deg)
+        self._place(dict(initial_joints_deg or erect))
+        self.target = self._joints_rad(self.d.qpos)
+        self.sensed = self.target.copy()
+        self.commanded_deg = {k: float(v) for k, v in (initial_joints_deg or erect).items()}
+        self.t0_s = None
+        self.t_s = None
+        self._steps = 0
+        self._next_servo_t = None
+        self._f = self.d.sensordata[self._acc_adr:self._acc_adr + 3].copy()
+        self._omega = np.zeros(3)
+        self._alpha = np.zeros(3)
+        self.fallen = False
+        self.fall_t_s = None
+        self._p0 = None
+        self._progress0 = None
+        settle = float(cfg["start"]["settle_s"])
+        for _ in range(int(round(settle / self.dt))):   # let the contacts settle before t = 0
+            self._physics_step(0.0)
+        self._f = self.d.sensordata[self._acc_adr:self._acc_adr + 3].copy()
+        self._omega = self.d.sensordata[self._gyr_adr:self._gyr_adr + 3].copy()
+
+    # --- set-up ---------------------------------------------------------------------------
+    def _joints_rad(self, qpos) -> np.ndarray:
+        return np.asarray(qpos[self._qadr], dtype=float).copy()
+
+    def _surface(self, t_s: float):
+        """(R plane→earth, a point of the surface above the start point) at ``t_s``."""
+        x0 = float(self.cfg["start"]["x_m"])
+        if self.floor.kind == "moving":
+            pitch, roll = self.tilt_fn(t_s)
+            R = plane_matrix(pitch, roll)
+            return R, self.pivot + R @ np.array([x0 - self.pivot[0], -self.pivot[1], 0.0])
+        if self.floor.kind == "fixed":
+            return plane_matrix(self.floor.pitch_rad, self.floor.roll_rad), np.array([x0, 0.0, 0.0])
+        return np.eye(3), np.array([x0, 0.0, 0.0])            # flat part of a two-floor scene
+
+    def _place(self, joints_deg: dict) -> None:
+        """Robot in ``joints_deg`` with both soles flat on the surface at the start point."""
+        d = self.d
+        for i, name in enumerate(self.names):
+            d.qpos[self._qadr[i]] = math.radians(float(joints_deg[name]))
+        R_plane, point = self._surface(0.0)
+        soles = [kinematics.sole_in_torso(self.robot, s, kinematics.leg_joints_rad(self.robot, s, joints_deg))
+                 for s in SIDES]
+        R_ts = soles[0][0]
+        p_mid = 0.5 * (soles[0][1] + soles[1][1])
+        R_et = R_plane @ R_ts.T
+        normal = R_plane[:, 2]
+        p = point - R_et @ p_mid + normal * 0.0005
+        d.qpos[0:3] = p
+        d.qpos[3:7] = matrix_to_quat(R_et)
+        d.qvel[:] = 0.0
+        if self._mocap is not None:
+            self._set_mocap(0.0)
+        mujoco.mj_forward(self.m, d)
+
+    def _set_mocap(self, t_s: float) -> None:
+        pitch, roll = self.tilt_fn(t_s)
+        self.d.mocap_pos[self._mocap] = self.pivot
+        self.d.mocap_quat[self._mocap] = matrix_to_quat(plane_matrix(pitch, roll))
+
+    # --- physics --------------------------------------------------------------------------
+    def _physics_step(self, t_s: float) -> None:
+        d = self.d
+        if self._mocap is not None:
+            self._set_mocap(t_s)
+        q = d.qpos[self._qadr]
+        if self.backlash > 0:
+            half = 0.5 * self.backlash
+            self.sensed = np.clip(self.sensed, q - half, q + half)
+        else:
+            self.sensed = q
+        e = self.target + self.cal_offset - self.sensed
+        if self.deadband > 0:
+            e = np.sign(e) * np.maximum(np.abs(e) - self.deadband, 0.0)
+        d.ctrl[self._act] = np.clip(self.kp * e, -self.tau_max, self.tau_max)
+        mujoco.mj_step(self.m, d)
+
+    # --- the Body interface ---------------------------------------------------------------
+    def step(self, t_s: float, commanded_joints_deg: dict) -> None:
+        t_s = float(t_s)
+        if self.t_s is not None and t_s <= self.t_s:
+            raise ValueError(f"body time must increase ({t_s} <= {self.t_s})")
+        if self.t0_s is None:
+            self.t0_s = t_s
+            self._next_servo_t = t_s
+        if t_s >= self._next_servo_t - 1e-9:                    # 50 Hz servo update (ZOH)
+            self.commanded_deg = {k: float(v) for k, v in commanded_joints_deg.items()}
+            self.target = np.radians([self.commanded_deg.get(n, math.degrees(self.target[i]))
+                                      for i, n in enumerate(self.names)])
+            while self._next_servo_t <= t_s + 1e-9:
+                self._next_servo_t += self.servo_period_s
+        n_target = int(round((t_s - self.t0_s) / self.dt))
+        n = n_target - self._steps
+        w_prev = self._omega
+        acc = np.zeros(3)
+        for k in range(n):
+            self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
+            acc += self.d.sensordata[self._acc_adr:self._acc_adr + 3]
+        if n > 0:
+            self._steps = n_target
+            self._f = acc / n
+            w = self.d.sensordata[self._gyr_adr:self._gyr_adr + 3].copy()
+            if self.t_s is not None:
+                self._alpha = (w - w_prev) / (t_s - self.t_s)
+            self._omega = w
+        self.t_s = t_s
+        self._check_fall()
+        if self._p0 is None:
+            self._p0 = self.torso_pos().copy()
+            self._progress0 = self._progress_coord()
+
+    def imu_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._f.copy(), self._alpha.copy()
+
+    # --- state ----------------------------------------------------------------------------
+    def torso_pos(self) -> np.ndarray:
+        return self.d.xpos[self._torso]
+
+    def torso_matrix(self) -> np.ndarray:
+        return self.d.xmat[self._torso].reshape(3, 3)
+
+    def plane_tilt(self) -> tuple[float, float]:
+        """(pitch, roll) of the surface under the robot now."""
+        if self.floor.kind == "moving":
+            return self.tilt_fn(self.physics_time_s())
+        if self.floor.kind == "fixed":
+            return self.floor.pitch_rad, self.floor.roll_rad
+        soles_x = np.mean([self.d.site_xpos[self._sole_site[s]][0] for s in SIDES])
+        return (self.floor.pitch_rad, self.floor.roll_rad) if soles_x > self.floor.edge_x_m else (0.0, 0.0)
+
+    def _progress_coord(self) -> float:
+        p = self.torso_pos()
+        if self.floor.kind == "moving":
+            R, _ = self._surface(self.physics_time_s())
+            return float((R.T @ (p - self.pivot))[0])
+        if self.floor.kind == "fixed":
+            return float(plane_matrix(self.floor.pitch_rad, self.floor.roll_rad)[:, 0] @ p)
+        e = self.floor.edge_x_m
+        if p[0] <= e:
+            return float(p[0])
+        return e + (p[0] - e) / math.cos(self.floor.pitch_rad)   # distance along the incline
+
+    def physics_time_s(self) -> float:
+        """Board time of the physics state (0 before the first step)."""
+        return (self.t0_s or 0.0) + self._steps * self.dt
+
+    def progress_m(self) -> float:
+        return 0.0 if self._progress0 is None else self._progress_coord() - self._progress0
+
+    def imu_height_m(self) -> float:
+        pitch, roll = self.plane_tilt()
+        R = plane_matrix(pitch, roll)
+        if self.floor.kind == "moving":
+            origin = self.pivot
+        elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
+            origin = np.array([self.floor.edge_x_m, 0.0, 0.0])
+        else:
+            origin = np.zeros(3)
+        return float(R[:, 2] @ (self.torso_pos() - origin))
+
+    def feet_in_contact(self) -> dict:
+        out = {s: False for s in SIDES}
+        d = self.d
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for s in SIDES:
+                fg = self._foot_geom[s]
+                if (c.geom1 == fg and c.geom2 in self._floor_geoms) or (c.geom2 == fg and c.geom1 in self._floor_geoms):
+                    out[s] = True
+        return out
+
+    def _check_fall(self) -> None:
+        if self.fallen:
+            return
+        q = matrix_to_quat(self.torso_matrix())
+        if inclination_rad(q) > self.fall_tilt_rad or self.imu_height_m() < self.fall_min_height_m:
+            self.fallen = True
+            self.fall_t_s = self.t_s
+
+    def heading_rad(self) -> float:
+        R = self.torso_matrix()
+        return math.atan2(R[1, 0], R[0, 0])
+
+    def truth(self) -> dict:
+        if self.t_s is None:
+            raise RuntimeError("body has not been stepped yet")
+        q = matrix_to_quat(self.torso_matrix())
+        roll, pitch = roll_pitch_from_quat(q)
+        plane_pitch, plane_roll = self.plane_tilt()
+        joints = np.degrees(self._joints_rad(self.d.qpos))
+        return {"t_s": self.t_s, "torso_quat": q.tolist(), "torso_roll_rad": roll, "torso_pitch_rad": pitch,
+                "plane_pitch_rad": plane_pitch, "plane_roll_rad": plane_roll,
+                "torso_pos_m": self.torso_pos().tolist(), "progress_m": self.progress_m(),
+                "heading_rad": self.heading_rad(),
+                "angular_velocity_rad_s": self._omega.tolist(),
+                "fallen": self.fallen, "fall_t_s": self.fall_t_s,
+                "feet_in_contact": self.feet_in_contact(),
+                "commanded_joints_deg": dict(self.commanded_deg),
+                "joints_deg": dict(zip(self.names, joints.tolist()))}
+
+    def robot_mass_kg(self) -> float:
+        return float(self.m.body_subtreemass[self._torso])
+
+    def gravity_check(self) -> float:
+        """|specific force| / g, 1 at rest (helper for tests)."""
+        return float(np.linalg.norm(self._f) / GRAVITY_M_S2)

@@ -1,0 +1,617 @@
+"""The service runtime every robovie process shares, and the only code that imports Zenoh
+(with :mod:`robovie.bus` owning what the bytes mean).
+
+A service is a short shell::
+
+    svc = Service("fusion", HERE / "config.toml", __doc__)
+    cfg = svc.configure(argv)              # --help, --config, --set, --connect, ...
+    pub = svc.publisher(bus.ORIENT)
+    svc.subscribe(bus.IMU_RAW, on_raw)     # on_raw(msg, meta) runs in the service loop
+    svc.run()                              # until SIGINT/SIGTERM; closes the session
+
+Zenoh callbacks only hand samples to a queue; decoding, the core's work and publishing
+happen in the service's own loop, as do status queries and commands. Each service has a
+liveliness token ``robovie/@alive/<name>`` and answers ``robovie/@status/<name>`` with JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import zenoh
+
+from . import __version__, bus, security
+from .config import ConfigError, common_defaults, layered, load_toml, merge
+
+log = logging.getLogger("robovie")
+
+
+# ----------------------------------------------------------------------------- Zenoh config
+
+def zenoh_config(zcfg: dict, slot_name: str | None) -> zenoh.Config:
+    """Build the session config from the ``[zenoh]`` section (see config/common.toml)."""
+    path = zcfg.get("config_file") or os.environ.get("ZENOH_CONFIG", "")
+    if path:
+        return zenoh.Config.from_file(path)
+    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
+    host = zcfg["host"]
+    slots = zcfg["slots"]
+    listen, connect = list(zcfg["listen"]), list(zcfg["connect"])
+    mode = zcfg["mode"]
+    creds = None
+    if security.secure_enabled(zcfg):  # issue 9: a client of the router, with our own password
+        creds = security.resolve_credentials(zcfg, slot_name)
+        mode, listen = "client", []
+        if not connect:
+            connect = [f"tcp/{host}:{base + zcfg.get('router_slot', 0)}"]
+    if mode == "peer":
+        if not listen and slot_name in slots:
+            listen = [f"tcp/{host}:{base + slots[slot_name]}"]
+        if not connect:
+            connect = [f"tcp/{host}:{base + s}" for n, s in slots.items() if n != slot_name]
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if creds is not None:
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
+    return c
+
+
+def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 32768) -> int:
+    """A ``ROBOVIE_ZENOH_PORT_BASE`` whose ports ``base`` … ``base + span - 1`` are free on
+    loopback now: tests and benchmarks run a private bus there, never another run's.
+
+    ``base`` itself is the secure router's (``router_slot`` 0). The range stays below Linux's
+    ephemeral ports (32768–60999), so an outgoing connection cannot take one of the ports
+    between this check and the bind."""
+    import random
+    import socket
+    for _ in range(tries):
+        base = random.randrange(low, high - span + 1, span)
+        try:
+            for port in range(base, base + span):
+                with socket.socket() as s:
+                    s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+    raise RuntimeError(f"no free range of {span} loopback ports in {tries} tries")
+
+
+def router_config(listen: list[str], dictionary_file: str | None, acl_json5: str | None) -> zenoh.Config:
+    """A session in router mode (``robovie router``): usrpwd against ``dictionary_file``
+    and Zenoh's access control from ``acl_json5`` (issue 9; see robovie.security)."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"router"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", "[]")
+    if dictionary_file:
+        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary_file)))
+    if acl_json5:
+        c.insert_json5("access_control", acl_json5)
+    return c
+
+
+def run_router_session(args) -> int:
+    """``robovie router``: hold a router-mode session open until SIGINT/SIGTERM."""
+    zcfg = common_defaults()["zenoh"]
+    base = int(os.environ.get("ROBOVIE_ZENOH_PORT_BASE", zcfg["port_base"]))
+    listen = args.listen or [f"tcp/{zcfg['host']}:{base + zcfg['router_slot']}"]
+    sdir = args.secrets_dir or zcfg.get("secrets_dir") or security.default_secrets_dir()
+    dic = security.dictionary_path(sdir)
+    if not dic.exists():
+        print(f"robovie router: no {dic}; run `robovie secrets init` first", file=sys.stderr)
+        return 2
+    acl = None if args.no_acl else (Path(args.acl).read_text() if args.acl else security.acl_text())
+    cfg = router_config(listen, str(dic), acl)
+    if args.print_config:
+        print(cfg.to_json5() if hasattr(cfg, "to_json5") else str(cfg))
+        return 0
+    stop = {"flag": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as e:  # mostly: the port is taken (another router, another `robovie up`)
+        print(f"robovie router: cannot listen on {', '.join(listen)}: {e}\n"
+              "Is another router or `robovie up --secure` running? ROBOVIE_ZENOH_PORT_BASE moves the ports.",
+              file=sys.stderr)
+        return 3
+    with session as s:
+        print(f"robovie router {s.zid()} listening on {', '.join(listen)}; usrpwd {dic}; "
+              f"access control {'OFF' if acl is None else 'on'}", file=sys.stderr, flush=True)
+        while not stop["flag"]:
+            time.sleep(0.1)
+    return 0
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus")
+    g.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode (default: peer on loopback)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="connect to this Zenoh endpoint, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="listen on this endpoint")
+
+
+def apply_zenoh_arguments(cfg: dict, args: argparse.Namespace) -> dict:
+    z = dict(cfg["zenoh"])
+    if args.mode:
+        z["mode"] = args.mode
+    if args.connect:
+        z["connect"] = args.connect
+        if not args.mode and not args.listen:
+            z["mode"] = "client"  # connecting somewhere without listening: a router client
+    if args.listen:
+        z["listen"] = args.listen
+    return {**cfg, "zenoh": z}
+
+
+def open_session(cfg: dict, slot_name: str | None = None) -> zenoh.Session:
+    return zenoh.open(zenoh_config(cfg["zenoh"], slot_name))
+
+
+def tool_session(args: argparse.Namespace | None = None, identity: str | None = None) -> zenoh.Session:
+    """A session for CLI tools (echo, hz, status, launcher): a peer that listens nowhere
+    (in secure mode a client of the router, authenticated as ``identity`` or tools)."""
+    cfg = common_defaults()
+    if args is not None:
+        cfg = apply_zenoh_arguments(cfg, args)
+    if identity:
+        cfg = {**cfg, "zenoh": {**cfg["zenoh"], "user": identity}}
+    return open_session(cfg, None)
+
+
+def timestamp_s(sample) -> float | None:
+    """Zenoh timestamp of a sample in seconds since the epoch, or None."""
+    ts = sample.timestamp
+    if ts is None:
+        return None
+    return ts.get_time().timestamp()
+
+
+# ----------------------------------------------------------------------------- helpers
+
+class RateLimitedLog:
+    """At most one line per reason per ``period_s``; says how many were suppressed."""
+
+    def __init__(self, logger: logging.Logger, period_s: float):
+        self.logger, self.period_s = logger, period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: collections.Counter = collections.Counter()
+
+    def __call__(self, level: int, reason: str, message: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(reason, -1e9) < self.period_s:
+            self._suppressed[reason] += 1
+            return
+        n = self._suppressed.pop(reason, 0)
+        self._last[reason] = now
+        self.logger.log(level, "%s%s", message, f" (+{n} similar suppressed)" if n else "")
+
+
+class RateMeter:
+    """Recent rate of events (Hz) over the last ``window_s``."""
+
+    def __init__(self, window_s: float = 2.0, maxlen: int = 2048):
+        self.window_s = window_s
+        self._times: collections.deque = collections.deque(maxlen=maxlen)
+
+    def mark(self, now: float) -> None:
+        self._times.append(now)
+
+    def rate(self, now: float) -> float:
+        ts = [t for t in self._times if now - t <= self.window_s]
+        if len(ts) < 2:
+            return 0.0
+        return (len(ts) - 1) / max(ts[-1] - ts[0], 1e-9)
+
+
+@dataclass
+class Meta:
+    """What the runtime knows of a received sample besides its content."""
+
+    key: str
+    recv_time: float              # time.time() when the service loop took it
+    zenoh_time: float | None      # the publisher's Zenoh timestamp, s
+    payload: bytes
+
+
+@dataclass
+class _Sub:
+    pattern: str
+    handler: Callable
+    raw: bool
+    zsub: Any = None
+
+
+@dataclass
+class _KeyStats:
+    received: int = 0
+    dropped: int = 0
+    last_recv: float | None = None
+    meter: RateMeter = field(default_factory=RateMeter)
+
+
+class Publisher:
+    """Publishes validated messages on one key, with ``seq`` and a Zenoh timestamp."""
+
+    def __init__(self, svc: "Service", key: str, block: bool = False):
+        self.svc, self.key = svc, key
+        self.seq = 0
+        self.published = 0
+        self.meter = RateMeter()
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._pub = svc.session.declare_publisher(
+            key, encoding=zenoh.Encoding(bus.ENCODING), congestion_control=cc)
+
+    def put(self, msg: dict) -> bool:
+        """Encode (validating) and publish; a message that fails validation is counted as
+        an error and not sent."""
+        msg = {**msg, "seq": self.seq}
+        try:
+            payload = bus.encode(self.key, msg)
+        except bus.EncodeError as e:
+            self.svc.count_error("encode", f"refusing to publish an invalid message: {e}")
+            return False
+        self.put_bytes(payload)
+        return True
+
+    def put_bytes(self, payload: bytes) -> None:
+        """Publish already-encoded bytes (replay); counts as a publication."""
+        self._pub.put(payload, timestamp=self.svc.session.new_timestamp())
+        self.seq += 1
+        self.published += 1
+        self.meter.mark(time.time())
+
+
+# ----------------------------------------------------------------------------- the service
+
+class Service:
+    def __init__(self, name: str, defaults: str | Path | dict | None, description: str = "",
+                 validate: Callable[[dict], None] | None = None, slot: str | None = None):
+        self.name = name
+        self.slot = slot or name
+        self.description = (description or "").strip()
+        self._defaults_src = defaults
+        self._validate = validate
+        self.cfg: dict = {}
+        self.session: zenoh.Session | None = None
+        self.log = logging.getLogger(f"robovie.{name}")
+        self._subs: list[_Sub] = []
+        self._pubs: dict[str, Publisher] = {}
+        self._commands: dict[str, tuple[Callable, Any]] = {}
+        self._ticks: list[list] = []  # [period_s, next_due, fn]
+        self._queue: queue.Queue = queue.Queue()
+        self._stop = False
+        self._started = time.time()
+        self.state = "starting"
+        self.state_detail = ""
+        self.counters = collections.Counter(received=0, published=0, dropped=0, errors=0)
+        self.drop_reasons: collections.Counter = collections.Counter()
+        self.key_stats: dict[str, _KeyStats] = collections.defaultdict(_KeyStats)
+        self.status_extra: Callable[[], dict] | None = None
+        self._rlog: RateLimitedLog | None = None
+        self._on_stop: list[Callable[[], None]] = []
+        self._stop_requested_at: float | None = None
+        self._status_q = None
+
+    # -- configuration -------------------------------------------------------------------
+    def defaults(self) -> dict:
+        base = common_defaults()
+        src = self._defaults_src
+        if src is None:
+            return base
+        own = src if isinstance(src, dict) else load_toml(src)
+        for k, v in own.items():  # a service may not silently redefine the common sections
+            if k in base:
+                base = merge(base, {k: v})
+            else:
+                base[k] = v
+        return base
+
+    def argument_parser(self) -> argparse.ArgumentParser:
+        p = argparse.ArgumentParser(prog=f"robovie-{self.name}", description=self.description,
+                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("--config", metavar="FILE", help="TOML file layered over the shipped defaults")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one key, e.g. --set filter.beta=0.1 (repeatable)")
+        p.add_argument("--print-config", action="store_true", help="print the effective config and exit")
+        p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+        add_zenoh_arguments(p)
+        return p
+
+    def configure(self, argv: list[str] | None = None,
+                  parser: argparse.ArgumentParser | None = None) -> dict:
+        p = parser or self.argument_parser()
+        self.args = p.parse_args(argv)
+        try:
+            cfg = layered(self.defaults(), self.args.config, self.args.set, self._validate)
+        except ConfigError as e:
+            p.exit(2, f"robovie-{self.name}: {e}\n")
+        cfg = apply_zenoh_arguments(cfg, self.args)
+        if self.args.log_level:
+            cfg["log"]["level"] = self.args.log_level
+        if self.args.print_config:
+            print(json.dumps(cfg, indent=2))
+            p.exit(0)
+        self.cfg = cfg
+        logging.basicConfig(level=cfg["log"]["level"].upper(), stream=sys.stderr,
+                            format=f"%(asctime)s {self.name} %(levelname)s %(message)s")
+        self._rlog = RateLimitedLog(self.log, cfg["log"]["rate_limit_s"])
+        return cfg
+
+    # -- declarations (before run) ------------------------------------------------------
+    def _ensure_session(self) -> zenoh.Session:
+        if self.session is None:
+            if not self.cfg:
+                self.configure([])
+            self.session = open_session(self.cfg, self.slot)
+        return self.session
+
+    def publisher(self, key: str, block: bool = False) -> Publisher:
+        self._ensure_session()
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = Publisher(self, key, block)
+        return pub
+
+    def subscribe(self, pattern: str, handler: Callable[[dict | bytes, Meta], None],
+                  raw: bool = False) -> None:
+        """``handler(msg, meta)`` runs in the service loop with the decoded message (or the
+        bytes when ``raw``). Malformed samples never reach it: they are counted."""
+        s = self._ensure_session()
+        sub = _Sub(pattern, handler, raw)
+        q = self._queue
+        maxq = self.cfg["runtime"]["queue_max"]
+        index = len(self._subs)
+
+        def on_sample(sample, _q=q, _i=index):  # Zenoh thread: copy and hand over, nothing else
+            if _q.qsize() >= maxq:
+                self.drop_reasons["queue_full"] += 1
+                self.counters["dropped"] += 1
+                return
+            _q.put_nowait((_i, str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp))
+
+        sub.zsub = s.declare_subscriber(pattern, on_sample)
+        self._subs.append(sub)
+
+    def command(self, command: str, handler: Callable[[dict], dict]) -> None:
+        """A queryable ``robovie/@cmd/<service>/<command>``: the query's JSON payload (or
+        ``{}``) goes to ``handler`` in the service loop; its dict is the JSON reply. A
+        ValueError from the handler becomes ``{"ok": false, "error": ...}``."""
+        s = self._ensure_session()
+        key = bus.cmd_key(self.name, command)
+        self._commands[key] = (handler, s.declare_queryable(key))
+
+    def every(self, period_s: float, fn: Callable[[float], None]) -> None:
+        """Call ``fn(now)`` every ``period_s`` from the service loop (drift-free schedule)."""
+        self._ticks.append([period_s, time.monotonic() + period_s, fn])
+
+    def set_state(self, state: str, detail: str = "") -> None:
+        if state != self.state:  # a detail that changes every tick (ages) is status, not news
+            self.log.info("state: %s%s", state, f" ({detail})" if detail else "")
+        self.state, self.state_detail = state, detail
+
+    def count_drop(self, key: str, reason: str, message: str = "") -> None:
+        self.counters["dropped"] += 1
+        self.drop_reasons[reason] += 1
+        self.key_stats[key].dropped += 1
+        if self._rlog:
+            self._rlog(logging.WARNING, reason, f"dropped a sample on {key}: {message or reason}")
+
+    def count_error(self, reason: str, message: str) -> None:
+        self.counters["errors"] += 1
+        if self._rlog:
+            self._rlog(logging.ERROR, reason, message)
+
+    def stop(self, *_: Any) -> None:
+        if not self._stop:
+            self._stop_requested_at = time.monotonic()
+        self._stop = True
+
+    # -- status --------------------------------------------------------------------------
+    def status(self) -> dict:
+        now = time.time()
+        self.counters["published"] = sum(p.published for p in self._pubs.values())
+        st = {
+            "service": self.name, "version": __version__, "pid": os.getpid(),
+            "state": self.state, "detail": self.state_detail,
+            "uptime_s": round(now - self._started, 3),
+            "counters": dict(self.counters), "drop_reasons": dict(self.drop_reasons),
+            "inputs": {k: {"received": v.received, "dropped": v.dropped,
+                           "rate_hz": round(v.meter.rate(now), 2),
+                           "age_s": None if v.last_recv is None else round(now - v.last_recv, 4)}
+                       for k, v in self.key_stats.items()},
+            "outputs": {k: {"published": p.published, "seq": p.seq,
+                            "rate_hz": round(p.meter.rate(now), 2)} for k, p in self._pubs.items()},
+            "config": self.cfg,
+        }
+        if self.status_extra is not None:
+            try:
+                st["extra"] = self.status_extra()
+            except Exception as e:  # status must always answer
+                st["extra"] = {"error": repr(e)}
+        return st
+
+    # -- the loop ------------------------------------------------------------------------
+    def _dispatch(self, item) -> None:
+        index, key, payload, zts = item
+        sub = self._subs[index]
+        now = time.time()
+        ks = self.key_stats[key]
+        ks.received += 1
+        ks.last_recv = now
+        ks.meter.mark(now)
+        self.counters["received"] += 1
+        meta = Meta(key, now, None if zts is None else zts.get_time().timestamp(), payload)
+        if sub.raw:
+            msg: Any = payload
+        else:
+            try:
+                msg = bus.decode(key, payload)
+            except bus.DecodeError as e:
+                self.count_drop(key, "malformed", str(e))
+                return
+        try:
+            sub.handler(msg, meta)
+        except Exception as e:
+            self.count_error("handler", f"handler for {key} failed: {e!r}")
+            self.log.debug("traceback", exc_info=True)
+
+    def _serve_queries(self) -> None:
+        while True:
+            q = self._status_q.try_recv()
+            if q is None:
+                break
+            # reply on our own key: replies to robovie/@status/* must not collapse into one
+            q.reply(bus.status_key(self.name), json.dumps(self.status(), default=str),
+                    encoding=zenoh.Encoding("application/json"))
+        for key, (handler, zq) in self._commands.items():
+            while True:
+                q = zq.try_recv()
+                if q is None:
+                    break
+                try:
+                    body = q.payload.to_bytes() if q.payload is not None else b""
+                    req = json.loads(body) if body else {}
+                    if not isinstance(req, dict):
+                        raise ValueError("command payload must be a JSON object")
+                    rep = handler(req)
+                    rep = {"ok": True, **(rep or {})}
+                except (ValueError, TypeError, KeyError) as e:
+                    rep = {"ok": False, "error": str(e)}
+                except Exception as e:
+                    self.count_error("command", f"command {key} failed: {e!r}")
+                    rep = {"ok": False, "error": repr(e)}
+                q.reply(q.key_expr, json.dumps(rep, default=str),
+                        encoding=zenoh.Encoding("application/json"))
+
+    def run(self) -> int:
+        s = self._ensure_session()
+        signal.signal(signal.SIGINT, self.stop)
+        signal.signal(signal.SIGTERM, self.stop)
+        token = s.liveliness().declare_token(bus.alive_key(self.name))
+        self._status_q = s.declare_queryable(bus.status_key(self.name))
+        if self.state == "starting":
+            self.set_state("running")
+        poll = self.cfg["runtime"]["poll_s"]
+        try:
+            while not self._stop:
+                now_m = time.monotonic()
+                due = min((t[1] for t in self._ticks), default=now_m + poll)
+                timeout = max(0.0, min(poll, due - now_m))
+                try:
+                    item = self._queue.get(timeout=timeout)
+                    self._dispatch(item)
+                    for _ in range(256):  # drain a burst before serving the rest
+                        self._dispatch(self._queue.get_nowait())
+                except queue.Empty:
+                    pass
+                now_m = time.monotonic()
+                for t in self._ticks:
+                    if now_m >= t[1]:
+                        t[1] += t[0]
+                        # A short stall (scheduler, GC) is caught up so the average rate
+                        # holds; after a long one the missed ticks are skipped, not burst.
+                        if now_m - t[1] > self.cfg["runtime"]["max_catchup_ticks"] * t[0]:
+                            t[1] = now_m + t[0]
+                        try:
+                            t[2](time.time())
+                        except Exception as e:
+                            self.count_error("tick", f"periodic task failed: {e!r}")
+                            self.log.debug("traceback", exc_info=True)
+                self._serve_queries()
+        finally:
+            self.set_state("stopping")
+            for fn in self._on_stop:
+                try:
+                    fn()
+                except Exception as e:
+                    self.log.error("stop hook failed: %r", e)
+            token.undeclare()
+            s.close()
+            self.session = None
+            if self._stop_requested_at is not None:
+                self.log.info("stopped %.3f s after the request", time.monotonic() - self._stop_requested_at)
+        return 0
+
+    def on_stop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` in the loop's thread after the last sample, before the session closes."""
+        self._on_stop.append(fn)
+
+
+def exit_now(code: int) -> None:
+    """End a service process once its loop has returned (session closed, files closed):
+    flush and leave without the interpreter's slow teardown of numpy/scipy/Zenoh threads,
+    which under load can take longer than the 1 s a stop is allowed."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(int(code or 0))
+
+
+# ----------------------------------------------------------------------------- tool helpers
+
+def query_json(session: zenoh.Session, selector: str, payload: dict | None = None,
+               timeout_s: float = 2.0) -> list[dict]:
+    """All JSON replies to a query (status, commands), each with its ``_key``."""
+    kw = {"timeout": timeout_s}
+    if payload is not None:
+        kw["payload"] = json.dumps(payload)
+    out = []
+    kw["target"] = zenoh.QueryTarget.ALL  # every service answers, not the nearest one
+    for rep in session.get(selector, **kw):
+        if rep.ok is not None:
+            try:
+                d = json.loads(rep.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            d["_key"] = str(rep.ok.key_expr)
+            out.append(d)
+    return out
+
+
+def subscribe_queue(session: zenoh.Session, pattern: str) -> tuple[Any, queue.Queue]:
+    """Subscriber handing (key, payload, zenoh_time_s, recv_time) to a queue (for tools)."""
+    q: queue.Queue = queue.Queue()
+
+    def on_sample(sample):
+        q.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp,
+                      time.time()))
+
+    return session.declare_subscriber(pattern, on_sample), q
+
+
+def alive_services(session: zenoh.Session, timeout_s: float = 1.0) -> list[str]:
+    names = []
+    for rep in session.liveliness().get(f"{bus.ALIVE_PREFIX}/*", timeout=timeout_s):
+        if rep.ok is not None:
+            names.append(str(rep.ok.key_expr).rsplit("/", 1)[-1])
+    return sorted(names)
+
+
+def raw_publisher(session: zenoh.Session, key: str, block: bool = False):
+    """A bare publisher for tools and tests that must put arbitrary bytes (fuzzing,
+    replay): ``put(payload)`` with the bus encoding and a Zenoh timestamp."""
+    cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+    pub = session.declare_publisher(key, encoding=zenoh.Encoding(bus.ENCODING),
+                                    congestion_control=cc)
+
+    def put(payload: bytes) -> None:
+        pub.put(payload, timestamp=session.new_timestamp())
+
+    return put

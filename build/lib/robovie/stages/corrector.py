@@ -1,0 +1,74 @@
+"""CorrectorStage: robovie/orient + robovie/slope (+ imu/raw pose status) → robovie/offsets,
+on the motor loop's clock (§7.1.3: 50 Hz, independent of the 200 Hz IMU loop; the two
+share only the latest orientation and slope)."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from robovie.corrector.corrector import Corrector
+from robovie.robot_model import load_robot_model
+from robovie.stages.pose import PoseTracker
+from robovie.walk import load_walk
+
+# run-time parameters a lab may change (corrector set KEY=VALUE); bounds live in the core
+LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg",
+               "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s",
+               "ramp_in_s", "fall_tilt_deg", "fall_clear_deg", "arm_input")
+
+
+class CorrectorStage:
+    def __init__(self, cfg: dict, model=None, walk=None):
+        self.model = model or load_robot_model()
+        self.walk = walk or load_walk(cfg["walk"]["name"], model=self.model)
+        self.core = Corrector(self.model, self.walk, cfg)
+        if not cfg["stage"].get("enabled", True):   # started switched off (stage.enabled = false)
+            self.core.set_enabled(False)
+        self.pose = PoseTracker(self.walk, cfg["stage"]["pose_max_age_s"])
+        self.orient = None      # (quat, t, roll_deg, pitch_deg)
+        self.slope = None       # (view, t)
+        self.last = None
+        self.falls = 0
+
+    def on_raw(self, msg: dict) -> None:
+        self.pose.on_status(msg["t"], msg["pose_status"])
+
+    def on_orient(self, msg: dict) -> None:
+        if msg["quality"] not in ("initialising", "rejected"):
+            self.orient = (msg["quat_wxyz"], msg["t"])
+
+    def on_slope(self, msg: dict) -> None:
+        self.slope = (SimpleNamespace(**msg), msg["t"])  # the attribute view the core reads
+
+    def tick(self, now: float) -> tuple[dict, dict | None]:
+        """(the robovie/offsets message, a fall event message or None)."""
+        out = self.core.tick(now, self.orient, self.slope, self.pose.pose_at(now))
+        self.last = out
+        msg = dict(t=now, offsets_deg=out.offsets_deg, active=bool(out.active and out.envelope > 0),
+                   reason=out.reason[:200])
+        if self.orient is not None:
+            msg["orient_t"] = self.orient[1]
+        event = None
+        if out.fall_event:
+            self.falls += 1
+            event = dict(t=now, kind="fall", detail=f"torso tilt {out.tilt_deg:.1f} deg: corrections stopped")
+        return msg, event
+
+    # -- commands -----------------------------------------------------------------------
+    def set_enabled(self, on: bool) -> dict:
+        self.core.set_enabled(on)
+        return {"enabled": self.core.enabled}
+
+    def set_params(self, req: dict) -> dict:
+        unknown = [k for k in req if k not in LIVE_PARAMS]
+        if unknown:
+            raise ValueError(f"not a run-time parameter: {unknown}; allowed: {list(LIVE_PARAMS)}")
+        self.core.set_params(**req)
+        return {"params": {k: self.core.params[k] for k in LIVE_PARAMS}}
+
+    def status(self) -> dict:
+        o = self.last
+        return {"enabled": self.core.enabled, "falls": self.falls,
+                "params": {k: self.core.params[k] for k in LIVE_PARAMS},
+                **({} if o is None else {"active": o.active, "reason": o.reason, "envelope": round(o.envelope, 3),
+                                         "fall": o.fall, "mode": o.mode, "raised_side": o.raised_side,
+                                         "limited": list(o.limited)})}

@@ -1,0 +1,98 @@
+"""FusionStage: bus-shaped messages in and out of :class:`FusionCore` (pure, no Zenoh).
+
+The fusion service, the offline replay pipeline and lockstep simulation all call this,
+so the three run the same code. Adds to the core what a stage needs: the bias-removal
+mode chosen from the pose status (§8.2.2: walking needs the moving-average removal), and
+the visual gyroscope (SPEC §1) when one publishes.
+"""
+from __future__ import annotations
+
+import collections
+import math
+from importlib import resources
+
+from robovie.calibration import load_calibration
+from robovie.fusion.pipeline import FusionCore, Quality
+from robovie.fusion.vgyro import VisualGyroFilter
+
+
+def default_calibration_path() -> str:
+    return str(resources.files("robovie").joinpath("data/calibration/sim_default.toml"))
+
+
+class _VisualFilterAdapter:
+    """Presents the OrientationFilter interface FusionCore uses over a VisualGyroFilter."""
+
+    def __init__(self, vg: VisualGyroFilter):
+        object.__setattr__(self, "vg", vg)
+
+    def __getattr__(self, name):
+        return getattr(self.vg.filter, name)
+
+    def __setattr__(self, name, value):  # e.g. the core switching β with the bias mode
+        setattr(self.vg.filter, name, value)
+
+    def update(self, t_s, gyro_rad_s, acc):
+        return self.vg.update(t_s, gyro_rad_s, acc)
+
+
+class FusionStage:
+    def __init__(self, cfg: dict):
+        f = cfg["fusion"]
+        self.cfg = f
+        cal = load_calibration(f["calibration"] or default_calibration_path())
+        self.core = FusionCore(cal, config=cfg)
+        self.vgyro = VisualGyroFilter(self.core.filter) if f["use_vgyro"] else None
+        if self.vgyro is not None:
+            self.core.filter = _VisualFilterAdapter(self.vgyro)
+        self._last_status = None
+        self._pose_changes: collections.deque = collections.deque()
+        self._last_vgyro_recv = None
+        self.counters = {"vgyro_used": 0, "vgyro_unusable": 0, "rejected": 0, "initialising": 0}
+        if f["bias_mode"] != "auto":
+            self.core.set_bias_mode(f["bias_mode"])
+
+    def _choose_bias_mode(self, t: float, pose_status: int) -> None:
+        """Walking = the pose status changed at least twice within walking_hold_s: one
+        change alone is a held pose (the standing "walk") starting, not a gait."""
+        if self.cfg["bias_mode"] != "auto":
+            return
+        if self._last_status is not None and pose_status != self._last_status:
+            self._pose_changes.append(t)
+        self._last_status = pose_status
+        while self._pose_changes and t - self._pose_changes[0] > self.cfg["walking_hold_s"]:
+            self._pose_changes.popleft()
+        self.core.set_bias_mode("walking" if len(self._pose_changes) >= 2 else "standing")
+
+    def on_raw(self, msg: dict) -> dict | None:
+        """A robovie/imu/raw message → a robovie/orient message (None: nothing usable)."""
+        self._choose_bias_mode(msg["t"], msg["pose_status"])
+        out = self.core.process(msg)
+        q = out["quality"]
+        if q == Quality.REJECTED:
+            self.counters["rejected"] += 1
+            return None
+        if q == Quality.INITIALISING:
+            self.counters["initialising"] += 1
+        return dict(t=msg["t"], quat_wxyz=out["quat_wxyz"], roll_deg=out["roll_deg"],
+                    pitch_deg=out["pitch_deg"], gyro_x_rad_s=out["gyro_x_rad_s"],
+                    gyro_y_rad_s=out["gyro_y_rad_s"], quality=str(q),
+                    mode=self.core.filter.mode, vgyro_used=self.vgyro_active(msg["t"]))
+
+    def on_vgyro(self, msg: dict, recv_time: float) -> bool:
+        if self.vgyro is None:
+            return False
+        ok = self.vgyro.visual_update(msg["t"], msg["quat_wxyz"])
+        self.counters["vgyro_used" if ok else "vgyro_unusable"] += 1
+        if ok:
+            self._last_vgyro_recv = recv_time
+        return ok
+
+    def vgyro_active(self, now: float) -> bool:
+        return (self._last_vgyro_recv is not None
+                and now - self._last_vgyro_recv <= self.cfg["vgyro_timeout_s"])
+
+    def status(self) -> dict:
+        return {**self.counters, "bias_mode": self.core.bias_mode, "filter_mode": self.core.filter.mode,
+                "drops_by_axis": dict(self.core.drops.counts),
+                "vgyro_bias_rad_s": None if self.vgyro is None else [float(x) for x in self.vgyro.bias_rad_s]}
