@@ -13,6 +13,7 @@
 #                            the same config with `robovie router` when set with:
 #   ROBOVIE_ZENOH_ENTRYPOINT "robovie router" for the project's image (default: eclipse/zenoh's)
 #   ROBOVIE_ZENOH_PUBLISH    where the router's 7447 is published on the host ([IP:]PORT, default 7447)
+#   ROBOVIE_USB_BUS          the host's USB bus for the robot profile's bridge (default /dev/bus/usb)
 name: robovie-stab
 
 x-image: &image
@@ -127,7 +128,7 @@ services:
     volumes:
       - id-usb-bridge:/var/lib/robovie/identity:ro
     devices:
-      - /dev/bus/usb:/dev/bus/usb   # the only container that sees the robot
+      - ${ROBOVIE_USB_BUS:-/dev/bus/usb}:/dev/bus/usb   # the only container that sees the robot
 
   fusion:
     <<: *service
