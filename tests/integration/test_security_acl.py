@@ -290,18 +290,19 @@ def test_compose_router_enforces_the_same_rules_and_every_service_has_its_own_cr
     c.insert_json5("access_control", security.acl_text())
     assert a == json.loads(c.get_json("access_control")) and a["enabled"] and a["default_permission"] == "deny"
     router = zenoh.Config.from_file(str(REPO / "deploy/zenoh/router.json5"))
-    assert json.loads(router.get_json("transport/auth/usrpwd"))["dictionary_file"] == "/run/secrets/zenoh-dictionary"
+    # the dictionary secrets-init writes into the router's own volume (compose.yaml)
+    assert json.loads(router.get_json("transport/auth/usrpwd"))["dictionary_file"] == \
+        "/var/lib/robovie/router/router-dictionary.txt"
     compose = yaml.safe_load((REPO / "compose.yaml").read_text())
-    assert compose["services"]["zenoh-router"]["secrets"] == ["zenoh-dictionary"]
+    assert "id-router:/var/lib/robovie/router:ro" in compose["services"]["zenoh-router"]["volumes"]
     for name, svc in compose["services"].items():
-        if name == "zenoh-router":
+        if name in ("zenoh-router", "secrets-init"):
             continue
         ident = (svc.get("labels") or {}).get("robovie.service") or name
         assert ident in security.IDENTITIES
-        assert svc["secrets"] == [{"source": ident, "target": "credentials"}], name
+        assert f"id-{ident}:/var/lib/robovie/identity:ro" in svc["volumes"], name
         assert svc["environment"]["ROBOVIE_ZENOH_SECURE"] == "1"
-        assert svc["environment"]["ROBOVIE_ZENOH_CREDENTIALS"] == "/run/secrets/credentials"
-        assert compose["secrets"][ident]["file"].endswith(f"/{ident}.json")
+        assert svc["environment"]["ROBOVIE_ZENOH_CREDENTIALS"] == "/var/lib/robovie/identity/credentials.json"
     # every identity the ACL names can be generated, and no other
     named = {u for s in a["subjects"] for u in s.get("usernames", [])}
     assert named == set(security.IDENTITIES)
