@@ -21,9 +21,9 @@ print('\n'.join(d['project']['dependencies'] + d['build-system']['requires']))" 
 COPY README.md ./
 COPY src ./src
 COPY services ./services
-# Non-editable: the package carries its configs and the services' shells
+# Non-editable: the package carries its configs (stages/defaults/) and the services' shells
 # (<prefix>/share/robovie-stab/services, pyproject's data-files); nothing reads /build after this.
 RUN pip install --no-deps --no-build-isolation . && cd / && rm -rf /build \
-    && python -c "import robovie.launcher as l; assert (l.SERVICES_DIR / 'fusion' / 'main.py').is_file(), l.SERVICES_DIR"
+    && python -c "import robovie.cli.up as l; assert (l.SERVICES_DIR / 'fusion' / 'main.py').is_file(), l.SERVICES_DIR"
 WORKDIR /
 CMD ["robovie", "--help"]

@@ -52,8 +52,10 @@ def test_every_service_folder_has_a_container_and_every_container_a_folder():
     assert sorted(labelled) == FOLDERS == sorted(
         ["usb-bridge", "fusion", "slope-estimator", "corrector", "recorder"])
     for folder in FOLDERS:
-        for f in ("main.py", "config.toml", "README.md"):
+        for f in ("main.py", "README.md"):
             assert (REPO / "services" / folder / f).exists(), f"services/{folder}/{f} missing"
+        # its defaults ship inside the package (a plain pip install configures it)
+        assert (REPO / "src/robovie/stages/defaults" / f"{folder}.toml").exists(), folder
 
 
 def test_standard_images_are_the_defaults_and_the_router_is_pinned_to_the_python_zenoh_version():
@@ -87,8 +89,9 @@ def test_the_image_installs_the_package_non_editable_and_carries_the_services():
     assert any(re.search(r"pip install .*\s\.(\s|$)", l) for l in installs)
     data = PYPROJECT["tool"]["setuptools"]["data-files"]
     for folder in FOLDERS:
-        assert sorted(data[f"share/robovie-stab/services/{folder}"]) == sorted(
-            [f"services/{folder}/main.py", f"services/{folder}/config.toml"]), folder
+        # the shell only: its defaults are package data (stages/defaults/<service>.toml)
+        assert data[f"share/robovie-stab/services/{folder}"] == [f"services/{folder}/main.py"], folder
+    assert "stages/defaults/*.toml" in PYPROJECT["tool"]["setuptools"]["package-data"]["robovie"]
 
 
 def test_dockerignore_keeps_the_venv_git_and_recordings_out_of_the_build_context():
@@ -191,8 +194,8 @@ def test_the_router_is_published_on_a_configurable_host_port():
     assert SERVICES["zenoh-router"]["ports"] == ["${ROBOVIE_ZENOH_PUBLISH:-7447}:7447"]
 
 
-def test_the_launcher_finds_the_services_a_non_editable_install_carries(monkeypatch, tmp_path):
-    import robovie.launcher as launcher
+def test_robovie_up_finds_the_services_a_non_editable_install_carries(monkeypatch, tmp_path):
+    import robovie.cli.up as launcher
     monkeypatch.delenv("ROBOVIE_SERVICES_DIR", raising=False)
     assert launcher._services_dir() == REPO / "services"          # a checkout
     monkeypatch.setattr(launcher, "REPO_ROOT", tmp_path / "site-packages-parent")
