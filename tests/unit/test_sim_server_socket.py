@@ -105,6 +105,31 @@ def test_bridge_over_socket_with_real_walk_status_and_offsets(served):
     assert core.shutdown() and board.var(var) == 0
 
 
+def test_a_client_gone_before_the_greeting_does_not_stop_the_server(tmp_path):
+    """A bridge whose connect timed out (a loaded machine, compose) hangs up before the
+    server's hello: the send fails with EPIPE, and the server must go on serving (it once
+    died in its thread, leaving the bridge 'disconnected' for good)."""
+    import socket
+    board = build_board(default_spec(walk="default", scenario="flat", seed=1, stand_s=0.0, blend_s=0.0),
+                        ManualClock())
+    path = str(tmp_path / "board.sock")
+    server = SimServer(board, path)
+    server.set_plugged(True)                  # listening, but no thread: serve_once by hand
+    try:
+        quitter = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        quitter.connect(path)
+        quitter.close()                       # before the server accepts and greets
+        server.serve_once(1.0)
+        assert server.counters["hung_up"] == 1 and server.counters["clients"] == 0
+        server.start()                        # the thread serves the next one as usual
+        dev = open_dev(path)
+        dev.write(USB["usb"]["endpoint_out"], p.read_imu_packet(), 200)
+        assert len(p.parse_imu_reply(dev.read(USB["usb"]["endpoint_in"], 64, 500))) == 5
+        assert server.counters["clients"] == 1
+    finally:
+        server.stop()
+
+
 def test_set_scenario_hook_validates(served):
     server, *_ = served
     with pytest.raises(ValueError):

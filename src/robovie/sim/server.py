@@ -149,21 +149,28 @@ class SimServer:
         conn, _ = self._listener.accept()
         if self._client is not None:
             self.counters["busy_refusals"] += 1
-            try:
-                conn.send(HELLO_BUSY)
-            finally:
-                conn.close()
+            self._greet_and_close(conn, HELLO_BUSY)
             return
         if self.fault == "permission":
             self.counters["denied"] = self.counters.get("denied", 0) + 1
-            try:
-                conn.send(HELLO_DENIED)
-            finally:
-                conn.close()
+            self._greet_and_close(conn, HELLO_DENIED)
             return
-        conn.send(HELLO_OK)
+        try:
+            conn.send(HELLO_OK)
+        except OSError:        # gone before the greeting (a connect timed out under load)
+            conn.close()
+            self.counters["hung_up"] = self.counters.get("hung_up", 0) + 1
+            return             # the server goes on: the next connect gets the board
         self._client = conn
         self.counters["clients"] += 1
+
+    def _greet_and_close(self, conn, hello: bytes) -> None:
+        try:
+            conn.send(hello)
+        except OSError:
+            pass               # gone already: nothing to tell it
+        finally:
+            conn.close()
 
     def _serve_client(self) -> None:
         try:
