@@ -163,6 +163,8 @@ services:
     volumes:
       - id-corrector:/var/lib/robovie/identity:ro
 
+  # Records from the first start into the volume `recordings`, whatever `robovie up` does
+  # by default: dataset capture is what the lab PC is for (issue 16, point 5).
   recorder:
     <<: *service
     labels: {robovie.service: recorder}

@@ -2,7 +2,7 @@
 # credentials' init and (where eclipse/zenoh cannot be pulled) the router. compose picks
 # the command per service. The base is a variable: python:3.11-slim on the lab PC, any
 # Debian with python3 (>= 3.11), python3-venv and libusb-1.0-0 elsewhere
-# (scripts/compose-check builds one with debootstrap).
+# (scripts/compose-check builds one with mmdebstrap).
 ARG ROBOVIE_BASE_IMAGE=python:3.11-slim
 FROM ${ROBOVIE_BASE_IMAGE}
 # libusb for pyusb (the real robot); a base that already has it skips apt.
