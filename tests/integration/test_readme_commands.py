@@ -104,6 +104,14 @@ PLAN: dict[str, list[Run] | str] = {
         Run("robovie replay-pipeline run.mcap -o redo.mcap", expect="refused"),
         Run("robovie replay-pipeline run.mcap -o redo.mcap --set fusion:filter.tilt_beta_walking=0.2",
             expect="refused", fresh="redo.mcap")],
+    # the Docker section's host-side tools: they need the compose stack, which
+    # scripts/compose-check (CI's step after this suite) starts and runs them against
+    "robovie rec info ./lab-recordings/robovie-<time>.mcap":
+        "needs the compose stack's recordings volume: scripts/compose-check copies it out and runs rec info",
+    "robovie status --connect tcp/HOST:7447":
+        "needs the compose stack's router: scripts/compose-check runs status through its port",
+    "robovie hz robovie/orient --connect tcp/HOST:7447":
+        "needs the compose stack's router: scripts/compose-check runs hz through its port",
     # the live view: the tool beside the tools' pipeline, and as a child of `robovie up`
     "robovie foxglove": [Run("robovie foxglove", "long", ready="Foxglove WebSocket server", then_s=2.0)],
     "robovie foxglove --port 8765": [Run("robovie foxglove --port 8765", "long", ready="ws://127.0.0.1:8765",
