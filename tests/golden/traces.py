@@ -56,11 +56,18 @@ def broad_quats(trial: str, mode: str) -> np.ndarray:
     return orient_samples(t, d["gyr"][:n].astype(float), d["acc"][:n].astype(float), settings, no_z_gyro=True)
 
 
+IDENTITY = ("pub", "pub_id")   # the publisher's identity (bus contract v2): random per process, not computed
+
+
+def _computed(msg: dict) -> dict:
+    return {k: v for k, v in msg.items() if k not in IDENTITY}
+
+
 def _recorder(pipeline) -> list:
     log: list = []
 
     def tap(t, key, msg, payload):
-        log.append([t, key, msg])
+        log.append([t, key, _computed(msg)])
     pipeline.taps.append(tap)
     return log
 
@@ -81,7 +88,7 @@ def physics_walk() -> dict:
     log: list = []
 
     def tap(t, key, msg, payload):
-        log.append([t, key, msg])
+        log.append([t, key, _computed(msg)])
     s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,))
     d = s.as_dict()
     d.pop("wall_s")

@@ -266,10 +266,11 @@ def test_up_foxglove_starts_the_live_view_beside_the_pipeline_with_its_address_a
     p = argparse.ArgumentParser()
     up.add_arguments(p)
     names = lambda args: [c.name for c in up.build_children(args)]
-    assert "foxglove" not in names(p.parse_args([]))
+    plain = names(p.parse_args([]))
+    assert "foxglove" not in plain
     kids = {c.name: c for c in up.build_children(p.parse_args(["--foxglove", "--foxglove-port", "9100",
                                                                 "--walk", "standing"]))}
     argv = kids["foxglove"].argv
     assert argv[argv.index("--port") + 1] == "9100" and argv[argv.index("--host") + 1] == "127.0.0.1"
     assert argv[argv.index("--walk") + 1] == "standing" and "foxglove" in argv
-    assert set(up.PIPELINE) <= set(kids)       # beside the pipeline, not instead of a stage
+    assert set(kids) == set(plain) | {"foxglove"}    # beside the pipeline, not instead of a stage
