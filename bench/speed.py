@@ -36,7 +36,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 GOLDEN = REPO / "tests" / "golden"
-BROAD = Path("/work/shared/data/broad/01_undisturbed_slow_rotation_A.npz")
+# the shared data beside the clone (../shared); BROAD_DIR overrides, as for bench/fusion_broad.py
+BROAD = Path(os.environ.get("BROAD_DIR", Path(__file__).resolve().parents[2] / "shared" / "data" / "broad")) \
+    / "01_undisturbed_slow_rotation_A.npz"
 # per-call costs are timed in this process's CPU time: on a shared machine the wall clock also
 # counts the other processes' turns (the real-time factors give both)
 CLOCK = time.process_time

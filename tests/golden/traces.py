@@ -28,12 +28,14 @@ import gzip
 import json
 import math
 import sys
+import os
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-BROAD_DIR = Path("/work/shared/data/broad")
+# the shared data beside the clone (../shared, as CI has it); BROAD_DIR overrides, as for the bench
+BROAD_DIR = Path(os.environ.get("BROAD_DIR", Path(__file__).resolve().parents[2].parent / "shared" / "data" / "broad"))
 BROAD_TRIALS = ("01_undisturbed_slow_rotation_A", "21_undisturbed_fast_combined")
 BROAD_MODES = ("tilt", "full")
 BROAD_SECONDS = 15.0
