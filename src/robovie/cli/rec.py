@@ -169,12 +169,25 @@ def run_play(args) -> int:
     from robovie.recorder.replay import prefetch
     from robovie.bus.tools import query_json, raw_publisher
     from robovie.bus.session import tool_session
+    import signal
+    import threading
+    # Ctrl-C stops the playback where it is, then the session closes: a KeyboardInterrupt
+    # raised while the Zenoh session opens (a loaded machine takes seconds) left the
+    # process hanging at exit
+    stop, flows = threading.Event(), []
+
+    def on_sigint(*_):
+        stop.set()
+        for f in flows:        # --max: a wait for slow subscribers ends too
+            f._stop.set()
+    signal.signal(signal.SIGINT, on_sigint)
     player = Player(args.file, rate=args.rate, max_speed=args.max, loop=args.loop, keys=args.keys,
                     start_s=args.start, end_s=args.end)
     with tool_session(args) as s:
         pubs = {}
         time.sleep(0.5)  # let the session connect to the peers
-        flow = FlowControl(s, args.window, query_json) if args.max else None
+        flow = FlowControl(s, args.window, query_json) if args.max and not stop.is_set() else None
+        flows += [flow] if flow is not None else []
 
         def publish(key: str, data: bytes) -> None:
             put = pubs.get(key)
@@ -189,10 +202,8 @@ def run_play(args) -> int:
         gc.collect()
         gc.freeze()   # a full collection over the read-ahead buffer would stall playback;
         gc.disable()  # replayed messages hold no reference cycles
-        try:
-            n = run(prefetch(player), publish)  # read ahead: chunk parsing must not delay what is due
-        except KeyboardInterrupt:
-            n = -1
+        n = 0 if stop.is_set() else run(prefetch(player), publish, should_stop=stop.is_set)  # read ahead:
+        # chunk parsing must not delay what is due
         dt = time.monotonic() - t0
         if flow is not None:
             flow.close()
