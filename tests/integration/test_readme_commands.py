@@ -97,7 +97,7 @@ PLAN: dict[str, list[Run] | str] = {
     "robovie play run.mcap [--rate 2] [--start 10 --end 40] [--keys robovie/imu/raw] [--loop]": [
         Run("robovie play run.mcap", expect="replayed"),
         Run("robovie play run.mcap --rate 2 --start 10 --end 40 --keys robovie/imu/raw --loop", "long",
-            then_s=4.0)],
+            ready="playing run.mcap", then_s=4.0)],
     "robovie play run.mcap --max --keys robovie/imu/raw": [
         Run("robovie play run.mcap --max --keys robovie/imu/raw", expect="replayed")],
     "robovie replay-pipeline run.mcap -o redo.mcap [--set fusion:filter.tilt_beta_walking=0.2]": [

@@ -188,6 +188,8 @@ def run_play(args) -> int:
         time.sleep(0.5)  # let the session connect to the peers
         flow = FlowControl(s, args.window, query_json) if args.max and not stop.is_set() else None
         flows += [flow] if flow is not None else []
+        pace = "as fast as the subscribers take it" if args.max else f"at {args.rate:g}x"
+        print(f"playing {args.file} {pace}{', looping' if args.loop else ''} (Ctrl-C stops)", file=sys.stderr, flush=True)
 
         def publish(key: str, data: bytes) -> None:
             put = pubs.get(key)
