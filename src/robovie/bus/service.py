@@ -441,6 +441,25 @@ class Service:
         self._on_stop.append(fn)
 
 
+def service_argv(args) -> list[str]:
+    """The command-line options a CLI command hands on to its :class:`Service` (``--set``,
+    ``--config``, the Zenoh endpoints and mode, ``--log-level``), for the commands that run a
+    service in-process from their own parser (``robovie sim``, ``robovie foxglove``)."""
+    argv: list[str] = []
+    for s in args.set or []:
+        argv += ["--set", s]
+    if args.config:
+        argv += ["--config", args.config]
+    for k in ("connect", "listen"):
+        for e in getattr(args, k, None) or []:
+            argv += [f"--{k}", e]
+    if getattr(args, "mode", None):
+        argv += ["--mode", args.mode]
+    if getattr(args, "log_level", None):
+        argv += ["--log-level", args.log_level]
+    return argv
+
+
 def exit_now(code: int) -> None:
     """End a service process once its loop has returned (session closed, files closed):
     flush and leave without the interpreter's slow teardown of numpy/scipy/Zenoh threads,

@@ -45,17 +45,8 @@ def _argv_from(args) -> list[str]:
         v = getattr(args, flag, None)
         if v is not None:
             argv += ["--set", f"sim.{key}={v!r}" if isinstance(v, str) else f"sim.{key}={v}"]
-    for s in args.set or []:
-        argv += ["--set", s]
-    if args.config:
-        argv += ["--config", args.config]
-    for k in ("connect", "listen"):
-        for e in getattr(args, k, None) or []:
-            argv += [f"--{k}", e]
-    if getattr(args, "mode", None):
-        argv += ["--mode", args.mode]
-    if getattr(args, "log_level", None):
-        argv += ["--log-level", args.log_level]
+    from robovie.bus.service import service_argv
+    argv += service_argv(args)
     return argv
 
 

@@ -408,17 +408,8 @@ def run(args) -> int:
         v = getattr(args, flag, None)
         if v is not None:
             argv += ["--set", f"{key}={json.dumps(v)}"]
-    for s in args.set or []:
-        argv += ["--set", s]
-    if args.config:
-        argv += ["--config", args.config]
-    for k in ("connect", "listen"):
-        for e in getattr(args, k, None) or []:
-            argv += [f"--{k}", e]
-    if getattr(args, "mode", None):
-        argv += ["--mode", args.mode]
-    if args.log_level:
-        argv += ["--log-level", args.log_level]
+    from robovie.bus.service import service_argv
+    argv += service_argv(args)
     try:
         cfg = svc.configure(argv)
     except ConfigError as e:
