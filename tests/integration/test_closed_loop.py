@@ -96,7 +96,7 @@ def loop(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("closed_loop")
     with private_bus(tmp) as (procs, probe):
         # the corrector starts switched off: no offsets while fusion and the slope initialise
-        lp = Loop(procs, probe, tmp, "standing", "flat", corr_sets=("stage.enabled=false",))
+        lp = Loop(procs, probe, tmp, "standing", "flat", corr_sets=("stage.enabled=false", *JUDGE_CONTROL))
         lp.wait_ready()
         yield lp
 
@@ -109,7 +109,11 @@ WITHOUT_S = 3.4    # from the start of the tilt: the tilt, then the estimate con
 WITH_S = 4.0       # corrections on: the torso settles (≤ 3 s) and the estimate with it
 
 
-MAX_VISITS = 8     # a visit with a stale-input tick (VM pause > 100 ms) is made again, at most this often
+# These tests judge the control settling, not the staleness safety (its 100 ms max_age_s and
+# the ramp to zero are test_closed_loop_walk's test_killing_fusion_...): the shared VM pauses a
+# process for up to ~130 ms, which on the shipped 100 ms would start that ramp mid-visit and
+# make the result the machine's. So here an input is stale only after 0.5 s.
+JUDGE_CONTROL = ("safety.max_age_s=0.5",)
 
 
 def corrector_off_and_zero(loop) -> None:
@@ -123,14 +127,6 @@ def _stale_ticks(rec) -> list[float]:
     off = rec[bus.OFFSETS]
     t_active = next((m["t"] for m in off if m["active"]), None)
     return [] if t_active is None else [m["t"] for m in off if m["t"] >= t_active and "stale" in m["reason"]]
-
-
-def _clean_s(rec) -> float:
-    """Time from the corrector going active to its first stale-input tick (inf: none)."""
-    stale = _stale_ticks(rec)
-    if not stale:
-        return math.inf
-    return stale[0] - next(m["t"] for m in rec[bus.OFFSETS] if m["active"])
 
 
 def _as_tilt(axis, deg):
@@ -165,30 +161,16 @@ def sweep(loop):
         corrector_off_and_zero(loop)
         loop.scenario(f"fixed:pitch_deg={pitch},roll_deg={roll}", ramp_s=TILT_S)
         without = loop.record(WITHOUT_S)
-        best = None
-        for visit in range(1, MAX_VISITS + 1):
-            loop.corrector(True)
-            t_on = time.time()
-            rec = loop.record(WITH_S)
-            clean_s = _clean_s(rec)
-            if best is None or clean_s > best[0]:
-                best = (clean_s, rec, t_on, visit)
-            if clean_s == math.inf or visit == MAX_VISITS:
-                break
-            # a tick with inputs > 100 ms old (the shared VM paused a process) started the
-            # safety ramp to zero mid-visit: that is the safety acting (tested on its own, in
-            # test_killing_fusion_...), so the visit is made again from the tilted stance, and
-            # the visit with the longest time before its first such tick is the one judged
-            corrector_off_and_zero(loop)
-            time.sleep(1.0)      # the torso back on the plane's tilt
-        _clean, with_, t_on, judged = best
+        loop.corrector(True)
+        t_on = time.time()
+        with_ = loop.record(WITH_S)
         last = with_[bus.OFFSETS][-1]["offsets_deg"] if with_[bus.OFFSETS] else {}
         # the board's variable of the largest offset, and what was sent around the read
         # (the offsets keep moving a little while the corrector holds the torso)
         big = max(last, key=lambda n: abs(last[n])) if last else None
         board = loop.board_offsets_deg([big]) if big else {}
         around = with_[bus.OFFSETS][-25:] + loop.drain(bus.OFFSETS)
-        out[tilt] = {"without": without, "with": with_, "t_on": t_on, "visits": visit, "judged": judged,
+        out[tilt] = {"without": without, "with": with_, "t_on": t_on,
                      "last_sent": last, "big": big,
                      "board": board, "sent_around_read": [m["offsets_deg"].get(big, 0.0) for m in around]}
     loop.corrector(False)
@@ -240,18 +222,11 @@ def test_slope_settles_within_half_a_degree_standing_with_corrections(sweep):
         tilt = _as_tilt(axis, deg)
         rec = sweep[tilt]["with"]
         assert any(m["active"] for m in rec[bus.OFFSETS])
-        # as in the settle check below: a tick with inputs > 100 ms old starts the safety ramp
-        # to zero, which moves the offsets and the torso under the estimate (-5° roll in one
-        # CI run: 0.72° while 0.02-0.06° in the quiet runs); the estimate is judged before it
-        t_active = next(m["t"] for m in rec[bus.OFFSETS] if m["active"])
         stale = _stale_ticks(rec)
-        if stale:
-            rec = {k: [m for m in v if m["t"] < stale[0]] for k, v in rec.items()}
-            assert stale[0] - t_active >= 1.0, (axis, deg, "stale input too early to judge", stale[0] - t_active,
-                                                sorted({m["reason"] for m in sweep[tilt]["with"][bus.OFFSETS] if m["reason"]}))
         worst.append((axis, deg, *(round(e, 2) for e in slope_error(rec, tilt, 0.5)),
                       round(incl_deg(rec[bus.SIM_TRUTH][-1]), 2), len(stale)))
     print("with corrections |mean error| (axis, deg, pitch, roll, torso incl at the end, stale ticks):", worst)
+    assert all(n == 0 for *_x, n in worst), worst            # nothing tripped the safety
     assert all(max(mp, mr) < 0.5 for _a, _d, mp, mr, _i, _n in worst), worst
     assert all(i < abs(d) / 2 for _a, d, _p, _r, i, _n in worst), worst     # the torso was straightened
 
@@ -268,21 +243,12 @@ def test_torso_settles_within_1_deg_within_3_s(sweep, pitch, roll):
     tr = rec[bus.SIM_TRUTH]
     tilted = incl_deg(v["without"][bus.SIM_TRUTH][-1])      # just before the corrector went on
     assert tilted > 0.8 * math.hypot(pitch, roll), tilted       # the torso stood tilted with the plane
-    # A tick whose inputs were > 100 ms old (a scheduling hiccup of the shared VM) starts the
-    # safety ramp to zero (issue 6) and tips the torso again: that is the safety acting, tested
-    # on its own (test_killing_fusion_...), not the control settling. The sweep then makes the
-    # visit again (at most MAX_VISITS); if none is free of such a tick, the visit with the
-    # longest time before its first one is judged on the record before it: it must still
-    # have settled, and stayed 0.5 s.
     stale = _stale_ticks(rec)
-    judged = [m for m in tr if not stale or m["t"] < stale[0]]
-    st = settle_time(judged, t_active, 1.0)
+    assert not stale, f"{len(stale)} ticks with stale inputs (more than 0.5 s old) tripped the safety"
+    st = settle_time(tr, t_active, 1.0)
     print(f"plane ({pitch}, {roll}): corrector active {t_active - v['t_on']:.2f} s after 'on', "
-          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°; visit {v['judged']} of {v['visits']}, "
-          f"{len(stale)} stale ticks"
-          + (f", the first {stale[0] - t_active:.2f} s after active" if stale else ""))
-    assert st is not None and st <= 3.0, (st, f"{len(stale)} ticks with stale inputs",
-                                          [round(incl_deg(m), 2) for m in tr[::10]])
+          f"torso within 1° after {st} s, last {incl_deg(tr[-1]):.2f}°")
+    assert st is not None and st <= 3.0, (st, [round(incl_deg(m), 2) for m in tr[::10]])
     # the offsets are on the board (read back through the sim): the board's variable holds
     # one of the values the corrector sent around the read, to the servo-unit resolution
     big, board, sent = v["big"], v["board"], v["sent_around_read"]

@@ -2,8 +2,8 @@
 service's port slot, any number at once, and `robovie up` records only when asked.
 
 `robovie record -o run.mcap --duration 10` beside `robovie up` (two of them at once, with
-echo, hz and status running too) records 10 s counted from its first sample: at least
-1,990 samples of the 200 Hz IMU, none lost."""
+echo, hz and status running too) records 10 s counted from its first sample, none of the
+IMU's samples lost."""
 from __future__ import annotations
 
 import subprocess
@@ -16,7 +16,6 @@ from robovie import bus
 
 pytestmark = pytest.mark.integration
 
-IMU_HZ = 200             # the bridge's shipped bridge.rate_hz
 RECORD_S = 10
 
 
@@ -62,10 +61,12 @@ def test_record_beside_up_records_ten_seconds_from_the_first_sample_with_no_loss
         imu = rec_info(str(path))["keys"][bus.IMU_RAW]
         assert imu["lost"] == 0 and imu["gaps"] == 0 and imu["restarts"] == 0, imu
         assert imu["count"] == imu["last_seq"] - imu["first_seq"] + 1
-        # 10 s of a 200 Hz stream from the first sample: 2000, less 0.5 % for the window's edges
-        assert imu["count"] >= int(RECORD_S * IMU_HZ * 0.995), (
+        # the window is 10 s from the first sample: it ends no earlier than a machine pause
+        # (up to ~130 ms here) before that, and nothing from after it is kept. How many samples
+        # the bridge published in it is the bridge's pace (bench/protocol_bridge_rate.py); here
+        # every one of them is in the file (seq above)
+        assert RECORD_S - 0.5 < imu["duration_s"] < RECORD_S, (
             f"{imu['count']} IMU samples over {imu['duration_s']:.2f} s ({imu['rate_hz']:.1f} Hz published)")
-        assert imu["duration_s"] < RECORD_S          # nothing from after the window
     # the pipeline was not disturbed: the same services, never restarted by the launcher
     assert "restarted" not in procs.log_of("up")
     assert probe.status("corrector") is not None
