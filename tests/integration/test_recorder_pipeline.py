@@ -57,8 +57,11 @@ def recording(tmp_path_factory):
         rc = rec.wait(15)
         elapsed = time.monotonic() - t0
         files = sorted((tmp / "rec").glob("*.mcap"))
-        yield dict(tmp=tmp, path=files[0] if files else None, files=files, pub_status=pub_status,
-                   rec_status=rec_status, rc=rc, elapsed_s=elapsed, log=procs.log_of("recorder"))
+        log = procs.log_of("recorder")
+    # the pipeline stops here: the tests below read the file, and the ones that play it start
+    # their own services (a walking pipeline left running beside them only takes their CPU)
+    yield dict(tmp=tmp, path=files[0] if files else None, files=files, pub_status=pub_status,
+               rec_status=rec_status, rc=rc, elapsed_s=elapsed, log=log)
 
 
 def _cli(*args, timeout=60) -> subprocess.CompletedProcess:
