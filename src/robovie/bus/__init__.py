@@ -27,6 +27,7 @@ its modules (:mod:`robovie.bus.service`, ...) move bytes.
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import math
 import os
@@ -105,6 +106,11 @@ class _UnknownJoint(ValueError):
 
 class EncodeError(ValueError):
     pass
+
+
+class _NotPlain(Exception):
+    """Raised by a schema's accepting path (:meth:`Schema.validate`) for anything it is not
+    sure of: the full check then decides and says why."""
 
 
 class Dropped(Exception):
@@ -188,6 +194,77 @@ class Field:
             raise ValueError(f"{label} is not finite")
         self._range(value, label)
         return value
+
+    def fast_check(self):
+        """This field's check as one small function for the accepting path (see
+        :meth:`Schema.validate`): it returns the same normalised value as :meth:`check` for
+        a plainly valid value and raises :class:`_NotPlain` for anything else, which the
+        schema then hands to :meth:`check` for the verdict and its message."""
+        k, lo, hi = self.kind, self.lo, self.hi
+        if k == "int":
+            ilo = -math.inf if lo is None else lo
+            ihi = math.inf if hi is None else hi
+
+            def f(x):
+                if type(x) is int and ilo <= x <= ihi:
+                    return x
+                raise _NotPlain
+            return f
+        if k in ("float", "vec", "fmap"):
+            flo = -math.inf if lo is None else lo
+            fhi = math.inf if hi is None else hi
+            # finite bounds: the range test rejects nan and ±inf as check's isfinite does
+            bounded = math.isfinite(flo) and math.isfinite(fhi)
+
+            def num(x):
+                t = type(x)
+                if t is not float:
+                    if t is not int:
+                        raise _NotPlain
+                    x = float(x)
+                if flo <= x <= fhi and (bounded or math.isfinite(x)):
+                    return x
+                raise _NotPlain
+            if k == "float":
+                return num
+            if k == "vec":
+                n = self.length
+
+                def vec(x):
+                    if (type(x) is list or type(x) is tuple) and len(x) == n:
+                        return [num(e) for e in x]
+                    raise _NotPlain
+                return vec
+            max_len, names = self.max_len, None if self.key_names is None else frozenset(self.key_names)
+            match = _MAP_KEY_RE.match
+
+            def fmap(x):
+                if type(x) is not dict or len(x) > max_len:
+                    raise _NotPlain
+                out = {}
+                for key, e in x.items():
+                    if type(key) is not str or not match(key) or (names is not None and key not in names):
+                        raise _NotPlain
+                    out[key] = num(e)
+                return out
+            return fmap
+        if k == "bool":
+            def b(x):
+                if type(x) is bool:
+                    return x
+                raise _NotPlain
+            return b
+        if k == "str":
+            max_len, choices = self.max_len, self.choices
+            full = None if self.pattern is None else re.compile(self.pattern).fullmatch
+
+            def st(x):
+                if (type(x) is str and len(x) <= max_len and (choices is None or x in choices)
+                        and (full is None or full(x))):
+                    return x
+                raise _NotPlain
+            return st
+        raise AssertionError(f"unknown field kind {k}")
 
     def _range(self, value: float, label: str | None = None) -> None:
         if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
@@ -273,6 +350,7 @@ def identity() -> tuple[str, str]:
     return _IDENTITY.name, _IDENTITY.id
 
 
+@functools.lru_cache(maxsize=256)   # a pure function of text, called on every in-process publication
 def publisher_name(text: str) -> str:
     """``text`` as a valid ``pub`` name (lower case, "-" for anything else, ≤ 41 characters)."""
     name = re.sub(r"[^a-z0-9-]", "-", str(text).lower())[:41]
@@ -282,7 +360,12 @@ def publisher_name(text: str) -> str:
 def derived_id(name: str) -> str:
     """A publisher id for one of several publishers inside this process (the stages of the
     in-process pipeline): distinct per name, fixed for the process."""
-    return hashlib.blake2b(f"{_IDENTITY.id}/{name}".encode(), digest_size=8).hexdigest()
+    return _derived_id(_IDENTITY.id, name)
+
+
+@functools.lru_cache(maxsize=256)   # per (process id, name): the in-process pipeline asks per message
+def _derived_id(process_id: str, name: str) -> str:
+    return hashlib.blake2b(f"{process_id}/{name}".encode(), digest_size=8).hexdigest()
 
 _COUNTS = dict(lo=-32768, hi=32767)
 _ANGLE_DEG = dict(lo=-180.0, hi=180.0)
@@ -300,14 +383,62 @@ class Schema:
     read_versions: tuple[int, ...] = READ_VERSIONS
     _by_name: dict = field(default_factory=dict, compare=False, repr=False)
 
+    _plain: list = field(default_factory=list, compare=False, repr=False)
+
     def __post_init__(self):
         self._by_name.update({f.name: f for f in _HEADER + self.fields})
+        self._plain.extend((f.name, f.fast_check(), f.optional, f.name in _PUB_FIELDS) for f in self.all_fields)
 
     @property
     def all_fields(self) -> tuple[Field, ...]:
         return _HEADER + self.fields
 
     def validate(self, msg: Any) -> dict:
+        """The message checked and normalised (ints as floats where a float is due), or
+        ValueError naming the first problem.
+
+        Every message takes the accepting path first: per field one small function built
+        once per schema (:meth:`Field.fast_check`) that only accepts what is plainly valid
+        and returns what the full check would. Anything else — a wrong type, a value out of
+        range, a non-finite number, an unknown key — goes to the full check, which gives
+        the verdict and its message. So every message (a live subscriber's input, each
+        in-process stage's output) is still checked field by field, at a fraction of the
+        cost (issue 18: validation was a third of the in-process pipeline's own time), and
+        what is refused, and why, is unchanged."""
+        try:
+            return self._validate_plain(msg)
+        except _NotPlain:
+            pass
+        except Exception:      # e.g. an unhashable or odd value: the full check says what
+            pass
+        return self._validate_full(msg)
+
+    def _validate_plain(self, msg: Any) -> dict:
+        if type(msg) is not dict:
+            raise _NotPlain
+        by_name = self._by_name
+        for k in msg:
+            if k not in by_name:
+                raise _NotPlain
+        v = msg.get("v")
+        if type(v) is not int or v not in self.read_versions:
+            raise _NotPlain
+        out = {}
+        for name, check, optional, is_pub in self._plain:
+            if name in msg:
+                out[name] = check(msg[name])
+            elif not optional or (is_pub and v >= 2):
+                raise _NotPlain
+        if v < 2 and ("pub" in out or "pub_id" in out):
+            raise _NotPlain
+        for q in self.unit_quat:
+            if q in out:
+                a, b, c, d = out[q]
+                if abs(math.sqrt(a * a + b * b + c * c + d * d) - 1.0) > 1e-3:
+                    raise _NotPlain
+        return out
+
+    def _validate_full(self, msg: Any) -> dict:
         if not isinstance(msg, dict):
             raise ValueError(f"payload must be a map, got {type(msg).__name__}")
         unknown = [k for k in msg if k not in self._by_name]

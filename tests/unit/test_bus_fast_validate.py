@@ -1,0 +1,83 @@
+"""The schemas' accepting path (bus.Schema.validate, issue 18) decides as the full check does.
+
+validate() first tries per-field functions built once per schema that only accept what is
+plainly valid; anything else goes to the full field-by-field check. These tests hold the
+two to the same verdict, the same normalised output and the same error message, on valid
+messages of every key and on messages with one field replaced by an arbitrary value.
+"""
+import math
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from robovie import bus
+
+PID = "0123456789abcdef"
+VALID = {
+    bus.IMU_RAW: dict(v=2, seq=0, t=1.0, pub="usb-bridge", pub_id=PID, acc_x_counts=10, acc_y_counts=-5,
+                      acc_z_counts=1000, gyro_x_counts=3, gyro_y_counts=-3, pose_status=2, source="sim"),
+    bus.ORIENT: dict(v=2, seq=3, t=12.5, pub="fusion", pub_id=PID, quat_wxyz=[1.0, 0.0, 0.0, 0.0],
+                     roll_deg=0.0, pitch_deg=1.5, gyro_x_rad_s=0.1, gyro_y_rad_s=-0.2, quality="ok",
+                     mode="tilt", vgyro_used=False),
+    bus.SLOPE: dict(v=1, seq=3, t=12.5, slope_pitch_deg=6, slope_roll_deg=-0.5, var_pitch_deg2=0.1,
+                    var_roll_deg2=0.2, mode="walking", ready=True),
+    bus.OFFSETS: dict(v=2, seq=1, t=2.0, pub="corrector", pub_id=PID,
+                      offsets_deg={"left_ankle_pitch": 3, "right_ankle_pitch": -1.5}, active=True, reason="",
+                      orient_t=1.99),
+}
+
+ANY = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=30) | st.sampled_from(["ok", "walking", "usb-bridge", PID, "left_ankle_pitch"]),
+    lambda inner: st.lists(inner, max_size=5) | st.tuples(inner, inner, inner, inner)
+    | st.dictionaries(st.text(max_size=20) | st.sampled_from(["left_ankle_pitch", "Bad"]), inner, max_size=4),
+    max_leaves=8)
+
+
+def _verdict(f, msg):
+    try:
+        return ("ok", f(msg))
+    except Exception as e:      # the type and the message must agree too
+        return (type(e).__name__, str(e))
+
+
+def _same(a, b):
+    """Equal verdicts, nan-aware and type-strict (1 and 1.0 are not the same output)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
+@pytest.mark.parametrize("key", sorted(VALID))
+def test_valid_messages_take_the_accepting_path_with_the_full_checks_output(key):
+    s = bus.schema_for(key)
+    plain = s._validate_plain(VALID[key])          # accepted without the full check
+    assert _same(plain, s._validate_full(VALID[key]))
+    assert type(plain["t"]) is float and all(type(v) is float for v in plain.get("offsets_deg", {}).values())
+
+
+@settings(max_examples=400, deadline=None)
+@given(key=st.sampled_from(sorted(VALID)), field=st.text(min_size=1, max_size=3) | st.sampled_from(
+    sorted({f.name for k in VALID for f in bus.schema_for(k).all_fields})), value=ANY, drop=st.booleans())
+def test_one_field_changed_gets_the_same_verdict_and_message(key, field, value, drop):
+    s = bus.schema_for(key)
+    msg = dict(VALID[key])
+    if drop:
+        msg.pop(field, None)
+    else:
+        msg[field] = value
+    assert _same(_verdict(s.validate, msg), _verdict(s._validate_full, msg))
+
+
+@pytest.mark.parametrize("msg", [[1, 2], None, {"v": True}, {**VALID[bus.ORIENT], "quat_wxyz": [1.0, 1.0, 0, 0]},
+                                 {**VALID[bus.ORIENT], "pitch_deg": math.inf}, {**VALID[bus.ORIENT], "v": 1}])
+def test_refusals_keep_their_reason(msg):
+    s = bus.schema_for(bus.ORIENT)
+    assert _verdict(s.validate, msg)[0] == "ValueError"
+    assert _same(_verdict(s.validate, msg), _verdict(s._validate_full, msg))
