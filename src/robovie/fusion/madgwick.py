@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from robovie.frames import remove_heading
+from robovie.jit import njit, numba
 from robovie.fusion.settings import FilterSettings
 
 MODES = ("thesis", "projected", "full")
@@ -67,13 +68,26 @@ def swing_from_up(up):
     return (w / n, x / n, y / n, 0.0)
 
 
-def _gyro_rate(q, gx, gy, gz):
+# The steps' arithmetic is compiled (robovie.jit: numba, at import, cached): the kernels
+# below are the algorithm's only source; step_full / step_thesis adapt tuples and None.
+_F8 = numba.float64
+_Q = numba.types.UniTuple(_F8, 4)
+_STEP_SIG = numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(
+    _F8, _F8, _F8, _F8, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8, _F8, _F8)
+
+
+@njit(_Q(_F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def _gyro_rate_k(w, x, y, z, gx, gy, gz):
     """q̇_ω = ½ q ⊗ [0, ω] (eq. 6.5)."""
-    w, x, y, z = q
     return (0.5 * (-x * gx - y * gy - z * gz),
             0.5 * (w * gx + y * gz - z * gy),
             0.5 * (w * gy - x * gz + z * gx),
             0.5 * (w * gz + x * gy - y * gx))
+
+
+def _gyro_rate(q, gx, gy, gz):
+    """q̇_ω = ½ q ⊗ [0, ω] (eq. 6.5)."""
+    return _gyro_rate_k(float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(gx), float(gy), float(gz))
 
 
 def _rotate(q, v):
@@ -91,19 +105,27 @@ def _rotate_inv(q, v):
     return _rotate((q[0], -q[1], -q[2], -q[3]), v)
 
 
-def _normalise4(a, b, c, d):
+@njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(_F8, _F8, _F8, _F8))
+def _normalise4_k(a, b, c, d):
+    """(ok, the unit quaternion); not ok: zero or non-finite norm."""
     n = math.sqrt(a * a + b * b + c * c + d * d)
     if not math.isfinite(n) or n == 0.0:
+        return False, a, b, c, d
+    return True, a / n, b / n, c / n, d / n
+
+
+def _normalise4(a, b, c, d):
+    ok, a, b, c, d = _normalise4_k(float(a), float(b), float(c), float(d))
+    if not ok:
         raise FloatingPointError("quaternion collapsed")
-    return a / n, b / n, c / n, d / n
+    return a, b, c, d
 
 
-def step_full(q, gyro, a, beta, dt):
-    """One standard Madgwick IMU step; ``a`` normalised accel or None (gyro only)."""
-    w, x, y, z = q
-    dw, dx, dy, dz = _gyro_rate(q, gyro[0], gyro[1], gyro[2])
-    if a is not None:
-        ax, ay, az = a
+@njit(_STEP_SIG)
+def _step_full_k(w, x, y, z, gx, gy, gz, has_a, ax, ay, az, beta, dt):
+    """One standard Madgwick IMU step; (ax, ay, az) normalised accel if ``has_a``."""
+    dw, dx, dy, dz = _gyro_rate_k(w, x, y, z, gx, gy, gz)
+    if has_a:
         f1 = 2.0 * (x * z - w * y) - ax          # eq. 6.10
         f2 = 2.0 * (w * x + y * z) - ay
         f3 = 2.0 * (0.5 - x * x - y * y) - az
@@ -118,16 +140,15 @@ def step_full(q, gyro, a, beta, dt):
             dx -= k * s1
             dy -= k * s2
             dz -= k * s3
-    return _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
+    return _normalise4_k(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
 
 
-def step_thesis(q, gyro, a, beta, dt):
+@njit(_STEP_SIG)
+def _step_thesis_k(w, x, y, _z, gx, gy, _gz, has_a, ax, ay, az, beta, dt):
     """One step constrained to q4 = 0 (eq. 6.15–6.18), ω_z = 0 (§6.2.3)."""
-    w, x, y, _ = q
     z = 0.0
-    dw, dx, dy, _dz = _gyro_rate((w, x, y, z), gyro[0], gyro[1], 0.0)
-    if a is not None:
-        ax, ay, az = a
+    dw, dx, dy, _dz = _gyro_rate_k(w, x, y, z, gx, gy, 0.0)
+    if has_a:
         f1 = -2.0 * w * y - ax                   # eq. 6.17
         f2 = 2.0 * w * x - ay
         f3 = 2.0 * (0.5 - x * x - y * y) - az
@@ -142,7 +163,29 @@ def step_thesis(q, gyro, a, beta, dt):
             dx -= k * s1
             dy -= k * s2
     # q4 stays 0 by construction (eq. 6.15): the gyro term's q4 part is dropped.
-    return _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, 0.0)
+    return _normalise4_k(w + dw * dt, x + dx * dt, y + dy * dt, 0.0)
+
+
+def _run_step(kernel, q, gyro, a, beta, dt):
+    if a is None:
+        has_a, ax, ay, az = False, 0.0, 0.0, 0.0
+    else:
+        has_a, ax, ay, az = True, float(a[0]), float(a[1]), float(a[2])
+    ok, w, x, y, z = kernel(float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(gyro[0]), float(gyro[1]),
+                            float(gyro[2]), has_a, ax, ay, az, float(beta), float(dt))
+    if not ok:
+        raise FloatingPointError("quaternion collapsed")
+    return w, x, y, z
+
+
+def step_full(q, gyro, a, beta, dt):
+    """One standard Madgwick IMU step; ``a`` normalised accel or None (gyro only)."""
+    return _run_step(_step_full_k, q, gyro, a, beta, dt)
+
+
+def step_thesis(q, gyro, a, beta, dt):
+    """One step constrained to q4 = 0 (eq. 6.15–6.18), ω_z = 0 (§6.2.3)."""
+    return _run_step(_step_thesis_k, q, gyro, a, beta, dt)
 
 
 def step_projected(q, gyro, a, beta, dt):
