@@ -2,14 +2,15 @@
 
 Why numba: it installs from PyPI as wheels (numba + llvmlite, no compiler on the machine),
 and the compiled function *is* the Python source (one source per algorithm: the same
-function runs interpreted under ``NUMBA_DISABLE_JIT=1``, which the tests can use to read
-it). Settings, stated once:
+function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
 
 * an explicit signature per function, so it is compiled when its module is imported — at
   a service's start, counted in its start time — and a call with other types is a
   TypeError, never a compilation on the real-time path;
-* ``cache=True``: the machine code is kept beside the source (``__pycache__``, or numba's
-  per-user cache when the install is read-only), so a later start loads it in milliseconds;
+* ``cache=True``: the machine code is kept beside the source (``__pycache__``; numba's
+  per-user cache, or ``NUMBA_CACHE_DIR``, when the install is read-only), so a later start
+  loads it instead of compiling (the image caches it at build, services/Dockerfile); where
+  nothing is writable it is compiled at every start, still before the first sample;
 * no ``fastmath``: IEEE arithmetic in the source's order, so the compiled path matches the
   interpreted one (and the golden traces of tests/golden) to rounding.
 """
@@ -22,4 +23,11 @@ __all__ = ["njit", "numba"]
 
 def njit(signature):
     """``numba.njit(signature, cache=True, nogil=True)``: compiled at import (see above)."""
-    return numba.njit(signature, cache=True, nogil=True)
+    def wrap(fn):
+        try:
+            return numba.njit(signature, cache=True, nogil=True)(fn)
+        except RuntimeError as e:      # numba: "cannot cache function ...: no locator available"
+            if "cannot cache" not in str(e):
+                raise
+            return numba.njit(signature, nogil=True)(fn)
+    return wrap
