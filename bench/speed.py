@@ -1,11 +1,16 @@
 """Speed (issue 18, point 5): the cores today against the Python before issue 18, side by side.
 
-    .venv/bin/python bench/speed.py [--base 2aaace1] [--rounds 2] [--out bench/results/speed.md]
+    .venv/bin/python bench/speed.py [--base 2aaace1] [--prev COMMIT] [--rounds 2] [--out bench/results/speed.md]
 
 The same measurements run in child processes on two source trees: ``base`` (the commit
 before issue 18's changes, unpacked with ``git archive`` into a temporary directory and put
 first on PYTHONPATH) and this tree, alternating ``--rounds`` times (a shared machine's load
-moves; each figure is the best round). Measured in each child:
+moves; each figure is the best round); with ``--prev`` a third tree (the previous step of
+the work, e.g. the main branch before a merge) runs in the same rounds and gets its own
+column. Measured in each child:
+
+- the start: importing the cores and the in-process pipeline (numba's compiled kernels are
+  compiled or loaded from their cache here, robovie/jit.py), CPU and wall seconds;
 
 - per-stage µs per update (p50/p90) in the in-process pipeline on the kinematic simulated
   walk of tests/golden (``ClosedLoop``, 6° incline, 8 s): the bridge's cycle (USB codec,
@@ -194,9 +199,18 @@ def simrun_rt() -> dict:
             "fell": s.fell, "progress_m": s.progress_m}
 
 
+def start_cost() -> dict:
+    """Import the cores and the in-process pipeline (what a service's start imports)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    import robovie.fusion.factory  # noqa: F401
+    import robovie.physics.lockstep  # noqa: F401
+    import robovie.stages.loop  # noqa: F401
+    return {"cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - w0}
+
+
 def child(out_path: str) -> int:
     import robovie
-    res = {"robovie_file": robovie.__file__}
+    res = {"robovie_file": robovie.__file__, "start": start_cost()}
     for name, fn in (("stages", stage_costs), ("filters", filter_costs), ("helpers", helper_costs),
                      ("replay", replay_rt), ("simrun", simrun_rt)):
         res[name] = fn()
@@ -237,57 +251,93 @@ def _best(runs: list[dict], path: tuple, low=True):
     return (min(vals) if low else max(vals)) if vals else None
 
 
-def report(base: list[dict], new: list[dict], args, load: str) -> str:
+def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] | None = None) -> str:
+    P = bool(prev)
+    pc = f"prev (`{args.prev}`)" if P else ""
+
+    def cols(path, fmt, low=True):
+        """base, [prev,] now cells and the speed-ups now vs base [and vs prev]."""
+        b, n = _best(base, path, low), _best(new, path, low)
+        p = _best(prev, path, low) if P else None
+        if b is None or n is None:
+            return None
+        sp = (lambda x, y: x / y) if low else (lambda x, y: y / x)
+        cells = [fmt.format(b)] + ([fmt.format(p) if p is not None else "—"] if P else []) + [fmt.format(n)]
+        ups = [f"{sp(b, n):.2f}×"] + ([f"{sp(p, n):.2f}×" if p is not None else "—"] if P else [])
+        return cells, ups, (b, p, n)
+
+    head_vals = "| base | " + (f"prev | " if P else "") + "now |"
+    head_ups = " vs base |" + (" vs prev |" if P else "")
+    rule = lambda n: "|" + "---|" * n       # noqa: E731
     L = ["# Speed: the cores against the Python before issue 18", "",
-         f"`bench/speed.py --base {args.base} --rounds {args.rounds}`: each figure is the best of "
-         f"{args.rounds} rounds, the base tree (`{args.base}`, git archive) and this tree alternating in child "
-         "processes. **The machine was shared and loaded** (2 cores, other sessions' tests running; "
+         f"`bench/speed.py --base {args.base}" + (f" --prev {args.prev}" if P else "") + f" --rounds {args.rounds}`: "
+         f"each figure is the best of {args.rounds} rounds, the base tree (`{args.base}`, the Python before issue 18)"
+         + (f", the previous step (`{args.prev}`)" if P else "") + " and this tree alternating in child "
+         "processes (git archive). **The machine was shared and loaded** (2 cores, other sessions' tests running; "
          f"load average at the start: {load}): absolute µs and wall-clock factors are pessimistic and noisy, "
          "the ratios within one table are what to read. Per-call costs are this process's CPU time "
          "(`time.process_time`), which leaves out the other processes' turns but not their cache "
          "pressure; the real-time factors are given by wall and by CPU time.", ""]
+    L += ["## Start: importing the cores and the in-process pipeline (numba kernels compiled or loaded here)", "",
+          "| | " + head_vals[2:] + head_ups, rule(3 + P + 1 + P)]
+    for k in ("cpu_s", "wall_s"):
+        r = cols(("start", k), "{:.2f} s")
+        if r:
+            L.append(f"| {k.replace('_s', '')} | " + " | ".join(r[0]) + " | " + " | ".join(r[1]) + " |")
+    L += ["", "A speed-up below 1 is the price of the compiled kernels at start: loading numba and the "
+          "cached machine code (compiling them when there is no cache yet takes seconds more, once).", ""]
     L += ["## Per-stage µs per update in the in-process pipeline (kinematic walk, 6°, 8 s)", "",
-          "| stage call | calls | base p50 | now p50 | base p90 | now p90 | speed-up (p50) |", "|---|---|---|---|---|---|---|"]
+          "| stage call | calls | base p50 | " + ("prev p50 | " if P else "") + "now p50 | base p90 | "
+          + ("prev p90 | " if P else "") + "now p90 | p50" + head_ups, rule(2 + 2 * (2 + P) + 1 + P)]
     keys = [k for k in new[0]["stages"] if not k.startswith("_")]
     for k in keys:
-        b50, n50 = _best(base, ("stages", k, "p50_us")), _best(new, ("stages", k, "p50_us"))
-        b90, n90 = _best(base, ("stages", k, "p90_us")), _best(new, ("stages", k, "p90_us"))
-        if b50 is None or n50 is None:
+        r50, r90 = cols(("stages", k, "p50_us"), "{:.1f}"), cols(("stages", k, "p90_us"), "{:.1f}")
+        if r50 is None or r90 is None:
             continue
-        L.append(f"| `{k}` | {new[0]['stages'][k]['n']} | {b50:.1f} | {n50:.1f} | {b90:.1f} | {n90:.1f} | "
-                 f"{b50 / n50:.2f}× |")
-    bc, nc = _best(base, ("stages", "_loop", "cpu_s")), _best(new, ("stages", "_loop", "cpu_s"))
-    L += ["", f"Whole loop: {bc:.2f} → {nc:.2f} CPU s for 8 s simulated ({8 / bc:.1f}× → {8 / nc:.1f}× real time "
-          f"by CPU, {bc / nc:.2f}×).", ""]
+        L.append(f"| `{k}` | {new[0]['stages'][k]['n']} | " + " | ".join(r50[0]) + " | " + " | ".join(r90[0])
+                 + " | " + " | ".join(r50[1]) + " |")
+    r = cols(("stages", "_loop", "cpu_s"), "{:.2f}")
+    if r:
+        (bc, pcv, nc) = r[2]
+        L += ["", f"Whole loop: {bc:.2f} → " + (f"{pcv:.2f} → " if P and pcv else "") + f"{nc:.2f} CPU s for 8 s "
+              f"simulated ({8 / bc:.1f}× → " + (f"{8 / pcv:.1f}× → " if P and pcv else "") + f"{8 / nc:.1f}× real "
+              f"time by CPU; {bc / nc:.2f}× vs base" + (f", {pcv / nc:.2f}× vs prev" if P and pcv else "") + ").", ""]
     L += ["## Orientation filter per sample: BROAD trial 01, 15 s, gz dropped", "",
-          "| implementation | base µs | now µs | speed-up | now ÷ imufusion |", "|---|---|---|---|---|"]
+          "| implementation | " + head_vals[2:] + head_ups + " now ÷ imufusion |", rule(2 + P + 1 + P + 1 + 1)]
     imuf = _best(new, ("filters", "imufusion Ahrs.update_no_magnetometer"))
     for k in new[0]["filters"]:
-        b, n = _best(base, ("filters", k)), _best(new, ("filters", k))
-        ratio = f"{n / imuf:.1f}×" if imuf else "—"
-        L.append(f"| {k} | {b:.2f} | {n:.2f} | {b / n:.2f}× | {ratio} |")
-    L += ["", "## Helpers, µs per call", "", "| call | base | now | speed-up |", "|---|---|---|---|"]
+        r = cols(("filters", k), "{:.2f}")
+        if r is None:
+            continue
+        ratio = f"{r[2][2] / imuf:.1f}×" if imuf else "—"
+        L.append(f"| {k} | " + " | ".join(r[0]) + " | " + " | ".join(r[1]) + f" | {ratio} |")
+    L += ["", "(µs per sample; imufusion and vqf are the same C/C++ in every tree: their columns show the "
+          "load's noise.)", ""]
+    L += ["## Helpers, µs per call", "", "| call | " + head_vals[2:] + head_ups, rule(1 + 2 + P + 1 + P)]
     for k in new[0]["helpers"]:
-        b, n = _best(base, ("helpers", k)), _best(new, ("helpers", k))
-        L.append(f"| {k} | {b:.2f} | {n:.2f} | {b / n:.2f}× |")
-    L += ["", "## Real-time factors", "", "| run | base (wall) | now (wall) | base (CPU) | now (CPU) | speed-up (CPU) |",
-          "|---|---|---|---|---|---|"]
+        r = cols(("helpers", k), "{:.2f}")
+        if r:
+            L.append(f"| {k} | " + " | ".join(r[0]) + " | " + " | ".join(r[1]) + " |")
+    L += ["", "## Real-time factors (simulated or recorded seconds per second)", "",
+          "| run | clock | " + head_vals[2:] + head_ups, rule(2 + 2 + P + 1 + P)]
     for name, key in (("`replay-pipeline` (8 s of the walk's raw IMU, MCAP in and out)", "replay"),
                       ("`sim-run --sim physics` (6° uphill, 10 s walk + 4.5 s stand/blend)", "simrun")):
-        bw, nw = _best(base, (key, "rt_wall"), low=False), _best(new, (key, "rt_wall"), low=False)
-        bcpu, ncpu = _best(base, (key, "rt_cpu"), low=False), _best(new, (key, "rt_cpu"), low=False)
-        L.append(f"| {name} | {bw:.1f}× | {nw:.1f}× | {bcpu:.1f}× | {ncpu:.1f}× | {ncpu / bcpu:.2f}× |")
+        for clock in ("rt_cpu", "rt_wall"):
+            r = cols((key, clock), "{:.1f}×", low=False)
+            if r:
+                L.append(f"| {name} | {'CPU' if clock == 'rt_cpu' else 'wall'} | " + " | ".join(r[0]) + " | "
+                         + " | ".join(r[1]) + " |")
+    sim, rep = _best(new, ("simrun", "rt_cpu"), low=False), _best(new, ("replay", "rt_cpu"), low=False)
+    tilt = _best(new, ("filters", "robovie tilt filter.update"))
+    met = lambda ok: "**met**" if ok else "**not met**"       # noqa: E731
     L += ["", "## Targets of issue 18", "",
-          f"- `sim-run --sim physics` ≥ 20× real time: **not met** ({_best(new, ('simrun', 'rt_cpu'), low=False):.1f}× by CPU).",
-          f"- `replay-pipeline` ≥ 300× real time: **not met** ({_best(new, ('replay', 'rt_cpu'), low=False):.1f}× by CPU).",
-          f"- FusionCore ≤ 3× imufusion: **not met** (the tilt filter alone is "
-          f"{_best(new, ('filters', 'robovie tilt filter.update')) / imuf:.0f}× imufusion's per-sample cost)."
-          if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed.",
-          "- What was done: the hot small-vector helpers in plain float math (no numpy dispatch on 3- and "
-          "4-vectors), the slope Kalman filter as two scalar filters (filterpy left as the test reference). "
-          "No compiled code yet; what is left is Python interpretation in the filters (the tilt EKF is "
-          "plain floats already), the bus validation of every in-process message, the USB codec and the "
-          "board: the compiled-core step of the issue.", ""]
+          f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
+          f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU).",
+          (f"- FusionCore ≤ 3× imufusion: {met(False)} (the tilt filter's update alone is "
+           f"{tilt / imuf:.0f}× imufusion's per-sample cost; FusionCore adds the conditioning and the stage "
+           "around it, `fusion.on` above)." if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
+          "- The slope table over 16 seeds in ≤ 15 min, `.ci/run` in ≤ 6 min: not measured here "
+          "(they follow from the sim-run factor, far from its target).", ""]
     return "\n".join(L)
 
 
@@ -295,6 +345,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--child", metavar="OUT_JSON", help=argparse.SUPPRESS)
     ap.add_argument("--base", default="2aaace1", help="the commit before issue 18 (default 2aaace1)")
+    ap.add_argument("--prev", default=None, help="a third tree: the previous step (e.g. main before a merge)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", default=str(HERE / "results" / "speed.md"))
     args = ap.parse_args(argv)
@@ -302,19 +353,24 @@ def main(argv=None) -> int:
         return child(args.child)
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
     base_src = unpack_base(args.base)
-    base, new = [], []
+    prev_src = unpack_base(args.prev) if args.prev else None
+    base, new, prev = [], [], []
     for r in range(args.rounds):
         print(f"round {r + 1}: base", file=sys.stderr, flush=True)
         base.append(run_child(base_src))
         assert base[-1]["robovie_file"].startswith(str(base_src)), base[-1]["robovie_file"]
+        if prev_src is not None:
+            print(f"round {r + 1}: prev", file=sys.stderr, flush=True)
+            prev.append(run_child(prev_src))
+            assert prev[-1]["robovie_file"].startswith(str(prev_src)), prev[-1]["robovie_file"]
         print(f"round {r + 1}: now", file=sys.stderr, flush=True)
         new.append(run_child(None))
         assert not new[-1]["robovie_file"].startswith(str(base_src))
-    text = report(base, new, args, load)
+    text = report(base, new, args, load, prev)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"base": base, "now": new}, indent=1))
+    out.with_suffix(".json").write_text(json.dumps({"base": base, "prev": prev, "now": new}, indent=1))
     print(text)
     return 0
 
