@@ -338,6 +338,26 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
            "around it, `fusion.on` above)." if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
           "- The slope table over 16 seeds in ≤ 15 min, `.ci/run` in ≤ 6 min: not measured here "
           "(they follow from the sim-run factor, far from its target).", ""]
+    L += ["## What each step did, and where the time goes now", "",
+          "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
+          "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
+          "- Step 2 (this tree): every schema validates through per-field functions built once (an "
+          "accepting path that only takes what is plainly valid; anything else goes to the full check, "
+          "which gives the verdict and its message: same refusals, tests/unit/test_bus_fast_validate.py), "
+          "the publisher name and derived id cached; the tilt EKF and the Madgwick thesis/full steps "
+          "compiled with numba (robovie/jit.py: explicit signatures, compiled or loaded at import, i.e. "
+          "at a service's start, cache=True, no fastmath; the kernels are the algorithms' only source). "
+          "Golden traces (tests/golden) unchanged within 1e-9.",
+          "- Where the time goes now (cProfile of `sim-run --sim physics` 6° uphill, share of the event "
+          "loop): the bridge's cycle 33 % (pyusb's real code path into the simulated board, the MuJoCo "
+          "body's step 15 %, of it `mj_step` 6 %), fusion 18 % (the EKF step, kernel and adapter, is ~10 % of it: the rest is "
+          "the Python around it — conditioning, rest detection, the filter's per-sample bookkeeping, small "
+          "numpy products), slope estimator 18 % (forward kinematics and the frames helpers in Python), "
+          "the bus contract per message 11 %, corrector 5 %. The profile is flat: no single function "
+          "above 7 %. The targets need each core's whole per-sample path compiled as one kernel "
+          "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
+          "batch entry points of the issue, not more per-function kernels: a numba call from Python "
+          "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
     return "\n".join(L)
 
 
@@ -348,9 +368,16 @@ def main(argv=None) -> int:
     ap.add_argument("--prev", default=None, help="a third tree: the previous step (e.g. main before a merge)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", default=str(HERE / "results" / "speed.md"))
+    ap.add_argument("--render", metavar="JSON", help="write the report again from a run's .json, measuring nothing")
     args = ap.parse_args(argv)
     if args.child:
         return child(args.child)
+    if args.render:
+        d = json.loads(Path(args.render).read_text())
+        text = report(d["base"], d["now"], args, d.get("load", "?"), d.get("prev") or None)
+        Path(args.out).write_text(text)
+        print(text)
+        return 0
     load = " ".join(Path("/proc/loadavg").read_text().split()[:3]) if Path("/proc/loadavg").exists() else "?"
     base_src = unpack_base(args.base)
     prev_src = unpack_base(args.prev) if args.prev else None
@@ -370,7 +397,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"base": base, "prev": prev, "now": new}, indent=1))
+    out.with_suffix(".json").write_text(json.dumps({"base": base, "prev": prev, "now": new, "load": load}, indent=1))
     print(text)
     return 0
 
