@@ -1,0 +1,52 @@
+"""The compiled kernels (robovie/jit.py, issue 18): compiled once, at import, never again.
+
+Each kernel has one explicit signature, so its machine code exists as soon as its module
+is imported (a service's start); running every filter mode over awkward input (gaps, no
+accelerometer, a zero sample, NaN gyro, a huge rate) must not add a second compilation —
+nothing is compiled on the real-time path — and the results stay finite unit quaternions.
+"""
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from robovie.fusion import madgwick, tilt
+from robovie.fusion.factory import make_filter
+from robovie.fusion.settings import FILTER_MODES, filter_settings
+
+KERNELS = {"tilt._advance_kernel": tilt._advance_kernel, "tilt._project": tilt._project,
+           "tilt._rodrigues": tilt._rodrigues, "tilt._tangent_basis": tilt._tangent_basis,
+           "madgwick._step_full_k": madgwick._step_full_k, "madgwick._step_thesis_k": madgwick._step_thesis_k,
+           "madgwick._normalise4_k": madgwick._normalise4_k, "madgwick._gyro_rate_k": madgwick._gyro_rate_k}
+
+
+def _signatures():
+    return {name: list(k.signatures) for name, k in KERNELS.items()}
+
+
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
+def test_every_kernel_is_compiled_at_import_with_its_one_signature():
+    assert {n: len(s) for n, s in _signatures().items()} == {n: 1 for n in KERNELS}
+
+
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
+@pytest.mark.parametrize("mode", FILTER_MODES)
+def test_running_a_filter_compiles_nothing_more(mode):
+    before = _signatures()
+    f = make_filter(filter_settings(mode=mode))
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for i in range(400):
+        t += 0.005 if i % 97 else 0.4                          # a gap now and then: re-initialisation
+        gyro = rng.normal(0.0, 0.3, 3)
+        acc = np.array([0.3, -0.2, 9.7]) + rng.normal(0.0, 0.5, 3)
+        if i % 50 == 7:
+            acc = np.zeros(3)                                   # no correction
+        if i % 61 == 5:
+            gyro = np.array([math.nan, 0.0, 0.0])              # rejected
+        if i % 83 == 11:
+            gyro = np.array([40.0, -35.0, 0.0])                # a violent rate
+        q = f.update(t, gyro, acc)
+        assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-9
+    assert _signatures() == before
