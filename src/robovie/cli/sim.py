@@ -66,6 +66,9 @@ def run(args) -> int:
     truth_pub = svc.publisher(bus.SIM_TRUTH)
     svc.log.info("simulated Robovie-X (%s body, scenario %s) on %s%s", s["body"], s["scenario"], s["socket"],
                  "" if s["usb_fault"] == "none" else f" with the USB fault {s['usb_fault']!r}")
+    if getattr(board, "physics", None) is not None:      # which robot (issue 19): every drawn value, for a dataset
+        import json
+        svc.log.info("robot: %s", json.dumps(board.physics.robot_params, sort_keys=True))
 
     def publish_truth(now: float) -> None:
         truth_pub.put(truth_message(now, server.truth()))

@@ -5,8 +5,9 @@ The simulated board (physics: MuJoCo, or the kinematic body) and the services' f
 loop on a simulated clock, as fast as the machine allows: what ``robovie up`` runs, without
 the processes. It is :func:`robovie.physics.lockstep.run_lockstep`, the function the slope
 benchmark (bench/slopes/run.py) and the tests call. Prints one summary (one JSON line with
-``--json``): fell, fall_cause, progress_m, sim_s, wall_s, rt_factor and the torso's
-mean/max pitch and roll while walking.
+``--json``): fell, fall_cause, progress_m, sim_s, wall_s, rt_factor, the torso's
+mean/max pitch and roll while walking, and ``robot``: which robot it was (``--robot``:
+its kind, seed and every randomised value, so a dataset says which robot made it).
 """
 from __future__ import annotations
 
@@ -25,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--slope", type=float, default=None, metavar="DEG",
                    help="the scenario's slope in degrees (default: the scenario's own; inclines 0)")
     p.add_argument("--seed", type=int, default=0, help="IMU noise and the physics robot's spread (default 0)")
+    p.add_argument("--robot", choices=("nominal", "spread", "randomised"), default=None,
+                   help="which robot the seed is (physics): nominal (the thesis' robot), spread (issue 8's small "
+                        "spread) or randomised (issue 19: robovie/physics/randomisation.toml, with a jittered bus "
+                        "hop); default config/sim.toml's (spread)")
     p.add_argument("--corrections", choices=("on", "off"), default="on", help="the corrector (default on)")
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
                    help="walking time after the stand and blend of config/sim.toml (default 10 s)")
@@ -52,7 +57,7 @@ def run(args) -> int:
         print(f"robovie sim-run: --set: {e}", file=sys.stderr)
         return 2
     s = run_lockstep(args.scenario, args.seed, slope_deg=args.slope, corrections=args.corrections == "on",
-                     duration_s=args.duration, overrides=args.overrides, body=args.sim)
+                     duration_s=args.duration, overrides=args.overrides, body=args.sim, robot=args.robot)
     d = s.sim_run_summary()
     if args.json:
         print(json.dumps(d, allow_nan=False, default=str) if _finite(d) else json.dumps(_nan_to_none(d)))
@@ -63,8 +68,20 @@ def run(args) -> int:
           + f"; progress {_fmt(d['progress_m'], ' m')}; torso pitch mean {_fmt(d['torso_pitch_mean_deg'], '°')}"
           f" max {_fmt(d['torso_pitch_max_deg'], '°')}, roll mean {_fmt(d['torso_roll_mean_deg'], '°')}"
           f" max {_fmt(d['torso_roll_max_deg'], '°')}; {d['sim_s']:.1f} s simulated in {d['wall_s']:.2f} s"
-          f" ({d['rt_factor']:.1f}× real time)")
+          f" ({d['rt_factor']:.1f}× real time); robot {_robot_line(d['robot'])}")
     return 0
+
+
+def _robot_line(r: dict) -> str:
+    """The robot in a few words (the JSON has every drawn value)."""
+    parts = [r.get("robot", "?")] + ([f"seed {r['seed']}"] if r.get("seed") is not None else [])
+    if "ground_friction" in r:
+        parts.append(f"μ {r['ground_friction']:.2f}")
+    if "total_mass_kg" in r:
+        parts.append(f"{r['total_mass_kg'] * 1e3:.0f} g")
+    if "bus_jitter_mean_s" in r:
+        parts.append(f"bus jitter mean {r['bus_jitter_mean_s'] * 1e3:.2f} ms")
+    return ", ".join(parts)
 
 
 def _finite(d) -> bool:

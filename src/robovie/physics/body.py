@@ -37,9 +37,12 @@ class PhysicsBody:
     """The robot in MuJoCo on a floor.
 
     ``floor``: a :class:`robovie.physics.mjcf.Floor`; ``tilt_fn(t_s) -> (pitch, roll)``
-    drives a ``moving`` floor (hand tilt).  ``perturb``: per-servo arrays
-    ``offset_deg``, ``kp_scale``, ``torque_scale`` (len 17, board order) and a
-    ``friction_scale`` float, or None for the nominal robot.
+    drives a ``moving`` floor (hand tilt).  ``perturb``: the seed's robot, or None for the
+    nominal one: per servo (arrays in board order or {joint: value}) ``offset_deg``,
+    ``kp_scale``, ``torque_scale``, ``damping_scale``; ``friction_scale`` (relative) or
+    ``ground_friction`` (μ); ``link_mass_scale`` ({body: factor}) and
+    ``torso_mass_delta_kg`` (:mod:`robovie.physics.randomisation`). ``robot_params``: what
+    the run's summary reports about this robot (set by :func:`robovie.physics.factory.physics_body`).
     """
 
     def __init__(self, model=None, cfg: dict | None = None, floor: Floor | None = None,
@@ -73,19 +76,8 @@ class PhysicsBody:
                        if self.floor.kind == "moving" else None)
         self.pivot = np.asarray(cfg["floor"]["pivot_m"], dtype=float)
 
-        s, n = cfg["servo"], len(self.names)
-        p = perturb or {}
-        self.kp = float(s["kp_nm_per_rad"]) * np.asarray(p.get("kp_scale", np.ones(n)), dtype=float)
-        self.tau_max = float(s["stall_torque_nm"]) * np.asarray(p.get("torque_scale", np.ones(n)), dtype=float)
-        self.cal_offset = np.radians(np.asarray(p.get("offset_deg", np.zeros(n)), dtype=float))
-        self.deadband = math.radians(float(s["deadband_deg"]))
-        self.backlash = math.radians(float(s["backlash_deg"]))
-        m.actuator_ctrlrange[self._act] = np.column_stack([-self.tau_max, self.tau_max])
-        fscale = float(p.get("friction_scale", 1.0))
-        for side in SIDES:
-            m.geom_friction[self._foot_geom[side], 0] *= fscale
-        for gid in self._floor_geoms:
-            m.geom_friction[gid, 0] *= fscale
+        self._apply_robot(perturb or {})
+        self.robot_params: dict = {"robot": "nominal" if not perturb else "custom"}
 
         self.dt = float(m.opt.timestep)
         self.servo_period_s = 1.0 / float(cfg["sim"]["servo_update_hz"])
@@ -116,6 +108,64 @@ class PhysicsBody:
         self._omega = self.d.sensordata[self._gyr_adr:self._gyr_adr + 3].copy()
 
     # --- set-up ---------------------------------------------------------------------------
+    def _per_joint(self, v, default: float) -> np.ndarray:
+        """A per-servo value as an array in board order: an array, a {joint: value} dict
+        (joints it does not name keep ``default``) or nothing."""
+        n = len(self.names)
+        if v is None:
+            return np.full(n, float(default))
+        if isinstance(v, dict):
+            unknown = set(v) - set(self.names)
+            if unknown:
+                raise ValueError(f"unknown joint(s) {sorted(unknown)}")
+            return np.array([float(v.get(name, default)) for name in self.names])
+        return np.asarray(v, dtype=float).reshape(n).copy()
+
+    def _apply_robot(self, p: dict) -> None:
+        """The seed's robot (:mod:`robovie.physics.randomisation`). Where each value goes, and
+        why there (MuJoCo reads these mjModel fields at every step, so setting them after the
+        compile takes effect; tests/unit/test_physics_randomisation.py checks each one):
+        servo gain, strength and calibration offset in this body's own servo model; damping
+        (back-EMF) in ``dof_damping``; friction in ``geom_friction`` of the soles and the
+        floor (a contact takes the larger of its two geoms'); masses in ``body_mass`` with
+        ``body_inertia`` scaled alike, then ``mj_setConst`` for the derived constants."""
+        m, s = self.m, self.cfg["servo"]
+        self.kp = float(s["kp_nm_per_rad"]) * self._per_joint(p.get("kp_scale"), 1.0)
+        self.tau_max = float(s["stall_torque_nm"]) * self._per_joint(p.get("torque_scale"), 1.0)
+        self.cal_offset = np.radians(self._per_joint(p.get("offset_deg"), 0.0))
+        self.deadband = math.radians(float(s["deadband_deg"]))
+        self.backlash = math.radians(float(s["backlash_deg"]))
+        m.actuator_ctrlrange[self._act] = np.column_stack([-self.tau_max, self.tau_max])
+        m.dof_damping[self._vadr] *= self._per_joint(p.get("damping_scale"), 1.0)
+        sliding = [self._foot_geom[side] for side in SIDES] + sorted(self._floor_geoms)
+        if "ground_friction" in p:
+            mu = float(p["ground_friction"])
+            if not (mu > 0 and math.isfinite(mu)):
+                raise ValueError(f"ground friction must be > 0, not {mu}")
+            m.geom_friction[sliding, 0] = mu
+        else:
+            m.geom_friction[sliding, 0] *= float(p.get("friction_scale", 1.0))
+        scale = dict(p.get("link_mass_scale") or {})
+        if p.get("torso_mass_delta_kg"):
+            nominal = float(m.body_mass[self._torso])
+            scale["torso"] = scale.get("torso", 1.0) * (nominal + float(p["torso_mass_delta_kg"])) / nominal
+        if scale:
+            for name, f in scale.items():
+                b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+                if b <= 0 or m.body_mocapid[b] >= 0:
+                    raise ValueError(f"no robot link named {name!r}")
+                if not (f > 0 and math.isfinite(f)):
+                    raise ValueError(f"mass scale of {name} must be > 0, not {f}")
+                m.body_mass[b] *= f
+                m.body_inertia[b] *= f
+            mujoco.mj_setConst(m, self.d)
+
+    def link_names(self) -> list[str]:
+        """The robot's MuJoCo bodies (world and the floor excluded), in model order."""
+        m = self.m
+        return [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(1, m.nbody)
+                if m.body_mocapid[b] < 0 and m.body_rootid[b] == self._torso]
+
     def _joints_rad(self, qpos) -> np.ndarray:
         return np.asarray(qpos[self._qadr], dtype=float).copy()
 

@@ -21,12 +21,29 @@ def make_perturbation(cfg: dict, n_joints: int, seed: int | None) -> dict | None
             "friction_scale": float(np.clip(1.0 + rng.normal(0.0, float(p["friction_sigma_rel"])), 0.5, 1.5))}
 
 
-def physics_body(scenario: dict, perturb_seed: int | None, model, physics_cfg: dict | None = None):
+def physics_body(scenario: dict, seed: int | None, model, physics_cfg: dict | None = None,
+                 robot: str = "spread", randomisation_cfg: dict | None = None):
     """(PhysicsBody on the scenario's floor, the rate the board steps it at).
 
     ``scenario``: a normalised dict (:func:`robovie.physics.scenarios.scenario_dict`);
-    ``perturb_seed``: the robot's spread (servo offsets, strength, friction), None = nominal."""
+    ``robot``: ``nominal``, ``spread`` (issue 8: servo offsets, strength, friction) or
+    ``randomised`` (issue 19: randomisation.toml) of ``seed``; ``seed=None`` = nominal.
+    The body's ``robot_params`` says which robot it is (every drawn value)."""
+    from robovie.physics.mjcf import link_names
+    from robovie.physics.randomisation import check_robot, draw_robot, load_randomisation_config, robot_report
+
+    check_robot(robot)
     pcfg = physics_cfg or load_physics_config()
     floor, tilt_fn = floor_for(scenario, pcfg)
-    pert = make_perturbation(pcfg, len(model.joints), perturb_seed)
-    return PhysicsBody(model, pcfg, floor, tilt_fn=tilt_fn, perturb=pert), float(pcfg["sim"]["body_rate_hz"])
+    kind = "nominal" if seed is None else robot
+    if kind == "randomised":
+        pert = draw_robot(randomisation_cfg or load_randomisation_config(), seed, model.joints, link_names())
+    elif kind == "spread":
+        pert = make_perturbation(pcfg, len(model.joints), seed)
+    else:
+        pert = None
+    body = PhysicsBody(model, pcfg, floor, tilt_fn=tilt_fn, perturb=pert)
+    if kind == "spread":     # by joint, as the randomised robot's
+        pert = {k: (dict(zip(model.joints, v.tolist())) if isinstance(v, np.ndarray) else v) for k, v in pert.items()}
+    body.robot_params = robot_report(kind, None if kind == "nominal" else seed, pert, body)
+    return body, float(pcfg["sim"]["body_rate_hz"])

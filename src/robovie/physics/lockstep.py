@@ -52,6 +52,8 @@ class RunSummary:
     torso_roll_mean_deg: float = math.nan
     torso_roll_max_deg: float = math.nan
     body: str = "physics"          # physics (MuJoCo) | kinematic (feet on the plane: no fall, no progress)
+    robot: dict = field(default_factory=dict)   # which robot: its kind, seed and every drawn value
+                                                # (robovie.physics.randomisation.robot_report)
     wall_s: float = 0.0
     cpu_s: float = 0.0             # this process's CPU time over the run (a loaded machine's wall time is longer)
     extra: dict = field(default_factory=dict)
@@ -86,17 +88,21 @@ class RunSummary:
                 "rt_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
                 "cpu_s": self.cpu_s,
                 "torso_pitch_mean_deg": self.torso_pitch_mean_deg, "torso_pitch_max_deg": self.torso_pitch_max_deg,
-                "torso_roll_mean_deg": self.torso_roll_mean_deg, "torso_roll_max_deg": self.torso_roll_max_deg}
+                "torso_roll_mean_deg": self.torso_roll_mean_deg, "torso_roll_max_deg": self.torso_roll_max_deg,
+                "robot": self.robot}
 
 
 def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = None, corrections: bool = True,
                  duration_s: float = 20.0, overrides=(), stand_s: float | None = None,
-                 blend_s: float | None = None, walk: str = "", perturb: bool = True, oracle: tuple = (),
+                 blend_s: float | None = None, walk: str = "", robot: str | None = None, oracle: tuple = (),
                  trace: bool = False, stop_on_fall: bool = True, on_tick=None,
                  bus_delay_s: float | None = None, sim_overrides=(), taps=(), body: str = "physics") -> RunSummary:
     """One deterministic run; see the module docstring. ``body``: ``physics`` (MuJoCo) or
     ``kinematic`` (robovie.sim.body: the stance foot flat on the plane, so no fall and no
-    progress: ``progress_m`` is NaN). ``overrides``:
+    progress: ``progress_m`` is NaN). ``robot``: ``nominal`` | ``spread`` | ``randomised``
+    (:mod:`robovie.physics.randomisation`; None = config/sim.toml's); the randomised robot's
+    bus hops are jittered too (:class:`~robovie.physics.randomisation.BusJitter`), also with
+    the kinematic body, whose robot is otherwise the model's. ``overrides``:
     ``SERVICE:section.key=value`` texts for the stages; ``sim_overrides``: ``sim.key=value``
     for the board (config/sim.toml). ``trace=True`` keeps a trace at the motor rate
     (truth, estimate, offsets) in ``summary.extra["trace"]``; ``on_tick(t_s, body)`` is
@@ -112,8 +118,16 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     s = sim_config(list(sim_overrides))["sim"]
     kw = {k: v for k, v in (("stand_s", stand_s), ("blend_s", blend_s)) if v is not None}
     spec = board_spec_from_config(s, body=body, scenario=scenario, seed=int(seed), slope_deg=slope_deg,
-                                  perturb=perturb, walk=walk or s["walk"], **kw)
-    p, board = sim_pipeline(spec, overrides, corrections=corrections, oracle=oracle, bus_delay_s=bus_delay_s)
+                                  robot=robot or s["robot"], walk=walk or s["walk"], **kw)
+    hop = None
+    if spec.robot == "randomised":
+        from robovie.physics.randomisation import BusJitter, draw_robot, load_randomisation_config
+        from robovie.stages.pipeline import pipeline_defaults
+        r = draw_robot(load_randomisation_config(), spec.seed, (), ())
+        hop = BusJitter(pipeline_defaults()["bus_delay_s"] if bus_delay_s is None else bus_delay_s,
+                        r["bus_jitter_mean_s"], r["bus_jitter_max_s"], spec.seed)
+    p, board = sim_pipeline(spec, overrides, corrections=corrections, oracle=oracle, bus_delay_s=bus_delay_s,
+                            hop=hop)
     motion = board.walk_motion
     body = board.physics if body == "physics" else board.body
     corrector = p.by_name["corrector"]
@@ -142,7 +156,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         heading_final_deg=float(m.headings[-1]) if m.headings else 0.0,
         heading_max_deg=float(np.max(np.abs(m.headings))) if m.headings else 0.0,
         double_lift_share=m.lifted / m.walk_ticks if m.walk_ticks else 0.0,
-        max_offset_deg=m.max_off, body=spec.body,
+        max_offset_deg=m.max_off, body=spec.body, robot=_robot_report(spec, board, hop),
         torso_pitch_mean_deg=float(pitch.mean()), torso_pitch_max_deg=float(np.abs(pitch).max()),
         torso_roll_mean_deg=float(roll.mean()), torso_roll_max_deg=float(np.abs(roll).max()))
     summary.wall_s = _time.perf_counter() - wall0
@@ -154,6 +168,21 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     if trace:
         summary.extra["trace"] = m.rows
     return summary
+
+
+def _robot_report(spec, board, hop) -> dict:
+    """The run's robot: the physics body's draw, or (kinematic) the kind and seed; with the
+    bus hop it ran on."""
+    from robovie.physics.randomisation import robot_report
+    phys = getattr(board, "physics", None)
+    out = dict(phys.robot_params) if phys is not None else robot_report(spec.robot, spec.seed, None)
+    if phys is None and spec.robot != "nominal":
+        out["applied"] = "bus jitter only (the kinematic body has no masses, friction or servos)" \
+            if spec.robot == "randomised" else "none (the kinematic body)"
+    if hop is not None:
+        out.update(bus_jitter_mean_s=hop.mean_s, bus_jitter_max_s=hop.max_s,
+                   bus_jitter_extra_max_s=hop.extra_max_s, bus_deliveries=hop.n)
+    return out
 
 
 class _Monitor:

@@ -66,6 +66,14 @@ class Floor:
         return cls("flat_then_incline", float(pitch_rad), float(roll_rad), float(edge_x_m))
 
 
+def link_names() -> list[str]:
+    """The robot's bodies as :func:`build_mjcf` writes them, in model order (the torso first)."""
+    arm = ("upper_arm", "upper_arm_roll", "forearm")
+    leg = ("hip", "thigh", "shank", "ankle", "foot")
+    return (["torso", "head"] + [f"{s}_{k}" for s in SIDES for k in arm]
+            + [f"{s}_{k}" for s in SIDES for k in leg])
+
+
 def _v(a) -> str:
     return " ".join(f"{float(x):.9g}" for x in a)
 

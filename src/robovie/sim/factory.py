@@ -41,7 +41,7 @@ class BoardSpec:
     blend_s: float                 # erect pose → the walk's first command
     board: str                     # robovie/data/boards/<board>.toml
     imu_quirks_off: tuple = ()     # IMU quirk names, or ("all",)
-    perturb: bool = True           # physics: the seed's robot spread (servo offsets, strength, friction)
+    robot: str = "spread"          # physics: nominal | spread (issue 8) | randomised (issue 19) robot of the seed
     slope_deg: float | None = None  # physics bench presets (incline_uphill, ...): their slope
     servo_units_per_deg: float = 0.0  # the servos' true scale for every joint; 0 = the robot model's
 
@@ -84,6 +84,8 @@ def imu_quirks(spec: BoardSpec) -> ImuQuirks | None:
 def validate_sim_config(cfg: dict) -> None:
     s = cfg["sim"]
     require(cfg, "sim.body", s["body"] in BODIES, f"must be one of {BODIES}")
+    from robovie.physics.randomisation import ROBOTS
+    require(cfg, "sim.robot", s["robot"] in ROBOTS, f"must be one of {', '.join(ROBOTS)}")
     require(cfg, "sim.truth_hz", 0 < s["truth_hz"] <= 1000, "must be in (0, 1000]")
     require(cfg, "sim.stand_s", s["stand_s"] >= 0, "must be >= 0")
     require(cfg, "sim.blend_s", s["blend_s"] >= 0, "must be >= 0")
@@ -154,7 +156,7 @@ def build_board(spec: BoardSpec, clock=None, model=None) -> SimBoard:
     imu = Vsix001Model(cfg["imu"], np.random.default_rng(spec.seed), imu_quirks(spec))
     if spec.body == "physics":
         from robovie.physics.factory import physics_body
-        body, body_rate_hz = physics_body(sc, spec.seed if spec.perturb else None, model)
+        body, body_rate_hz = physics_body(sc, spec.seed, model, robot=spec.robot)
         b = SimBoard(cfg["board"], imu, body, motion, offset_map(spec, model),
                      status_var=model.status_var, clock=clock, body_rate_hz=body_rate_hz)
         b.physics = body

@@ -69,7 +69,7 @@ class Pipeline:
 
     def __init__(self, stages: Iterable, *, bus_delay_s: float | None = None, t0_s: float = T0_S,
                  clock=None, encode: bool = True, strict: bool = False, manual: Iterable[str] = (),
-                 bus_cfg: dict | None = None):
+                 bus_cfg: dict | None = None, hop: Callable[[float, str, str], float] | None = None):
         from robovie.config import common_defaults
         from robovie.sim.clock import ManualClock
         self.stages = list(stages)
@@ -80,6 +80,9 @@ class Pipeline:
         self.notices: list[tuple[str, str, str]] = []      # (stage, level, text): the gates' news
         self.by_name = {s.name: s for s in self.stages}
         self.bus_delay_s = float(pipeline_defaults()["bus_delay_s"] if bus_delay_s is None else bus_delay_s)
+        # hop(t, subscriber, key) -> delivery time, instead of t + bus_delay_s: a jittered bus
+        # (robovie.physics.randomisation.BusJitter, the randomised robot's)
+        self.hop = hop
         self.t0_s = float(t0_s)
         self.clock = clock or ManualClock()
         self.encode, self.strict = encode, strict
@@ -145,9 +148,10 @@ class Pipeline:
         self.published[key] = self.published.get(key, 0) + 1
         for tap in self.taps:
             tap(t, key, msg, payload)
+        hop = self.hop
         for s in self.subscribers.get(key, ()):
             if s.name != source:
-                self._push(t + self.bus_delay_s, "deliver", s, key, msg)
+                self._push(t + self.bus_delay_s if hop is None else hop(t, s.name, key), "deliver", s, key, msg)
         return True
 
     def inject(self, key: str, msg: dict, t: float | None = None) -> None:
