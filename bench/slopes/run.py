@@ -5,11 +5,19 @@ during the walk, flat ground onto an incline) and each mode (corrections off, on
 optionally "oracle" = corrections fed the true orientation and slope, a diagnosis of
 estimation vs control limits), the largest slope passed by every seed and by at least
 half of them, found by bisection over 0.5° levels (monotone success assumed; every level
-evaluated is kept and plotted).  Success = no fall and >= min_progress_m in duration_s.
+evaluated is kept and plotted), and by 75 % of them (issue 19).  Success = no fall and
+>= min_progress_m in duration_s.
 
-    .venv/bin/python bench/slopes/run.py [--modes off,on] [--families ...] [--seeds 0,1,2,3]
-        [--out bench/results/slopes] [--config bench/slopes/config.toml]
-        [--set corrector:gains.c_walking=0.02 ...]
+    .venv/bin/python bench/slopes/run.py [--modes off,on] [--families ...] [--seeds tuning]
+        [--robot randomised] [--slopes 0,6] [--out bench/results/slopes]
+        [--config bench/slopes/config.toml] [--set corrector:gains.c_walking=0.02 ...]
+
+``--seeds``: a named set of config.toml ``[seeds]`` (``tuning`` = 0-15, the seeds a tuner may
+look at; ``validation`` = 100-115, which tuning never touches), or a list (``0,1,2``,
+``100-103``, ``tuning,7``). ``--robot``: which robot a seed is (nominal | spread |
+randomised, :mod:`robovie.physics.randomisation`; default config.toml's). ``--slopes``: a
+fixed grid of slopes instead of the bisection (a smoke run, a curve); a threshold is then the
+largest grid slope at and below which every evaluated slope reached the share.
 
 Each run is :func:`robovie.physics.lockstep.run_lockstep`: the services' stages with their
 shipped configs in the one event loop (what ``robovie up --sim physics`` runs, without the
@@ -49,13 +57,45 @@ def check_overrides(overrides: list[str]) -> list[str]:
     return list(overrides)
 
 
+def parse_seeds(text: str, sets: dict) -> list[int]:
+    """``tuning`` | ``validation`` (config.toml ``[seeds]``) | ``0,1,2`` | ``100-103``, mixed by
+    commas; duplicates dropped, order kept. A ValueError names what it cannot read."""
+    out: list[int] = []
+    for item in (x.strip() for x in str(text).split(",")):
+        if not item:
+            continue
+        if item in sets:
+            vals = [int(v) for v in sets[item]]
+        elif "-" in item.lstrip("-"):
+            a, b = item.split("-", 1) if not item.startswith("-") else (None, None)
+            if a is None or not a.strip().isdigit() or not b.strip().isdigit() or int(b) < int(a):
+                raise ValueError(f"seed range {item!r}: need LO-HI with 0 <= LO <= HI")
+            vals = list(range(int(a), int(b) + 1))
+        else:
+            try:
+                vals = [int(item)]
+            except ValueError:
+                raise ValueError(f"seed {item!r}: not a number, a range LO-HI or a set "
+                                 f"({', '.join(sorted(sets))})") from None
+            if vals[0] < 0:
+                raise ValueError(f"seed {item!r}: seeds are >= 0")
+        out += [v for v in vals if v not in out]
+    if not out:
+        raise ValueError("no seeds")
+    return out
+
+
+SHARES = (("half", 0.5), ("q75", 0.75), ("all", 1.0))      # the table's columns: half, 75 %, every seed
+
+
 def _job(args):
     family, mode, slope, seed, run_cfg, overrides = args
     from robovie.physics.lockstep import run_lockstep
     corr, oracle = MODES[mode]
     t0 = time.perf_counter()
     s = run_lockstep("flat" if slope == 0 else family, seed, slope_deg=None if slope == 0 else slope,
-                     corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"], overrides=overrides)
+                     corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"], overrides=overrides,
+                     robot=run_cfg["robot"])
     d = s.as_dict()
     d.pop("extra")
     d.update({k: v for k, v in s.extra.items() if k != "trace"})
@@ -65,17 +105,29 @@ def _job(args):
 
 
 class Search:
-    """Bisection over integer levels for the 'half' then the 'all' threshold."""
+    """Bisection over integer levels for the 'half', then the '75 %', then the 'all'
+    threshold; with ``grid`` (levels), those levels only."""
 
-    def __init__(self, family, mode, max_level):
+    def __init__(self, family, mode, max_level, grid=None):
         self.family, self.mode, self.max_level = family, mode, max_level
+        self.grid = None if grid is None else sorted(set(grid) | {0})
         self.rate: dict[int, float] = {}
-        self.done = {"half": None, "all": None}
-        self.finished = {"half": False, "all": False}
+        self.done = {name: None for name, _ in SHARES}
+        self.finished = {name: False for name, _ in SHARES}
 
     def _next(self, need):
         if 0 not in self.rate:
             return 0, None                         # flat ground first (shared by all families)
+        if self.grid is not None:
+            todo = [k for k in self.grid if k not in self.rate]
+            if todo:
+                return todo[0], None
+            passed = None
+            for k in self.grid:                   # the largest level with every level up to it passed
+                if self.rate[k] < need - 1e-9:
+                    break
+                passed = k
+            return None, passed
         ok = [k for k, r in self.rate.items() if r >= need - 1e-9]
         lo = max(ok) if ok else None
         if lo is None:
@@ -91,7 +143,7 @@ class Search:
         return (lo + hi) // 2, None
 
     def propose(self):
-        for target, need in (("half", 0.5), ("all", 1.0)):
+        for target, need in SHARES:
             if self.finished[target]:
                 continue
             level, result = self._next(need)
@@ -112,7 +164,13 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=str(HERE / "config.toml"))
     ap.add_argument("--modes", default="off,on")
     ap.add_argument("--families", default=",".join(FAMILIES))
-    ap.add_argument("--seeds", default=None)
+    ap.add_argument("--seeds", default=None,
+                    help="tuning (0-15) | validation (100-115) | a list 0,1,2 | a range 100-103 (default config's)")
+    ap.add_argument("--robot", choices=("nominal", "spread", "randomised"), default=None,
+                    help="which robot a seed is (default config's: randomised)")
+    ap.add_argument("--slopes", default=None, metavar="DEG,DEG",
+                    help="evaluate these slopes (multiples of step_deg) instead of bisecting: a smoke run, a curve")
+    ap.add_argument("--duration", type=float, default=None, metavar="S", help="walk time per run (default config's)")
     ap.add_argument("--out", default=str(REPO / "bench/results/slopes"))
     ap.add_argument("--max-deg", type=float, default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
@@ -125,15 +183,33 @@ def main(argv=None) -> int:
         ap.error(f"--set: {e}")
     cfg = tomllib.loads(Path(args.config).read_text())
     run_cfg = dict(cfg["run"])
-    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else list(run_cfg["seeds"])
+    if args.robot:
+        run_cfg["robot"] = args.robot
+    if args.duration is not None:
+        if not args.duration > 0:
+            ap.error("--duration must be > 0")
+        run_cfg["duration_s"] = float(args.duration)
+    try:
+        seeds = parse_seeds(args.seeds if args.seeds is not None else run_cfg["seeds"], cfg.get("seeds", {}))
+    except ValueError as e:
+        ap.error(f"--seeds: {e}")
     step = float(run_cfg["step_deg"])
     max_level = int(round((args.max_deg or run_cfg["max_deg"]) / step))
+    grid = None
+    if args.slopes:
+        try:
+            vals = [float(x) for x in args.slopes.split(",") if x.strip()]
+        except ValueError:
+            ap.error(f"--slopes: {args.slopes!r} is not a list of degrees")
+        grid = [int(round(v / step)) for v in vals]
+        if any(abs(g * step - v) > 1e-9 or g < 0 for g, v in zip(grid, vals)):
+            ap.error(f"--slopes: each slope must be a multiple of {step}° and >= 0")
     modes = [m for m in args.modes.split(",") if m]
     families = [f for f in args.families.split(",") if f]
     for m in modes:
         if m not in MODES:
             ap.error(f"unknown mode {m!r}")
-    searches = [Search(f, m, max_level) for m in modes for f in families]
+    searches = [Search(f, m, max_level, grid) for m in modes for f in families]
     runs: list[dict] = []
     cache: dict[tuple, list] = {}                   # (family or 'flat', mode, level) -> results
     t_start = time.perf_counter()
@@ -172,7 +248,7 @@ def main(argv=None) -> int:
                 for s in ss:
                     s.rate[key[2]] = rate
     wall = time.perf_counter() - t_start
-    write_outputs(args, cfg, searches, runs, cache, step, seeds, wall)
+    write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall)
     return 0
 
 
@@ -214,7 +290,31 @@ def _limits(family, mode, runs, level_half, step):
     return "; ".join(parts)
 
 
-def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
+ROBOT_TEXT = {"nominal": "the nominal robot for every seed (IMU noise/quirks per seed)",
+              "spread": "issue 8's spread: servo offsets σ 0.5°, servo strength ±5 %, friction ±5 %, IMU noise/quirks",
+              "randomised": None}     # from robovie/physics/randomisation.toml, below
+
+
+def robot_text(kind: str) -> str:
+    if ROBOT_TEXT.get(kind):
+        return ROBOT_TEXT[kind]
+    from robovie.physics.randomisation import load_randomisation_config
+    r = load_randomisation_config()
+    g, m, sv, b = r["ground"], r["mass"], r["servo"], r["bus"]
+    return (f"domain-randomised (robovie/physics/randomisation.toml): ground friction {g['friction'][0]}–"
+            f"{g['friction'][1]}, link masses {m['link_rel'][0] * 100:+.0f}…{m['link_rel'][1] * 100:+.0f} %, torso "
+            f"{m['torso_kg'][0] * 1e3:+.0f}…{m['torso_kg'][1] * 1e3:+.0f} g, servo gain and damping "
+            f"{sv['kp_rel'][0] * 100:+.0f}…{sv['kp_rel'][1] * 100:+.0f} % / {sv['damping_rel'][0] * 100:+.0f}…"
+            f"{sv['damping_rel'][1] * 100:+.0f} %, servo offsets σ {sv['offset_sigma_deg']}°, bus hop jitter "
+            f"exponential of mean {b['jitter_mean_s'][0] * 1e3:g}–{b['jitter_mean_s'][1] * 1e3:g} ms per seed, "
+            f"IMU noise/quirks")
+
+
+def _deg(level, step):
+    return None if level is None else level * step
+
+
+def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
     from robovie.sim.factory import sim_config
     from robovie.stages.pipeline import pipeline_defaults
     sim, pipe = sim_config()["sim"], pipeline_defaults()
@@ -230,12 +330,12 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
             if mode == s.mode and (fam == s.family or fam == "flat"):
                 curve[lvl * step] = sum(r["success"] for r in rs) / len(rs)
         table.setdefault(s.family, {})[s.mode] = {
-            "all_deg": None if s.done["all"] is None else s.done["all"] * step,
-            "half_deg": None if s.done["half"] is None else s.done["half"] * step,
-            "ceiling": s.done["half"] is not None and s.done["half"] >= s.max_level,
+            "all_deg": _deg(s.done["all"], step), "q75_deg": _deg(s.done["q75"], step),
+            "half_deg": _deg(s.done["half"], step),
+            "ceiling": s.done["half"] is not None and s.done["half"] >= (max(s.grid) if s.grid else s.max_level),
             "curve": dict(sorted(curve.items())),
             "limits": _limits(s.family, s.mode, runs, s.done["half"], step)}
-    data = {"config": cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall,
+    data = {"config": cfg, "run": run_cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall,
             "command": " ".join(sys.argv), "table": table, "runs": runs}
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 
@@ -244,29 +344,37 @@ def write_outputs(args, cfg, searches, runs, cache, step, seeds, wall):
              f"Command: `{' '.join(['.venv/bin/python', 'bench/slopes/run.py'] + (sys.argv[1:]))}` "
              f"— {len(runs)} runs, {wall / 60:.1f} min on {cfg['run']['workers']} processes.", "",
              f"MuJoCo model `robovie.physics` (defaults.toml), the services' stages in the one event loop "
-             f"(`robovie.physics.lockstep`: usb-bridge → fusion → slope-estimator → corrector, {stages}), seeds {seeds} (servo offsets σ 0.5°, servo strength ±5 %, friction "
-             f"±5 %, IMU noise/quirks). Success: no fall and ≥ {cfg['run']['min_progress_m']} m in "
-             f"{cfg['run']['duration_s']:.0f} s of walking (after {sim['stand_s']} s erect, {sim['blend_s']} s blend: "
+             f"(`robovie.physics.lockstep`: usb-bridge → fusion → slope-estimator → corrector, {stages}), seeds "
+             f"{seeds} ({robot_text(run_cfg['robot'])}). Success: no fall and ≥ {run_cfg['min_progress_m']} m in "
+             f"{run_cfg['duration_s']:.0f} s of walking (after {sim['stand_s']} s erect, {sim['blend_s']} s blend: "
              f"config/sim.toml; bus hop {pipe['bus_delay_s'] * 1e3:g} ms: config/pipeline.toml). Largest slope "
-             f"passed by **every** seed / by **half** of them, bisection at {step}° (monotone success assumed).",
-             "", "| scenario | " + " | ".join(f"{m} all | {m} half" for m in modes)
+             f"passed by **every** seed / **75 %** / **half** of them, "
+             + (f"on the grid {', '.join(f'{g * step:g}°' for g in sorted(set(searches[0].grid) | {0}))}"
+                if searches and searches[0].grid else f"bisection at {step}° (monotone success assumed)") + ".",
+             "", "| scenario | " + " | ".join(f"{m} every | {m} 75 % | {m} half" for m in modes)
              + " | thesis predefined | thesis corrected | on/off (half) |",
-             "|---|" + "---|---|" * len(modes) + "---|---|---|"]
+             "|---|" + "---|---|---|" * len(modes) + "---|---|---|"]
     for fam in table:
         row = [fam]
         for m in modes:
             e = table[fam].get(m)
             if e is None:
-                row += ["", ""]
+                row += ["", "", ""]
                 continue
             half = "—" if e["half_deg"] is None else f"{e['half_deg']:.1f}°" + ("+" if e["ceiling"] else "")
-            row += ["—" if e["all_deg"] is None else f"{e['all_deg']:.1f}°", half]
+            row += ["—" if e[k] is None else f"{e[k]:.1f}°" for k in ("all_deg", "q75_deg")] + [half]
         th = thesis[THESIS_KEY[fam]]
         row += ["—" if th[0] < 0 else f"{th[0]}°", "—" if th[1] < 0 else f"{th[1]}°"]
         on, off = table[fam].get("on", {}).get("half_deg"), table[fam].get("off", {}).get("half_deg")
         row.append("—" if not on or not off else f"{on / off:.2f}×")
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "Targets: corrected (half) ≥ 2.5 × uncorrected and ≥ the thesis' corrected figure.", "",
+    tg = cfg.get("targets", {})
+    target = (f"Targets (issue 19, validation seeds, corrected): half of the seeds ≥ {tg['half_deg']:g}° "
+              f"(flat → incline ≥ {tg['half_flat_then_incline_deg']:g}°), every seed ≥ {tg['every_deg']:g}°, "
+              f"≥ {tg['ratio_to_uncorrected']:g} × uncorrected" if tg else
+              "Targets: corrected (half) ≥ 2.5 × uncorrected")
+    lines += ["", target + f"; the thesis' corrected figures (§8.6): {thesis['incline'][1]:g}° incline, "
+              f"{thesis['hand_tilt'][1]:g}° plane tilted by hand.", "",
               "## What fails just above the thresholds (measured on the failing runs)", ""]
     flat_done = set()
     for fam in table:

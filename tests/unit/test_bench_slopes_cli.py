@@ -58,3 +58,49 @@ def test_limits_tell_a_fall_while_standing_from_one_at_the_walk_start(bench):
     assert "at the walk start (0-3 s) 1/4" in text
     # roll + = left side up (robovie.frames): the robot went over to its right
     assert "fell to the right 2/4" in text and "fell to the left 1/4" in text and "fell backward 1/4" in text
+
+
+def test_seed_sets_by_name_or_list(bench):
+    import tomllib
+    sets = tomllib.loads((RUN.parent / "config.toml").read_text())["seeds"]
+    assert bench.parse_seeds("tuning", sets) == list(range(16))
+    assert bench.parse_seeds("validation", sets) == list(range(100, 116))
+    assert not set(sets["tuning"]) & set(sets["validation"])          # tuning never sees a validation seed
+    assert bench.parse_seeds("0,1,2", sets) == [0, 1, 2]
+    assert bench.parse_seeds("100-103,1,100", sets) == [100, 101, 102, 103, 1]
+    for bad in ("tunning", "3-1", "-2", "", "1.5"):
+        with pytest.raises(ValueError):
+            bench.parse_seeds(bad, sets)
+
+
+def test_a_bad_seed_set_exits_before_any_run(bench, capsys):
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--seeds", "validaton", "--out", "/nonexistent/never-written"])
+    assert e.value.code == 2 and "validaton" in capsys.readouterr().err
+
+
+def _drive(search, rate_of):
+    seen = []
+    while (level := search.propose()) is not None:
+        seen.append(level)
+        search.rate[level] = rate_of(level)
+    return seen
+
+
+def test_the_search_finds_every_seed_75_and_half_thresholds(bench):
+    # success share falls with the level: 1.0 up to 10, 0.75 to 14, 0.5 to 17, then 0.25
+    def rate(k):
+        return 1.0 if k <= 10 else 0.75 if k <= 14 else 0.5 if k <= 17 else 0.25
+    s = bench.Search("incline_uphill", "on", max_level=32)
+    _drive(s, rate)
+    assert s.done == {"half": 17, "q75": 14, "all": 10}
+
+
+def test_a_slope_grid_evaluates_only_its_slopes(bench):
+    s = bench.Search("incline_uphill", "on", max_level=32, grid=[12, 4])
+    seen = _drive(s, lambda k: {0: 1.0, 4: 0.75, 12: 0.5}[k])
+    assert sorted(seen) == [0, 4, 12]
+    assert s.done == {"half": 12, "q75": 4, "all": 0}
+    s = bench.Search("incline_uphill", "on", max_level=32, grid=[4, 8])    # a pass above a failure is not counted
+    _drive(s, lambda k: {0: 1.0, 4: 0.25, 8: 1.0}[k])
+    assert s.done == {"half": 0, "q75": 0, "all": 0}
