@@ -42,6 +42,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, raise_height_m)
 
 SIDES = ("left", "right")
+BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
 _NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
             "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s")
@@ -163,6 +164,9 @@ class Corrector:
             p[k] = v
         if p.get("arm_input") not in ("torso", "slope"):
             raise ValueError(f"arm_input: must be 'torso' or 'slope', got {p.get('arm_input')!r}")
+        if p.get("before_slope_ready") not in BEFORE_SLOPE_READY:
+            raise ValueError(f"before_slope_ready: must be one of {', '.join(BEFORE_SLOPE_READY)}, "
+                             f"got {p.get('before_slope_ready')!r}")
         if p["c_r"] < p["c_b"]:
             raise ValueError(f"c_r: {p['c_r']} must be ≥ c_b ({p['c_b']}) (§7.1.4: one arm does the roll)")
         if p["fall_clear_deg"] >= p["fall_tilt_deg"]:
@@ -308,6 +312,18 @@ class Corrector:
             elif self._fallen and tilt < p["fall_clear_deg"]:
                 self._fallen = False
         sp, sr, r_slope = self._slope(now_s, slope)
+        placing = False
+        if (r_slope == "slope not ready" and pose is None and q is not None and not r_orient
+                and p["before_slope_ready"] == "orientation"):
+            # Standing before the estimate (issue 19): the plane under flat feet is the ankle
+            # correction in force (≈ envelope × the smoothed driver) plus the torso's residual
+            # tilt (frames: torso pitch + forward ↔ slope pitch + falling away ahead; roll + left
+            # side up in both). Smoothing this by c integrates the tilt away: the torso stands up.
+            roll_t, pitch_t = frames.roll_pitch_from_quat(q)
+            y_sp, y_sr = self._smooth.y[0], self._smooth.y[1]
+            sp = self._envelope * y_sp + math.degrees(pitch_t)
+            sr = self._envelope * y_sr + math.degrees(roll_t)
+            r_slope, placing = "", True
         cmd, r_pose = self._commanded(pose)
         if not r_pose:
             self._last_cmd = cmd
@@ -367,6 +383,8 @@ class Corrector:
             reason = "; ".join(reasons)
         else:
             parts = []
+            if placing:
+                parts.append("slope from the orientation (estimate not ready)")
             if env < 1.0:
                 parts.append("ramping in")
             if note:
