@@ -102,3 +102,23 @@ def test_the_switch_is_checked_and_live():
     assert c.params["before_slope_ready"] == "orientation"
     with pytest.raises(ValueError, match="before_slope_ready"):
         c.set_params(before_slope_ready="always")
+
+
+def _placed(mode):
+    from robovie.physics.lockstep import run_lockstep
+    s = run_lockstep("incline_uphill", 2, slope_deg=10.0, robot="spread", stand_s=1.6, blend_s=0.2, duration_s=0.2,
+                     overrides=[f"corrector:gains.before_slope_ready='{mode}'"], trace=True)
+    return s, [r for r in s.extra["trace"] if 0.7 <= r["t"] <= 0.9]
+
+
+def test_physics_placed_on_10_degrees_uphill_the_torso_stands_up_before_the_estimate():
+    """A short physics run (2 s): the erect robot placed on 10° uphill (seed 2 does not tip in the
+    body's settling) leans back with the plane until the estimate is ready (the thesis); from
+    the orientation it is most of the way up by 0.8 s, when no estimate exists yet."""
+    wait, rows_w = _placed("wait")
+    orient, rows_o = _placed("orientation")
+    assert rows_w and rows_o
+    assert all(math.isnan(r["est_pitch_deg"]) for r in rows_w + rows_o)      # no slope estimate yet
+    assert all(r["torso_pitch_deg"] < -9.5 for r in rows_w)                  # still the plane's tilt
+    assert all(r["torso_pitch_deg"] > -7.0 for r in rows_o)                  # standing up
+    assert not orient.fell and not wait.fell

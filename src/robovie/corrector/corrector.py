@@ -43,7 +43,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-_NUMERIC = ("c_b", "c_r", "c", "c_walking", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "c_before_slope", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
             "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s")
 
@@ -318,7 +318,7 @@ class Corrector:
             # Standing before the estimate (issue 19): the plane under flat feet is the ankle
             # correction in force (≈ envelope × the smoothed driver) plus the torso's residual
             # tilt (frames: torso pitch + forward ↔ slope pitch + falling away ahead; roll + left
-            # side up in both). Smoothing this by c integrates the tilt away: the torso stands up.
+            # side up in both). Smoothing this (c_before_slope) integrates the tilt away: the torso stands up.
             roll_t, pitch_t = frames.roll_pitch_from_quat(q)
             y_sp, y_sr = self._smooth.y[0], self._smooth.y[1]
             sp = self._envelope * y_sp + math.degrees(pitch_t)
@@ -349,7 +349,7 @@ class Corrector:
             # eq. 7.6; slower while the gait plays (§8.6: fast settings oscillate and lift
             # the feet; and the walking gyro bias removal cannot follow a fast torso turn)
             gait = pose is not None and self.walk is not None and len(self.walk.poses) > 1
-            self._smooth.c = p["c_walking"] if gait else p["c"]
+            self._smooth.c = p["c_walking"] if gait else p["c_before_slope"] if placing else p["c"]
             sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
             try:
                 raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi, walking=gait)
