@@ -45,5 +45,7 @@ def physics_body(scenario: dict, seed: int | None, model, physics_cfg: dict | No
     body = PhysicsBody(model, pcfg, floor, tilt_fn=tilt_fn, perturb=pert)
     if kind == "spread":     # by joint, as the randomised robot's
         pert = {k: (dict(zip(model.joints, v.tolist())) if isinstance(v, np.ndarray) else v) for k, v in pert.items()}
-    body.robot_params = robot_report(kind, None if kind == "nominal" else seed, pert, body)
+    # the bus jitter is the in-process loop's (the lockstep adds it when it runs with it), not the body's
+    shown = {k: v for k, v in (pert or {}).items() if not k.startswith("bus_")}
+    body.robot_params = robot_report(kind, None if kind == "nominal" else seed, shown, body)
     return body, float(pcfg["sim"]["body_rate_hz"])
