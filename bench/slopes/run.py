@@ -252,13 +252,16 @@ def main(argv=None) -> int:
     return 0
 
 
-def _limits(family, mode, runs, level_half, step):
-    """What failed just above the threshold: fall direction, spin, slow progress."""
+def _limits(family, mode, runs, level_half, step, grid=None):
+    """What failed just above the threshold (the next 2° of levels, or on a grid the next
+    grid slope): fall direction, spin, slow progress."""
     if level_half is None:
         above = [r for r in runs if r["family"] == family and r["mode"] == mode]
     else:
+        nxt = [g for g in (grid or ()) if g > level_half]
+        top = min(nxt) if nxt else level_half + 4
         above = [r for r in runs if r["family"] == family and r["mode"] == mode
-                 and level_half * step < r["slope_deg"] <= (level_half + 4) * step]
+                 and level_half * step < r["slope_deg"] <= top * step + 1e-9]
     fails = [r for r in above if not r["success"]]
     if not fails:
         return ""
@@ -334,7 +337,7 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
             "half_deg": _deg(s.done["half"], step),
             "ceiling": s.done["half"] is not None and s.done["half"] >= (max(s.grid) if s.grid else s.max_level),
             "curve": dict(sorted(curve.items())),
-            "limits": _limits(s.family, s.mode, runs, s.done["half"], step)}
+            "limits": _limits(s.family, s.mode, runs, s.done["half"], step, s.grid)}
     data = {"config": cfg, "run": run_cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall,
             "command": " ".join(sys.argv), "table": table, "runs": runs}
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
