@@ -61,11 +61,13 @@ def test_record_beside_up_records_ten_seconds_from_the_first_sample_with_no_loss
         imu = rec_info(str(path))["keys"][bus.IMU_RAW]
         assert imu["lost"] == 0 and imu["gaps"] == 0 and imu["restarts"] == 0, imu
         assert imu["count"] == imu["last_seq"] - imu["first_seq"] + 1
-        # the window is 10 s from the first sample: it ends no earlier than a machine pause
-        # (up to ~130 ms here) before that, and nothing from after it is kept. How many samples
-        # the bridge published in it is the bridge's pace (bench/protocol_bridge_rate.py); here
-        # every one of them is in the file (seq above)
-        assert RECORD_S - 0.5 < imu["duration_s"] < RECORD_S, (
+        # the window is 10 s from the first sample by the publishers' timestamps; the file's
+        # log times are arrival times, whose lag varies by up to a machine pause (~130 ms here;
+        # 10.13 s measured at a load of 8), hence the half second either side. A recorder that
+        # ignored --duration would run on; one that stopped early would miss it. How many
+        # samples the bridge published in the window is the bridge's pace
+        # (bench/protocol_bridge_rate.py); here every one of them is in the file (seq above)
+        assert RECORD_S - 0.5 < imu["duration_s"] < RECORD_S + 0.5, (
             f"{imu['count']} IMU samples over {imu['duration_s']:.2f} s ({imu['rate_hz']:.1f} Hz published)")
     # the pipeline was not disturbed: the same services, never restarted by the launcher
     assert "restarted" not in procs.log_of("up")
