@@ -12,7 +12,7 @@ evaluated is kept and plotted), and by 75 % of them (issue 19).  Success = no fa
         [--robot randomised] [--slopes 0,6] [--out bench/results/slopes]
         [--config bench/slopes/config.toml] [--set corrector:gains.c_walking=0.02 ...]
 
-``--seeds``: a named set of config.toml ``[seeds]`` (``tuning`` = 0-15, the seeds a tuner may
+``--seeds``: a named set of robovie/tune/defaults.toml ``[seeds]`` (``tuning`` = 0-15, the seeds a tuner may
 look at; ``validation`` = 100-115, which tuning never touches), or a list (``0,1,2``,
 ``100-103``, ``tuning,7``). ``--robot``: which robot a seed is (nominal | spread |
 randomised, :mod:`robovie.physics.randomisation`; default config.toml's). ``--slopes``: a
@@ -57,32 +57,7 @@ def check_overrides(overrides: list[str]) -> list[str]:
     return list(overrides)
 
 
-def parse_seeds(text: str, sets: dict) -> list[int]:
-    """``tuning`` | ``validation`` (config.toml ``[seeds]``) | ``0,1,2`` | ``100-103``, mixed by
-    commas; duplicates dropped, order kept. A ValueError names what it cannot read."""
-    out: list[int] = []
-    for item in (x.strip() for x in str(text).split(",")):
-        if not item:
-            continue
-        if item in sets:
-            vals = [int(v) for v in sets[item]]
-        elif "-" in item.lstrip("-"):
-            a, b = item.split("-", 1) if not item.startswith("-") else (None, None)
-            if a is None or not a.strip().isdigit() or not b.strip().isdigit() or int(b) < int(a):
-                raise ValueError(f"seed range {item!r}: need LO-HI with 0 <= LO <= HI")
-            vals = list(range(int(a), int(b) + 1))
-        else:
-            try:
-                vals = [int(item)]
-            except ValueError:
-                raise ValueError(f"seed {item!r}: not a number, a range LO-HI or a set "
-                                 f"({', '.join(sorted(sets))})") from None
-            if vals[0] < 0:
-                raise ValueError(f"seed {item!r}: seeds are >= 0")
-        out += [v for v in vals if v not in out]
-    if not out:
-        raise ValueError("no seeds")
-    return out
+from robovie.tune import parse_seeds, seed_sets  # noqa: E402  the seed sets robovie tune shares (issue 19)
 
 
 SHARES = (("half", 0.5), ("q75", 0.75), ("all", 1.0))      # the table's columns: half, 75 %, every seed
@@ -175,8 +150,16 @@ def main(argv=None) -> int:
     ap.add_argument("--max-deg", type=float, default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
                     help="change a service's config for this sweep, e.g. corrector:gains.c_walking=0.02")
+    ap.add_argument("--tuned", default=None, metavar="FILE",
+                    help="a `robovie tune` result: its values, before any --set (the table names the file)")
     args = ap.parse_args(argv)
     from robovie.config import ConfigError
+    if args.tuned:
+        from robovie.tune import load_result
+        try:
+            args.overrides = load_result(args.tuned)["overrides"] + list(args.overrides)
+        except (ConfigError, OSError) as e:
+            ap.error(f"--tuned {args.tuned}: {e}")
     try:
         overrides = check_overrides(args.overrides)
     except ConfigError as e:
@@ -190,7 +173,7 @@ def main(argv=None) -> int:
             ap.error("--duration must be > 0")
         run_cfg["duration_s"] = float(args.duration)
     try:
-        seeds = parse_seeds(args.seeds if args.seeds is not None else run_cfg["seeds"], cfg.get("seeds", {}))
+        seeds = parse_seeds(args.seeds if args.seeds is not None else run_cfg["seeds"], seed_sets())
     except ValueError as e:
         ap.error(f"--seeds: {e}")
     step = float(run_cfg["step_deg"])
@@ -322,6 +305,7 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
     from robovie.stages.pipeline import pipeline_defaults
     sim, pipe = sim_config()["sim"], pipeline_defaults()
     stages = ("shipped defaults" if not args.overrides
+              else f"the tune result `{args.tuned}`: " + ", ".join(f"`{o}`" for o in args.overrides) if args.tuned
               else "shipped defaults except " + ", ".join(f"`{o}`" for o in args.overrides))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -338,7 +322,8 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
             "ceiling": s.done["half"] is not None and s.done["half"] >= (max(s.grid) if s.grid else s.max_level),
             "curve": dict(sorted(curve.items())),
             "limits": _limits(s.family, s.mode, runs, s.done["half"], step, s.grid)}
-    data = {"config": cfg, "run": run_cfg, "overrides": list(args.overrides), "seeds": seeds, "wall_s": wall,
+    data = {"config": cfg, "run": run_cfg, "overrides": list(args.overrides), "tuned": args.tuned, "seeds": seeds,
+            "wall_s": wall,
             "command": " ".join(sys.argv), "table": table, "runs": runs}
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 

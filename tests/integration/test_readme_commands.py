@@ -125,6 +125,12 @@ PLAN: dict[str, list[Run] | str] = {
         Run("robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5", expect="simulated in")],
     "robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02": [
         Run("robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02", expect="simulated in")],
+    # issue 19's tuner: a real study is hours of physics; test_tune.py runs the command, resumes
+    # it, cuts it off, and applies its result with sim-run --tuned, on a tiny budget
+    "robovie tune --study runs/tune.journal --trials 60":
+        "hours of physics: tests/integration/test_tune.py runs robovie tune on a tiny budget",
+    "robovie sim-run --scenario hand_tilt --slope 10 --tuned runs/tune.toml":
+        "needs a tune result: tests/integration/test_tune.py makes one and runs sim-run --tuned on it",
 }
 
 

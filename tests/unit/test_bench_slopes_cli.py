@@ -61,8 +61,9 @@ def test_limits_tell_a_fall_while_standing_from_one_at_the_walk_start(bench):
 
 
 def test_seed_sets_by_name_or_list(bench):
-    import tomllib
-    sets = tomllib.loads((RUN.parent / "config.toml").read_text())["seeds"]
+    from robovie.tune import seed_sets
+    sets = seed_sets()                          # the sets robovie tune and the bench share
+    assert bench.parse_seeds is __import__("robovie.tune").tune.parse_seeds    # one parser
     assert bench.parse_seeds("tuning", sets) == list(range(16))
     assert bench.parse_seeds("validation", sets) == list(range(100, 116))
     assert not set(sets["tuning"]) & set(sets["validation"])          # tuning never sees a validation seed

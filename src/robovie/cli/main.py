@@ -20,6 +20,8 @@ COMMANDS = {
             "run the simulated Robovie-X board (what `up` starts by default)"),
     "sim-run": ("robovie.cli.sim_run", "add_arguments", "run",
                 "the in-process closed loop (simulated board + the four stages) as fast as possible: one summary"),
+    "tune": ("robovie.cli.tune", "add_arguments", "run",
+             "search the gains in the physics simulation (Optuna), resumable, writing a TOML of gains"),
     "vgyro-sim": ("robovie.cli.sim", "add_vgyro_arguments", "run_vgyro",
                   "a simulated visual gyroscope publishing robovie/vgyro from the sim truth"),
     "orient": ("robovie.cli.orient", "add_orient_arguments", "run_orient",

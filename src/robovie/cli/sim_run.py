@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="walking time after the stand and blend of config/sim.toml (default 10 s)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
                    help="change a stage's config key, e.g. corrector:gains.c_walking=0.02 (repeatable)")
+    p.add_argument("--tuned", default=None, metavar="FILE",
+                   help="apply a `robovie tune` result (its values, before any --set)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     return p
 
@@ -51,13 +53,21 @@ def run(args) -> int:
     if not (args.duration > 0 and math.isfinite(args.duration)):
         print(f"robovie sim-run: --duration must be > 0 s, not {args.duration}", file=sys.stderr)
         return 2
+    overrides = list(args.overrides)
+    if args.tuned:
+        from robovie.tune import load_result
+        try:
+            overrides = load_result(args.tuned)["overrides"] + overrides
+        except (ConfigError, OSError) as e:
+            print(f"robovie sim-run: --tuned {args.tuned}: {e}", file=sys.stderr)
+            return 2
     try:
-        pipeline_configs(args.overrides, services=PIPELINE)      # a typo is refused before any work
+        pipeline_configs(overrides, services=PIPELINE)      # a typo is refused before any work
     except ConfigError as e:
         print(f"robovie sim-run: --set: {e}", file=sys.stderr)
         return 2
     s = run_lockstep(args.scenario, args.seed, slope_deg=args.slope, corrections=args.corrections == "on",
-                     duration_s=args.duration, overrides=args.overrides, body=args.sim, robot=args.robot)
+                     duration_s=args.duration, overrides=overrides, body=args.sim, robot=args.robot)
     d = s.sim_run_summary()
     if args.json:
         print(json.dumps(d, allow_nan=False, default=str) if _finite(d) else json.dumps(_nan_to_none(d)))
