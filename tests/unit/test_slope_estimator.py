@@ -138,3 +138,52 @@ def test_walking_sway_averages_to_the_slope():
     assert e.mode == "walking"
     assert e.slope_pitch_deg == pytest.approx(4.0, abs=0.5)
     assert e.slope_roll_deg == pytest.approx(0.0, abs=0.5)
+
+
+def _tilting_walk(est, t, seconds=8.0, step_at_s=2.0, to_pitch=8.0):
+    """A walking robot (1 Hz sway of ±3°) on a plane that steps from 0 to ``to_pitch`` pitch:
+    the estimate's pitch after each second."""
+    out = []
+    for k in range(int(seconds / 0.005)):
+        tk = t + k * 0.005
+        plane = to_pitch if k * 0.005 >= step_at_s else 0.0
+        sway = 3.0 * math.sin(2 * math.pi * tk)
+        e = est.update(tk, q_of(0.5 * sway, plane + sway), now_s=tk, offsets_deg={})
+        if k % 200 == 199:
+            out.append(e.slope_pitch_deg)
+    return out
+
+
+def test_cycle_mean_answers_a_new_plane_faster_and_still_rejects_the_sway():
+    """walking_cycle (issue 19): the gait cycle's mean into a faster Kalman."""
+    base = make(mode={"mode": "walking"})
+    cyc = make(mode={"mode": "walking"}, walking_cycle={"enabled": True, "period_s": 1.0})
+    assert cyc.kf.R[0, 0] == cyc.cfg["walking_cycle"]["r_deg2"] != base.kf.R[0, 0]
+    _, t = feed_rest(base, roll=0.0, pitch=0.0)
+    feed_rest(cyc, roll=0.0, pitch=0.0)
+    b, c = _tilting_walk(base, t), _tilting_walk(cyc, t)
+    # 2 s after the step (index 3: t = 4 s), the thesis path has made about 63 % of it; the
+    # cycle mean (0.5 s window delay + τ 0.5 s) nearly all of it
+    assert c[3] > 7.0 and b[3] < 6.0, (b, c)
+    # settled, both hold the plane: the 3° sway is averaged out, not followed
+    assert c[-1] == pytest.approx(8.0, abs=0.3)
+    assert max(c[5:]) - min(c[5:]) < 0.3
+
+
+def test_cycle_mean_window_is_by_time():
+    from robovie.slope.estimator import CycleMean
+    m = CycleMean(1.0)
+    assert m.add(0.0, (1.0, 2.0)) == (1.0, 2.0)
+    assert m.add(0.5, (3.0, 4.0)) == (2.0, 3.0)
+    assert m.add(1.0, (5.0, 6.0)) == (4.0, 5.0)        # the sample at 0.0 is a whole period old: out
+    for k in range(5000):                              # a long walk: the running sums stay exact
+        z = m.add(1.0 + 0.005 * (k + 1), (1.0 + (k % 7) * 1e-3, -2.0))
+    assert z[1] == -2.0 and z[0] == pytest.approx(np.mean([1.0 + (k % 7) * 1e-3 for k in range(4800, 5000)]),
+                                                  abs=1e-12)
+    m.reset()
+    assert m.add(100.0, (7.0, 8.0)) == (7.0, 8.0)
+
+
+def test_cycle_mean_needs_a_period():
+    with pytest.raises(ValueError, match="period_s"):
+        make(walking_cycle={"enabled": True, "period_s": 0.0})     # no walk to take it from

@@ -11,11 +11,12 @@ from robovie.tune import (Param, curriculum, family_score, fingerprint, flat_vio
 def test_shipped_config_loads_and_its_space_fits_the_services():
     cfg = load_tune_config()
     space = load_space(cfg)
-    assert len(space) >= 8 and all(p.low < p.high for p in space)
+    assert len(space) >= 8 and all(p.choices or p.low < p.high for p in space)
     shipped = shipped_values(space)
     # the shipped defaults sit inside the search ranges: trial 0 (the shipped values) is a point of it
     for p in space:
-        assert p.low <= shipped[p.key] <= p.high, p.key
+        assert (shipped[p.key] in p.choices) if p.choices else (p.low <= shipped[p.key] <= p.high), p.key
+        assert p.clip(shipped[p.key]) == shipped[p.key]
     assert not set(cfg["seeds"]["tuning"]) & set(cfg["seeds"]["validation"])
 
 
@@ -65,10 +66,13 @@ def test_a_config_file_replaces_the_space_and_keeps_the_rest(tmp_path):
     ('[[param]]\nkey = "corrector:gains.c_bb"\nlow = 0.1\nhigh = 0.9\n', "c_bb"),
     ('[[param]]\nkey = "corrector:gains.c_b"\nlow = 0.9\nhigh = 0.1\n', "low < high"),
     ('[[param]]\nkey = "corrector:gains.c_walking"\nlow = 0.0\nhigh = 0.1\nlog = true\n', "log"),
-    ('[[param]]\nkey = "corrector:gains.c_b"\nlow = 0.0\nhigh = 5.0\n', "bounds"),
+    ('[[param]]\nkey = "corrector:gains.c_b"\nlow = 0.0\nhigh = 5.0\n', "outside"),    # the corrector's [bounds]
     ('[[param]]\nkey = "corrector:gains.c_b"\nlow = 0.0\n', "needs key"),
     ('[[param]]\nkey = "corrector:gains.c_b"\nlow = 0.0\nhigh = 1.0\nstep = 0.1\n', "step"),
     ('[objective]\nslopes_deg = [6.0, 4.0]\n', "slopes_deg"),
+    ('[[param]]\nkey = "corrector:gains.arm_input"\nchoices = ["torso", "slop"]\n', "slop"),
+    ('[[param]]\nkey = "corrector:gains.arm_input"\nchoices = ["torso"]\n', "two or more"),
+    ('[[param]]\nkey = "corrector:gains.arm_input"\nchoices = ["torso", "slope"]\nlow = 0.0\n', "not both"),
     ('[objective]\nfamilies = ["uphill"]\n', "families"),
     ('[run]\nworkerz = 2\n', "workerz"),
     ('[sampler]\nkind = "cmaes"\n', "sampler.kind"),
@@ -126,12 +130,42 @@ def test_a_trial_that_falls_on_flat_ground_runs_no_slope():
     cfg["objective"]["families"] = ["incline_uphill", "hand_tilt"]
     r = _FakeRunner(flat_ok=False)
     out = evaluate({"corrector:gains.c_b": 0.5}, cfg, [0, 1], [], r)
-    assert not out["feasible"] and out["constraints"][0] == 2 and out["families"] == {}
+    assert not out["feasible"] and out["constraints"]["flat_falls"] == 2 and out["families"] == {}
     assert {name for name, _ in r.jobs} == {"_flat_job"}
     r = _FakeRunner(flat_ok=True)
     out = evaluate({"corrector:gains.c_b": 0.5}, cfg, [0, 1], [], r)
-    assert out["feasible"] and out["constraints"][0] == 0 and out["constraints"][1] < 0
+    assert out["feasible"] and out["constraints"]["flat_falls"] == 0 and out["constraints"]["flat_lean_excess_deg"] < 0
+    assert out["constraints"]["refused"] == 0
     assert sorted(j for name, j in r.jobs if name == "_curriculum_job") == [
         ("hand_tilt", 0), ("hand_tilt", 1), ("incline_uphill", 0), ("incline_uphill", 1)]
     assert out["families"]["hand_tilt"]["half_deg"] == 6.0 and out["families"]["hand_tilt"]["every_deg"] == 6.0
     assert out["score_deg"] == 6.0
+
+
+def test_choices_reach_the_services_as_toml_literals(tmp_path):
+    from robovie.stages.config import pipeline_configs
+    from robovie.tune import override_text
+    p = _write(tmp_path, '[[param]]\nkey = "slope-estimator:walking_cycle.enabled"\nchoices = [false, true]\n'
+                         '[[param]]\nkey = "corrector:gains.before_slope_ready"\nchoices = ["wait", "orientation"]\n')
+    space = load_space(load_tune_config(p))
+    assert [q.choices for q in space] == [(False, True), ("wait", "orientation")]
+    cfg = pipeline_configs([override_text(space[0].key, True), override_text(space[1].key, "orientation")])
+    assert cfg["slope-estimator"]["walking_cycle"]["enabled"] is True
+    assert cfg["corrector"]["gains"]["before_slope_ready"] == "orientation"
+    assert space[1].clip("nonsense") == "wait" and space[1].clip("orientation") == "orientation"
+    r = tmp_path / "r.toml"
+    r.write_text(result_toml({space[0].key: True, space[1].key: "orientation", "corrector:gains.c": 0.07}, {"trial": 1}))
+    back = load_result(r)
+    assert back["values"] == {space[0].key: True, space[1].key: "orientation", "corrector:gains.c": 0.07}
+    assert back["overrides"][:2] == ["slope-estimator:walking_cycle.enabled=true",
+                                     'corrector:gains.before_slope_ready="orientation"']
+
+
+def test_a_trial_the_services_refuse_runs_nothing():
+    """c_r < c_b is refused by the corrector (§7.1.4: one arm does the roll): an infeasible
+    trial, not a crash of the study."""
+    from robovie.tune.study import evaluate
+    r = _FakeRunner(flat_ok=True)
+    out = evaluate({"corrector:gains.c_b": 1.2, "corrector:gains.c_r": 0.5}, load_tune_config(), [0], [], r)
+    assert not out["feasible"] and out["constraints"]["refused"] == 1 and "c_r" in out["refused"]
+    assert r.jobs == []

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,36 @@ class SlopeEstimate:
     reason: str                 # why not ready ("" if ready)
     init_count: int             # samples collected towards the rest initialisation
     bad_counts: dict = field(default_factory=dict)
+
+
+class CycleMean:
+    """Mean of the (roll, pitch) measurements of the last ``period_s`` (by their times):
+    over one gait cycle the walk's periodic sway averages out (walking_cycle, issue 19)."""
+
+    def __init__(self, period_s: float):
+        self.period_s = float(period_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self._buf: deque = deque()
+        self._sum = [0.0, 0.0]
+        self._adds = 0
+
+    def add(self, t_s: float, z) -> tuple[float, float]:
+        buf, s = self._buf, self._sum
+        buf.append((t_s, z[0], z[1]))
+        s[0] += z[0]
+        s[1] += z[1]
+        while buf[0][0] <= t_s - self.period_s:
+            _, a, b = buf.popleft()
+            s[0] -= a
+            s[1] -= b
+        self._adds += 1
+        if self._adds % 1024 == 0:    # exact again now and then: no drift of the running sums on a long walk
+            s[0] = math.fsum(r[1] for r in buf)
+            s[1] = math.fsum(r[2] for r in buf)
+        n = len(buf)
+        return (s[0] / n, s[1] / n)
 
 
 def _finite_map(d) -> bool:
@@ -78,6 +109,11 @@ class SlopeEstimator:
         self.init = RestInitializer(ini["samples"], ini["stillness_max_range_deg"],
                                     ini.get("variance_ddof", 1))
         self.mode = "standing" if mode == "auto" else mode
+        wc = self.cfg["walking_cycle"]
+        period = float(wc["period_s"]) or (float(walk.period_s) if walk is not None else 0.0)
+        if wc["enabled"] and not period > 0.0:
+            raise ValueError("walking_cycle.period_s must be > 0 (or 0 with a walk to take its period from)")
+        self.cycle = CycleMean(period) if wc["enabled"] else None
         self.kf = SlopeKalman(**self._noise(self.mode))
         self.bad_counts = {r: 0 for r in BAD_REASONS}
         self._last_pose_index = None
@@ -87,12 +123,14 @@ class SlopeEstimator:
         self.last = None
 
     def _noise(self, mode):
-        c = self.cfg[mode]
+        c = self.cfg["walking_cycle" if mode == "walking" and self.cycle is not None else mode]
         return {"q_deg2": float(c["q_deg2"]), "r_deg2": float(c["r_deg2"])}
 
     def reset(self) -> None:
         """Re-run the rest initialisation (§7.1.2): the estimate is not ready until it ends."""
         self.init.reset()
+        if self.cycle is not None:
+            self.cycle.reset()
         self.kf = SlopeKalman(**self._noise(self.mode))
         self._last_good_t = None
 
@@ -181,6 +219,12 @@ class SlopeEstimator:
                     self.kf.initialise(*done)
         elif z is not None:
             self.kf.predict()
+            if self.cycle is not None:
+                # the window runs in both modes (a standing sample measures the same plane);
+                # walking, the filter takes its mean (walking_cycle)
+                zc = self.cycle.add(t_s, z)
+                if self.mode == "walking":
+                    z = zc
             self.kf.update(z)
         else:
             self.kf.predict()  # no usable sample: keep the value, let the variance grow

@@ -107,53 +107,93 @@ def parse_seeds(text: str, sets: dict) -> list[int]:
 @dataclass(frozen=True)
 class Param:
     key: str            # SERVICE:section.key, the --set dialect
-    low: float
-    high: float
+    low: float = math.nan
+    high: float = math.nan
     log: bool = False
+    choices: tuple = ()  # a categorical key (a switch, a mode) instead of a range
 
-    def override(self, value: float) -> str:
-        return f"{self.key}={float(value)!r}"
+    def override(self, value) -> str:
+        return override_text(self.key, value)
+
+    def clip(self, value):
+        """``value`` inside the space (a range's nearest end; a choice must be one)."""
+        if self.choices:
+            return value if value in self.choices else self.choices[0]
+        return min(self.high, max(self.low, float(value)))
+
+
+def override_text(key: str, value) -> str:
+    """The ``--set`` text of one value (TOML literal: a bool, a number, a quoted string)."""
+    if isinstance(value, bool):
+        return f"{key}={'true' if value else 'false'}"
+    if isinstance(value, str):
+        return f"{key}={json.dumps(value)}"
+    return f"{key}={float(value)!r}"
 
 
 def load_space(cfg: dict) -> list[Param]:
-    """The ``[[param]]`` list, each key checked against the services' shipped keys by the one
-    config loader (a typo is refused before any run) with both ends of its range."""
+    """The ``[[param]]`` list (``low``/``high``/``log`` for a range, or ``choices``), each key
+    checked against the services' shipped keys by the one config loader (a typo is refused
+    before any run) with both ends of its range or every choice."""
     from robovie.stages.config import pipeline_configs
     out, seen = [], set()
     for i, p in enumerate(cfg.get("param") or []):
         where = f"param[{i}]"
-        extra = set(p) - {"key", "low", "high", "log"}
+        extra = set(p) - {"key", "low", "high", "log", "choices"}
         if extra:
-            raise ConfigError(f"{where}.{sorted(extra)[0]}", "unknown (key, low, high, log)")
+            raise ConfigError(f"{where}.{sorted(extra)[0]}", "unknown (key, low, high, log or key, choices)")
         try:
-            q = Param(str(p["key"]), float(p["low"]), float(p["high"]), bool(p.get("log", False)))
-        except (KeyError, TypeError, ValueError):
-            raise ConfigError(where, "needs key (SERVICE:section.key), low and high") from None
+            if "choices" in p:
+                if {"low", "high", "log"} & set(p):
+                    raise ConfigError(where, "either choices or low/high, not both")
+                ch = tuple(p["choices"])
+                if len(ch) < 2 or len(set(map(repr, ch))) != len(ch) or not all(
+                        isinstance(c, (bool, str)) for c in ch):
+                    raise ConfigError(where, "choices: two or more different switches or names")
+                q = Param(str(p["key"]), choices=ch)
+            else:
+                q = Param(str(p["key"]), float(p["low"]), float(p["high"]), bool(p.get("log", False)))
+        except (KeyError, TypeError, ValueError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(where, "needs key (SERVICE:section.key) and low, high (or choices)") from None
         if q.key in seen:
             raise ConfigError(where, f"{q.key} twice")
-        if not (math.isfinite(q.low) and math.isfinite(q.high) and q.low < q.high):
-            raise ConfigError(where, f"{q.key}: need finite low < high")
-        if q.log and q.low <= 0.0:
-            raise ConfigError(where, f"{q.key}: a log range needs low > 0")
+        if not q.choices:
+            if not (math.isfinite(q.low) and math.isfinite(q.high) and q.low < q.high):
+                raise ConfigError(where, f"{q.key}: need finite low < high")
+            if q.log and q.low <= 0.0:
+                raise ConfigError(where, f"{q.key}: a log range needs low > 0")
         seen.add(q.key)
         out.append(q)
     if not out:
         raise ConfigError("param", "an empty search space")
-    for end in ("low", "high"):       # an unknown key or a wrong type → ConfigError naming it
-        cfgs = pipeline_configs([q.override(getattr(q, end)) for q in out])
-    bounds = cfgs["corrector"].get("bounds", {})
-    for q in out:                     # the corrector refuses a gain outside its [bounds] at start
-        service, dotted = q.key.split(":", 1)
-        name = dotted.split(".")[-1]
-        if service == "corrector" and name in bounds:
-            lo, hi = (float(x) for x in bounds[name])
-            if q.low < lo or q.high > hi:
-                raise ConfigError(q.key, f"range [{q.low:g}, {q.high:g}] outside the corrector's bounds "
-                                         f"[{lo:g}, {hi:g}]")
+    n_ends = max([2] + [len(q.choices) for q in out])
+    for k in range(n_ends):           # an unknown key or a wrong type → ConfigError naming it
+        texts = [q.override(q.choices[min(k, len(q.choices) - 1)] if q.choices else (q.low if k == 0 else q.high))
+                 for q in out]
+        pipeline_configs(texts)
+        why = refusal(texts)          # a value the cores refuse at start (a mode's name, a bound)
+        if why:
+            raise ConfigError("param", f"the services refuse the space's {'lows' if k == 0 else 'highs'} or "
+                                       f"choice {k}: {why}")
     return out
 
 
-def shipped_values(space: Iterable[Param]) -> dict[str, float]:
+def refusal(overrides: Iterable[str]) -> str | None:
+    """Why the services would refuse these ``--set`` texts at start, or None: the stages'
+    factory builds the fusion, slope and corrector cores, whose own checks run (a mode's
+    name, a bound, ``c_r ≥ c_b``)."""
+    from robovie.stages.config import pipeline_configs
+    from robovie.stages.pipeline import OFFLINE, make_stages
+    try:
+        make_stages(pipeline_configs(list(overrides), services=OFFLINE), services=OFFLINE)
+    except (ConfigError, ValueError) as e:
+        return str(e)
+    return None
+
+
+def shipped_values(space: Iterable[Param]) -> dict:
     """The shipped value of each parameter (the services' effective defaults)."""
     from robovie.stages.config import pipeline_configs
     cfgs = pipeline_configs([])
@@ -163,7 +203,7 @@ def shipped_values(space: Iterable[Param]) -> dict[str, float]:
         v = cfgs[service]
         for part in dotted.split("."):
             v = v[part]
-        out[p.key] = float(v)
+        out[p.key] = v if p.choices else float(v)
     return out
 
 
@@ -228,14 +268,15 @@ def _toml_value(v) -> str:
     raise TypeError(f"TOML result: cannot write {type(v).__name__}")
 
 
-def result_toml(values: dict[str, float], provenance: dict) -> str:
+def result_toml(values: dict, provenance: dict) -> str:
     """The result file: ``[values]`` (``"SERVICE:section.key" = value``), ``overrides`` (the
     same as --set texts) and ``[provenance]``. Read back with :func:`load_result`."""
     lines = ["# robovie tune result (issue 19): the best feasible trial of a study.",
              "# Use it with `robovie sim-run --tuned FILE`, `bench/slopes/run.py --tuned FILE`, or as",
              "# --set texts (`overrides` below); the shipped defaults are copied from such a file.",
-             f"overrides = {_toml_value([f'{k}={v!r}' for k, v in values.items()])}", "", "[values]"]
-    lines += [f"{json.dumps(k)} = {_toml_value(float(v))}" for k, v in values.items()]
+             f"overrides = {_toml_value([override_text(k, v) for k, v in values.items()])}", "", "[values]"]
+    lines += [f"{json.dumps(k)} = {_toml_value(v if isinstance(v, (bool, str)) else float(v))}"
+              for k, v in values.items()]
     lines += ["", "[provenance]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items()]
     return "\n".join(lines) + "\n"
@@ -248,6 +289,6 @@ def load_result(path: str | Path) -> dict:
     d = load_toml(path)
     if not isinstance(d.get("values"), dict) or not isinstance(d.get("provenance"), dict):
         raise ConfigError("values", f"{path} is not a robovie tune result ([values], [provenance])")
-    overrides = [f"{k}={float(v)!r}" for k, v in d["values"].items()]
+    overrides = [override_text(k, v) for k, v in d["values"].items()]
     pipeline_configs(overrides)
     return {"values": d["values"], "overrides": overrides, "provenance": d["provenance"]}

@@ -29,8 +29,8 @@ import subprocess
 import time
 from pathlib import Path
 
-from robovie.tune import (Param, family_score, fingerprint, flat_violations, load_space, result_toml,
-                          shipped_values)
+from robovie.tune import (Param, family_score, fingerprint, flat_violations, load_space, override_text,
+                          refusal, result_toml, shipped_values)
 
 STUDY_NAME = "robovie-tune"
 
@@ -94,16 +94,23 @@ class Runner:
             self.pool = None
 
 
-def evaluate(values: dict[str, float], cfg: dict, seeds: list[int], fixed: list[str], runner: Runner) -> dict:
+def evaluate(values: dict, cfg: dict, seeds: list[int], fixed: list[str], runner: Runner) -> dict:
     """One trial: the hard constraints on flat ground, then (if they hold) the curricula."""
     o = cfg["objective"]
-    overrides = list(fixed) + [f"{k}={float(v)!r}" for k, v in values.items()]
+    overrides = list(fixed) + [override_text(k, v) for k, v in values.items()]
     run = dict(cfg["run"], flat_duration_s=o["flat_duration_s"])
     t0 = time.perf_counter()
+    why = refusal(overrides)
+    if why:       # a combination the services refuse (c_r < c_b): nothing to run, never the answer
+        return {"flat": [], "constraints": {"refused": 1.0, "flat_falls": 0.0, "flat_lean_excess_deg": 0.0},
+                "refused": why, "lean_max_deg": math.nan, "flat_fell": 0, "feasible": False, "score_deg": 0.0,
+                "families": {}, "cpu_s": 0.0, "wall_s": time.perf_counter() - t0}
     flat = sorted(runner.map(_flat_job, [(seed, run, overrides) for seed in seeds]), key=lambda r: r["seed"])
     v = flat_violations(flat, o["flat_max_lean_deg"])
-    out = {"flat": flat, "constraints": [float(v["fell"]), float(v["lean_excess_deg"])],
-           "lean_max_deg": v["lean_max_deg"], "flat_fell": v["fell"]}
+    # Optuna's convention: a trial is feasible when every constraint value is ≤ 0
+    out = {"flat": flat, "constraints": {"refused": 0.0, "flat_falls": float(v["fell"]),
+                                         "flat_lean_excess_deg": float(v["lean_excess_deg"])},
+           "refused": "", "lean_max_deg": v["lean_max_deg"], "flat_fell": v["fell"]}
     feasible = v["fell"] == 0 and v["lean_excess_deg"] <= 0.0
     out["feasible"] = feasible
     families = {}
@@ -175,7 +182,7 @@ class Study:
         if self.cfg["sampler"]["enqueue_shipped"]:
             shipped = shipped_values(self.space)
             # clipped into the range: a shipped value outside it would be refused by the sampler
-            st.enqueue_trial({p.key: min(p.high, max(p.low, shipped[p.key])) for p in self.space},
+            st.enqueue_trial({p.key: p.clip(shipped[p.key]) for p in self.space},
                              user_attrs={"origin": "shipped defaults"})
 
     def _requeue_cut_off(self) -> None:
@@ -197,13 +204,13 @@ class Study:
 
     def _objective(self, trial, runner: Runner) -> float:
         self._current = trial
-        values = {p.key: trial.suggest_float(p.key, p.low, p.high, log=p.log) for p in self.space}
+        values = {p.key: (trial.suggest_categorical(p.key, list(p.choices)) if p.choices
+                          else trial.suggest_float(p.key, p.low, p.high, log=p.log)) for p in self.space}
         self.log(f"trial {trial.number}: running ({trial.user_attrs.get('origin', 'sampler')})")
         r = evaluate(values, self.cfg, self.seeds, self.fixed, runner)
-        fell, lean_excess = r["constraints"]
-        trial.set_constraint("flat_falls", fell)                 # ≤ 0 is feasible
-        trial.set_constraint("flat_lean_excess_deg", lean_excess)
-        for k in ("feasible", "lean_max_deg", "flat_fell", "families", "cpu_s", "wall_s"):
+        for name, value in r["constraints"].items():            # ≤ 0 is feasible
+            trial.set_constraint(name, value)
+        for k in ("feasible", "refused", "lean_max_deg", "flat_fell", "families", "cpu_s", "wall_s"):
             trial.set_user_attr(k, r[k])
         self._current = None
         return float(r["score_deg"])
@@ -235,7 +242,9 @@ class Study:
         a = t.user_attrs
         best = self.best()
         head = f"trial {t.number}: "
-        if not a.get("feasible"):
+        if a.get("refused"):
+            head += f"refused by the services ({a['refused']})"
+        elif not a.get("feasible"):
             head += (f"infeasible on flat ground ({a.get('flat_fell')} seed(s) fell or stalled, mean lean up to "
                      f"{a.get('lean_max_deg', math.nan):.2f}°)")
         else:
@@ -258,7 +267,7 @@ class Study:
                 "fingerprint": self.fingerprint, "robovie_commit": _commit(), "written_utc": _now(),
                 "scores": {f: {"half_deg": d["half_deg"], "every_deg": d["every_deg"], "score_deg": d["score_deg"]}
                            for f, d in a["families"].items()}}
-        values = {p.key: float(best.params[p.key]) for p in self.space}
+        values = {p.key: best.params[p.key] if p.choices else float(best.params[p.key]) for p in self.space}
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
