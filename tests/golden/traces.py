@@ -74,10 +74,16 @@ def _recorder(pipeline) -> list:
     return log
 
 
+# Keys whose shipped default changed after 2aaace1 for an intended change of behaviour
+# (issue 19), held at their old values here: the traces keep proving that the compiled cores
+# compute what the Python did, on the path they were recorded on.
+LEGACY = ["slope-estimator:walking_cycle.enabled=false"]
+
+
 def sim_walk(mode: str) -> dict:
     from robovie.stages.loop import ClosedLoop
 
-    overrides = [] if mode == "tilt" else [f'fusion:filter.mode="{mode}"']
+    overrides = LEGACY + ([] if mode == "tilt" else [f'fusion:filter.mode="{mode}"'])
     loop = ClosedLoop(scenario="fixed:pitch_deg=6", walk="default", overrides=overrides, seed=0)
     log = _recorder(loop.pipeline)
     loop.run(8.0)                 # stand 4 s, blend 0.5 s, 3.5 s walking
@@ -91,7 +97,8 @@ def physics_walk() -> dict:
 
     def tap(t, key, msg, payload):
         log.append([t, key, _computed(msg)])
-    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,))
+    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,),
+                     overrides=LEGACY)
     d = s.as_dict()
     d.pop("wall_s")
     d.pop("cpu_s")

@@ -184,6 +184,13 @@ def test_cycle_mean_window_is_by_time():
     assert m.add(100.0, (7.0, 8.0)) == (7.0, 8.0)
 
 
-def test_cycle_mean_needs_a_period():
+def test_cycle_mean_period_comes_from_the_walk():
+    from robovie.robot_model import load_robot_model
+    from robovie.walk import load_walk
+    model = load_robot_model()
+    walk = load_walk("default", model=model)
+    est = SlopeEstimator(model, walk, load_slope_config())           # shipped: on, the walk's period
+    assert est.cycle is not None and est.cycle.period_s == walk.period_s
+    assert make(walking_cycle={"enabled": True, "period_s": 0.0}).cycle is None   # no walk: the thesis' path
     with pytest.raises(ValueError, match="period_s"):
-        make(walking_cycle={"enabled": True, "period_s": 0.0})     # no walk to take it from
+        make(walking_cycle={"enabled": True, "period_s": -1.0})

@@ -110,10 +110,12 @@ class SlopeEstimator:
                                     ini.get("variance_ddof", 1))
         self.mode = "standing" if mode == "auto" else mode
         wc = self.cfg["walking_cycle"]
+        if float(wc["period_s"]) < 0.0:
+            raise ValueError("walking_cycle.period_s must be >= 0 (0: the walk's period)")
         period = float(wc["period_s"]) or (float(walk.period_s) if walk is not None else 0.0)
-        if wc["enabled"] and not period > 0.0:
-            raise ValueError("walking_cycle.period_s must be > 0 (or 0 with a walk to take its period from)")
-        self.cycle = CycleMean(period) if wc["enabled"] else None
+        # no walk and no period (a stand-in measurement, a test): no gait cycle to average over,
+        # so the thesis' per-sample walking filter
+        self.cycle = CycleMean(period) if wc["enabled"] and period > 0.0 else None
         self.kf = SlopeKalman(**self._noise(self.mode))
         self.bad_counts = {r: 0 for r in BAD_REASONS}
         self._last_pose_index = None
