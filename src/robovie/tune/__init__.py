@@ -175,8 +175,9 @@ def load_space(cfg: dict) -> list[Param]:
         pipeline_configs(texts)
         why = refusal(texts)          # a value the cores refuse at start (a mode's name, a bound)
         if why:
-            raise ConfigError("param", f"the services refuse the space's {'lows' if k == 0 else 'highs'} or "
-                                       f"choice {k}: {why}")
+            where = ("lows", "highs")[k] if k < 2 else f"choice {k + 1}"
+            raise ConfigError("param", f"the services refuse the space at its {where} (each switch at its "
+                                       f"choice {min(k, 1) + 1} or its last): {why}")
     return out
 
 
