@@ -25,24 +25,18 @@ import math
 
 import numpy as np
 
-from robovie.frames import remove_heading
 from robovie.jit import njit, numba
 from robovie.fusion.settings import FilterSettings
+from robovie.frames import remove_heading_k
+from robovie.fusion.tilt_ekf import _advance_kernel, _project
 
 MODES = ("thesis", "projected", "full")
 
 
-def _finite3(v) -> bool:
-    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
-
-
 def _unit_acc(acc):
     """Normalised accelerometer vector, or None if zero-norm / non-finite (skip correction)."""
-    ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
-    n = math.sqrt(ax * ax + ay * ay + az * az)
-    if not math.isfinite(n) or n == 0.0:
-        return None
-    return ax / n, ay / n, az / n
+    ok, ax, ay, az = _unit3_k(float(acc[0]), float(acc[1]), float(acc[2]))
+    return (ax, ay, az) if ok else None
 
 
 def quat_from_accel(acc):
@@ -60,12 +54,7 @@ def quat_from_accel(acc):
 
 def swing_from_up(up):
     """The pure swing (no heading) whose gravity direction is the unit vector ``up``."""
-    ax, ay, az = up
-    w, x, y = 1.0 + az, ay, -ax
-    n = math.sqrt(w * w + x * x + y * y)
-    if n < 1e-9:
-        return (0.0, 1.0, 0.0, 0.0)
-    return (w / n, x / n, y / n, 0.0)
+    return _swing_k(float(up[0]), float(up[1]), float(up[2]))
 
 
 # The steps' arithmetic is compiled (robovie.jit: numba, at import, cached): the kernels
@@ -83,26 +72,6 @@ def _gyro_rate_k(w, x, y, z, gx, gy, gz):
             0.5 * (w * gx + y * gz - z * gy),
             0.5 * (w * gy - x * gz + z * gx),
             0.5 * (w * gz + x * gy - y * gx))
-
-
-def _gyro_rate(q, gx, gy, gz):
-    """q̇_ω = ½ q ⊗ [0, ω] (eq. 6.5)."""
-    return _gyro_rate_k(float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(gx), float(gy), float(gz))
-
-
-def _rotate(q, v):
-    """R(q) v (sensor → frame of q)."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
-
-
-def _rotate_inv(q, v):
-    """R(q)ᵀ v."""
-    return _rotate((q[0], -q[1], -q[2], -q[3]), v)
 
 
 @njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(_F8, _F8, _F8, _F8))
@@ -190,10 +159,392 @@ def step_thesis(q, gyro, a, beta, dt):
 
 def step_projected(q, gyro, a, beta, dt):
     """Standard step, then the swing–twist heading removal (inclination preserved)."""
-    return tuple(remove_heading(step_full(q, gyro, a, beta, dt)).tolist())
+    return _remove_heading_k(*step_full(q, gyro, a, beta, dt))
 
 
 _STEPS = {"thesis": step_thesis, "projected": step_projected, "full": step_full}
+
+
+
+# -- the whole filter update, compiled (issue 18) ---------------------------------------------
+# One compiled function runs an update of every mode (the Madgwick steps above, the tilt EKF
+# of tilt_ekf.py) with its bookkeeping: Δt, gaps, initialisation, the fast initial gain ramp,
+# rest detection with bias learning, the strapdown low-pass, ζ bias learning. It is the only
+# source of that logic: OrientationFilter (below) is a view over its state arrays, and
+# FusionCore's kernel (robovie.fusion.core_kernel) calls it inside its own loop. The state is
+# one float array (the F_* indices), the parameters another (the P_* indices), the tilt EKF's
+# covariance a 4x4 array.
+F_Q, F_T, F_HAS_T, F_INIT, F_STATUS = 0, 4, 5, 6, 7     # q (4: Madgwick modes), t_s, initialised, status
+F_BOOST, F_BOOST_T0 = 8, 9                              # gain ramp: 0 off, 1 from the next update, 2 running
+F_HAS_ALP, F_ALP = 10, 11                               # low-passed unit accel (gravity-rate estimate, 3)
+F_GB, F_RB = 14, 17                                     # ζ gyro bias (3), rest bias (3)
+F_AT_REST, F_REST_S, F_HAS_RLP, F_RG, F_RA = 20, 21, 22, 23, 26   # rest detector: low-passed gyro, accel (3 each)
+F_QI, F_HAS_AILP, F_AILP = 29, 33, 34                   # strapdown frame (4), low-passed accel in it (3)
+F_GN, F_HAS_GN = 37, 38                                 # gravity_norm (None: F_HAS_GN 0)
+F_G, F_WZ, F_ACC_REJ = 39, 42, 43                       # tilt: g (3), ω_z, rejected accelerometer samples
+F_SIZE = 44
+P_MODE, P_BETA, P_MAX_GAP, P_GRG, P_GRT, P_ZETA, P_BINIT, P_INIT_S = 0, 1, 2, 3, 4, 5, 6, 7
+P_ACC_TOL, P_G_FIXED, P_REST_G, P_REST_A, P_REST_MIN, P_REST_TAU, P_REST_BTAU, P_ACC_LP = 8, 9, 10, 11, 12, 13, 14, 15
+P_T_ACCN, P_T_WZN, P_T_WZTAU, P_T_DEVG, P_T_WZMAX, P_T_REJ, P_T_VMEAN = 16, 17, 18, 19, 20, 21, 22
+P_TWO = 23        # 2.0, read at run time: x ** 2 in Python is libm's pow(x, 2.0), which differs from x * x
+P_SIZE = 24       # in the last bit for ~0.1 % of x; math.pow with a constant 2.0 would be folded into x * x
+MODE_CODES = {"thesis": 0, "projected": 1, "full": 2, "tilt": 3}
+STATUS_NAMES = ("initialising", "initialised", "reinitialised", "ok", "no_correction", "rejected")
+S_INITIALISING, S_INITIALISED, S_REINITIALISED, S_OK, S_NO_CORRECTION, S_REJECTED = range(6)
+_THESIS, _PROJECTED, _FULL, _TILT = 0, 1, 2, 3
+
+_A1 = numba.float64[:]
+_A2 = numba.float64[:, :]
+_M44 = numba.float64[:, ::1]
+_V3 = numba.types.UniTuple(_F8, 3)
+
+
+@njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8))(_F8, _F8, _F8))
+def _unit3_k(x, y, z):
+    """(ok, x/n, y/n, z/n); not ok: zero or non-finite norm."""
+    n = math.sqrt(x * x + y * y + z * z)
+    if not math.isfinite(n) or n == 0.0:
+        return False, x, y, z
+    return True, x / n, y / n, z / n
+
+
+@njit(_Q(_F8, _F8, _F8))
+def _swing_k(ax, ay, az):
+    """The pure swing (no heading) whose gravity direction is the unit vector (ax, ay, az)."""
+    w, x, y = 1.0 + az, ay, -ax
+    n = math.sqrt(w * w + x * x + y * y)
+    if n < 1e-9:
+        return (0.0, 1.0, 0.0, 0.0)
+    return (w / n, x / n, y / n, 0.0)
+
+
+@njit(_Q(_F8, _F8, _F8, _F8))
+def _remove_heading_k(w, x, y, z):
+    """frames.remove_heading (normalises first, as it does)."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return remove_heading_k(w / n, x / n, y / n, z / n)
+
+
+@njit(_V3(_F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def _rotate_k(w, x, y, z, vx, vy, vz):
+    """R(q) v (sensor → frame of q)."""
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+@njit(_F8(_F8, _A1))
+def _pow2(x, FP):
+    return math.pow(x, FP[P_TWO])
+
+
+@njit(_STEP_SIG.return_type(numba.int64, _F8, _F8, _F8, _F8, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8,
+                            _F8, _F8))
+def _step_k(mode, w, x, y, z, gx, gy, gz, has_a, ax, ay, az, beta, dt):
+    """The mode's step (the tilt filter's gyro-only step is projected's): (ok, q)."""
+    if mode == _THESIS:
+        return _step_thesis_k(w, x, y, z, gx, gy, gz, has_a, ax, ay, az, beta, dt)
+    ok, w, x, y, z = _step_full_k(w, x, y, z, gx, gy, gz, has_a, ax, ay, az, beta, dt)
+    if ok and mode != _FULL:
+        w, x, y, z = _remove_heading_k(w, x, y, z)
+    return ok, w, x, y, z
+
+
+@njit(_Q(_A1, _A1))
+def filter_quat(F, FP):
+    """The estimate (sensor → earth): q, or the tilt filter's swing of its g."""
+    if FP[P_MODE] == _TILT:
+        return _swing_k(F[F_G], F[F_G + 1], F[F_G + 2])
+    return F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3]
+
+
+@njit(numba.void(_A1, _A1, _F8, _F8, _F8, _F8))
+def filter_set_quat(F, FP, w, x, y, z):
+    """``filter.q = q``: the tilt filter keeps the gravity direction of q (identity if none)."""
+    if FP[P_MODE] == _TILT:
+        ok, gx, gy, gz = _unit3_k(2.0 * (x * z - w * y), 2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        if ok:
+            F[F_G], F[F_G + 1], F[F_G + 2] = gx, gy, gz
+        else:
+            F[F_G], F[F_G + 1], F[F_G + 2] = 0.0, 0.0, 1.0
+    else:
+        F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3] = w, x, y, z
+
+
+@njit(numba.void(_A1, _A1))
+def filter_boost(F, FP):
+    """Restart the fast-convergence gain ramp (from the next update's time)."""
+    F[F_BOOST] = 0.0 if FP[P_INIT_S] <= 0.0 else 1.0
+
+
+@njit(_F8(_A1, _A1, _F8))
+def filter_beta_at(F, FP, t_s):
+    """β at t_s (the ramp after an initialisation or a boost); starts a pending ramp."""
+    beta = FP[P_BETA]
+    b = beta
+    if F[F_BOOST] != 0.0:
+        if F[F_BOOST] == 1.0:
+            F[F_BOOST] = 2.0
+            F[F_BOOST_T0] = t_s
+        x = (t_s - F[F_BOOST_T0]) / FP[P_INIT_S]
+        if x >= 1.0:
+            F[F_BOOST] = 0.0
+        else:
+            b = FP[P_BINIT] + (beta - FP[P_BINIT]) * max(0.0, x)
+    if FP[P_MODE] == _TILT:      # the fast ramp only ever raises β (the standing β may exceed beta_init)
+        return max(beta, b)
+    return b
+
+
+@njit(numba.void(_A1, _A1, _M44))
+def filter_reset(F, FP, P):
+    F[:] = 0.0
+    F[F_Q] = 1.0
+    F[F_QI] = 1.0
+    F[F_G + 2] = 1.0
+    if FP[P_G_FIXED] != 0.0:
+        F[F_HAS_GN] = 1.0
+        F[F_GN] = FP[P_G_FIXED]
+    P[:, :] = 0.0
+    P[0, 0] = P[1, 1] = P[2, 2] = 1e-2
+    P[3, 3] = 1.0
+
+
+@njit(numba.void(_A1, _A1, _M44, _F8, _F8, _F8, _F8, numba.int64, numba.boolean, _F8, _F8, _F8))
+def _init_from(F, FP, P, ax, ay, az, t_s, status, with_acc, cx, cy, cz):
+    """Attitude from the unit accelerometer a; |acc| is the gravity norm when none is known."""
+    ok, ux, uy, uz = _unit3_k(ax, ay, az)          # quat_from_accel normalises again
+    w, x, y, z = _swing_k(ux, uy, uz)
+    filter_set_quat(F, FP, w, x, y, z)
+    if with_acc and F[F_HAS_GN] == 0.0:
+        n = math.sqrt(_pow2(cx, FP) + _pow2(cy, FP) + _pow2(cz, FP))
+        if math.isfinite(n) and n > 0:
+            F[F_GN] = n
+            F[F_HAS_GN] = 1.0
+    F[F_T] = t_s
+    F[F_HAS_T] = 1.0
+    F[F_INIT] = 1.0
+    F[F_STATUS] = status
+    F[F_HAS_ALP] = 1.0
+    F[F_ALP], F[F_ALP + 1], F[F_ALP + 2] = ax, ay, az
+    F[F_QI], F[F_QI + 1], F[F_QI + 2], F[F_QI + 3] = 1.0, 0.0, 0.0, 0.0
+    F[F_HAS_AILP] = 0.0
+    filter_boost(F, FP)
+    if FP[P_MODE] == _TILT:
+        F[F_G], F[F_G + 1], F[F_G + 2] = ax, ay, az
+        F[F_WZ] = 0.0
+        P0 = np.zeros((4, 4))
+        P0[0, 0] = P0[1, 1] = P0[2, 2] = 1e-2
+        P0[3, 3] = 1.0
+        P[:, :] = _project(ax, ay, az, P0)
+
+
+@njit(_F8(_A1, _A1, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8))
+def _gravity_rate_z(F, FP, has_a, ax, ay, az, dt, gx, gy):
+    """Sensor-z rate that explains the gravity vector's measured motion (projected mode).
+
+    ġ = g × ω (sensor frame); ω_z moves g along (g_y, −g_x, 0). The low-passed
+    accelerometer derivative minus the part the x/y gyro explains, projected on that
+    direction, gives ω_z (least squares over the x, y components)."""
+    if not has_a or F[F_HAS_ALP] == 0.0:
+        return 0.0
+    alpha = dt / (FP[P_GRT] + dt)
+    p0, p1, p2 = F[F_ALP], F[F_ALP + 1], F[F_ALP + 2]
+    l0, l1, l2 = p0 + alpha * (ax - p0), p1 + alpha * (ay - p1), p2 + alpha * (az - p2)
+    d0, d1 = (l0 - p0) / dt, (l1 - p1) / dt
+    F[F_ALP], F[F_ALP + 1], F[F_ALP + 2] = l0, l1, l2
+    h2 = l0 * l0 + l1 * l1
+    if h2 < 1e-4:      # sensor z near vertical: ω_z hardly moves g, nothing to learn
+        return 0.0
+    rx = d0 + l2 * gy          # ġ_x − (g × ω_xy)_x
+    ry = d1 - l2 * gx          # ġ_y − (g × ω_xy)_y
+    return FP[P_GRG] * ((l1 * rx - l0 * ry) / h2)
+
+
+@njit(numba.void(_A1, _A1, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def _update_rest(F, FP, g0, g1, g2, ax, ay, az, dt):
+    """Rest detector and gyro-bias learning (physical units, low-passed signals)."""
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or (ax == ay == az == 0.0):
+        F[F_REST_S] = 0.0
+        F[F_AT_REST] = 0.0
+        return
+    k = dt / (FP[P_REST_TAU] + dt)
+    if F[F_HAS_RLP] == 0.0:
+        F[F_HAS_RLP] = 1.0
+        F[F_RG], F[F_RG + 1], F[F_RG + 2] = g0, g1, g2
+        F[F_RA], F[F_RA + 1], F[F_RA + 2] = ax, ay, az
+    F[F_RG] += k * (g0 - F[F_RG])
+    F[F_RG + 1] += k * (g1 - F[F_RG + 1])
+    F[F_RG + 2] += k * (g2 - F[F_RG + 2])
+    F[F_RA] += k * (ax - F[F_RA])
+    F[F_RA + 1] += k * (ay - F[F_RA + 1])
+    F[F_RA + 2] += k * (az - F[F_RA + 2])
+    dg = math.sqrt(((0.0 + _pow2(F[F_RG] - F[F_RB], FP)) + _pow2(F[F_RG + 1] - F[F_RB + 1], FP))
+                   + _pow2(F[F_RG + 2] - F[F_RB + 2], FP))
+    da = math.sqrt(_pow2(ax - F[F_RA], FP) + _pow2(ay - F[F_RA + 1], FP) + _pow2(az - F[F_RA + 2], FP))
+    gn = F[F_GN] if (F[F_HAS_GN] != 0.0 and F[F_GN] != 0.0) else math.sqrt(ax * ax + ay * ay + az * az)
+    if dg <= FP[P_REST_G] and da <= FP[P_REST_A] * gn:
+        F[F_REST_S] += dt
+    else:
+        F[F_REST_S] = 0.0
+    F[F_AT_REST] = 1.0 if F[F_REST_S] >= FP[P_REST_MIN] else 0.0
+    if F[F_AT_REST] != 0.0:
+        kb = dt / (FP[P_REST_BTAU] + dt)
+        for i in range(3):
+            F[F_RB + i] = F[F_RB + i] + kb * (F[F_RG + i] - F[F_RB + i])
+        if FP[P_G_FIXED] == 0.0:
+            F[F_GN] += kb * (math.sqrt(_pow2(F[F_RA], FP) + _pow2(F[F_RA + 1], FP) + _pow2(F[F_RA + 2], FP))
+                             - F[F_GN])
+
+
+@njit(numba.types.Tuple((numba.int64, _F8, _F8, _F8))(_A1, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def _inertial_lowpass(F, g0, g1, g2, ax, ay, az, dt, tau):
+    """Unit accelerometer direction low-passed in the strapdown frame: (0, a), (1: none), (2: collapsed)."""
+    w, x, y, z = F[F_QI], F[F_QI + 1], F[F_QI + 2], F[F_QI + 3]
+    dw, dx, dy, dz = _gyro_rate_k(w, x, y, z, g0, g1, g2)
+    ok, w, x, y, z = _normalise4_k(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
+    if not ok:
+        return 2, 0.0, 0.0, 0.0
+    F[F_QI], F[F_QI + 1], F[F_QI + 2], F[F_QI + 3] = w, x, y, z
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or ax == ay == az == 0.0:
+        return 1, 0.0, 0.0, 0.0
+    i0, i1, i2 = _rotate_k(w, x, y, z, ax, ay, az)
+    if F[F_HAS_AILP] == 0.0:
+        F[F_HAS_AILP] = 1.0
+        F[F_AILP], F[F_AILP + 1], F[F_AILP + 2] = i0, i1, i2
+    else:
+        k = dt / (tau + dt)
+        F[F_AILP] += k * (i0 - F[F_AILP])
+        F[F_AILP + 1] += k * (i1 - F[F_AILP + 1])
+        F[F_AILP + 2] += k * (i2 - F[F_AILP + 2])
+    r0, r1, r2 = _rotate_k(w, -x, -y, -z, F[F_AILP], F[F_AILP + 1], F[F_AILP + 2])
+    ok, u0, u1, u2 = _unit3_k(r0, r1, r2)
+    return (0 if ok else 1), u0, u1, u2
+
+
+@njit(numba.void(_A1, _A1, _F8, _F8, _F8, _F8))
+def _learn_bias(F, FP, w0, x0, y0, z0):
+    """ζ bias learning from the correction between the gyro-only (q0) and the fused step."""
+    w1, x1, y1, z1 = F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3]
+    # 2·(q_gyro* ⊗ q_fused) vector part / dt = the rate the accelerometer added
+    ex = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+    ey = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+    ez = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+    k = 2.0 * FP[P_ZETA]  # ζ in 1/s: b -= ζ·(correction rate)·Δt
+    lim = 0.2
+    F[F_GB] = min(lim, max(-lim, F[F_GB] - k * ex))
+    F[F_GB + 1] = min(lim, max(-lim, F[F_GB + 1] - k * ey))
+    F[F_GB + 2] = min(lim, max(-lim, F[F_GB + 2] - k * ez if FP[P_MODE] == _FULL else 0.0))
+
+
+@njit(numba.boolean(_A1, _A1, _M44, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def _advance(F, FP, P, g0, g1, g2, has_a, ax, ay, az, cx, cy, cz, beta, dt):
+    """One step of the mode; False: it failed (FloatingPointError in the Python of old)."""
+    mode = int(FP[P_MODE])
+    if mode != _TILT:
+        ok, w, x, y, z = _step_k(mode, F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3], g0, g1, g2, has_a, ax, ay,
+                                 az, beta, dt)
+        if ok:
+            F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3] = w, x, y, z
+        return ok
+    if not has_a:
+        ax = ay = az = cx = cy = cz = 0.0
+    gn = F[F_GN] if F[F_HAS_GN] != 0.0 else 0.0
+    err, n0, n1, n2, wz, Pn, rejected = _advance_kernel(
+        F[F_G], F[F_G + 1], F[F_G + 2], F[F_WZ], P, g0, g1, has_a, ax, ay, az, cx, cy, cz, beta, dt,
+        FP[P_T_ACCN], FP[P_T_WZN], FP[P_T_WZTAU], FP[P_T_DEVG], FP[P_T_REJ], FP[P_T_VMEAN] != 0.0,
+        FP[P_ACC_LP], gn, FP[P_T_WZMAX])
+    if rejected:
+        F[F_ACC_REJ] += 1.0
+    if err != 0:
+        return False
+    F[F_G], F[F_G + 1], F[F_G + 2] = n0, n1, n2
+    F[F_WZ] = wz
+    if Pn is not P:
+        P[:, :] = Pn
+    # the estimate goes through its quaternion and back, as the Python filter's q property did
+    w, x, y, z = _swing_k(n0, n1, n2)
+    filter_set_quat(F, FP, w, x, y, z)
+    return True
+
+
+@njit(numba.void(_A1, _A1, _M44, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
+def filter_update(F, FP, P, t_s, g0, g1, g2, cx, cy, cz):
+    """One sample: time t_s, gyro (rad/s, bias removed by the caller if any), accelerometer c
+    (any unit; zero or non-finite: no correction). The status is F[F_STATUS] (STATUS_NAMES)."""
+    if not (math.isfinite(t_s) and math.isfinite(g0) and math.isfinite(g1) and math.isfinite(g2)):
+        F[F_STATUS] = S_REJECTED
+        return
+    has_a, ax, ay, az = _unit3_k(cx, cy, cz)
+    if F[F_INIT] == 0.0:
+        if not has_a:
+            F[F_STATUS] = S_INITIALISING
+            F[F_T] = t_s
+            F[F_HAS_T] = 1.0
+            return
+        _init_from(F, FP, P, ax, ay, az, t_s, S_INITIALISED, True, cx, cy, cz)
+        return
+    dt = t_s - F[F_T] if F[F_HAS_T] != 0.0 else 0.0
+    if dt <= 0.0 or dt > FP[P_MAX_GAP]:
+        if has_a:
+            _init_from(F, FP, P, ax, ay, az, t_s, S_REINITIALISED, False, cx, cy, cz)
+            return
+        # nothing to re-initialise from: hold the estimate, restart the clock
+        F[F_T] = t_s
+        F[F_STATUS] = S_NO_CORRECTION
+        return
+    mode = int(FP[P_MODE])
+    if mode == _PROJECTED and FP[P_GRG] > 0.0:
+        g2 = g2 + _gravity_rate_z(F, FP, has_a, ax, ay, az, dt, g0, g1)
+    if FP[P_REST_G] > 0.0:
+        _update_rest(F, FP, g0, g1, g2, cx, cy, cz, dt)
+        g0, g1, g2 = g0 - F[F_RB], g1 - F[F_RB + 1], g2 - F[F_RB + 2]
+    ok = True
+    if FP[P_ACC_LP] > 0.0:
+        # the strapdown frame turns with the tilt filter's estimated z rate as well
+        lp_st, l0, l1, l2 = _inertial_lowpass(F, g0, g1, F[F_WZ] if mode == _TILT else g2, cx, cy, cz, dt,
+                                              FP[P_ACC_LP])
+        if lp_st == 0:
+            has_a, ax, ay, az = True, l0, l1, l2
+        elif lp_st == 2:
+            ok = False
+    beta = filter_beta_at(F, FP, t_s)
+    if FP[P_ACC_TOL] > 0.0 and has_a:
+        # the correction gain falls off with | |a| / g − 1 | (a translation changes |a|)
+        n = math.sqrt(_pow2(cx, FP) + _pow2(cy, FP) + _pow2(cz, FP))
+        if F[F_HAS_GN] != 0.0 and F[F_GN] != 0.0:
+            beta *= max(0.0, 1.0 - abs(n / F[F_GN] - 1.0) / FP[P_ACC_TOL])
+    zeta = FP[P_ZETA]
+    qg = (0.0, 0.0, 0.0, 0.0)
+    if ok and zeta > 0.0:
+        g0, g1, g2 = g0 - F[F_GB], g1 - F[F_GB + 1], g2 - F[F_GB + 2]
+        okg, w, x, y, z = _step_k(mode, F[F_Q], F[F_Q + 1], F[F_Q + 2], F[F_Q + 3], g0, g1, g2, False, 0.0, 0.0,
+                                  0.0, 0.0, dt)
+        qg = (w, x, y, z)
+        ok = okg
+    if ok:
+        ok = _advance(F, FP, P, g0, g1, g2, has_a, ax, ay, az, cx, cy, cz, beta, dt)
+        if ok and zeta > 0.0 and has_a:
+            _learn_bias(F, FP, qg[0], qg[1], qg[2], qg[3])
+    if not ok:
+        if has_a:
+            _init_from(F, FP, P, ax, ay, az, t_s, S_REINITIALISED, False, cx, cy, cz)
+            return
+        filter_set_quat(F, FP, 1.0, 0.0, 0.0, 0.0)
+        F[F_INIT] = 0.0
+    F[F_T] = t_s
+    F[F_STATUS] = S_OK if has_a else S_NO_CORRECTION
+
+
+@njit(numba.void(_A1, _A1, _M44, _A1, _A2, _A2, numba.boolean, _A2))
+def filter_batch(F, FP, P, t_s, gyr, acc, no_z_gyro, quat_out):
+    """filter_update over arrays (robovie orient on physical units): quat_out (n, 4)."""
+    for i in range(t_s.shape[0]):
+        gz = 0.0 if no_z_gyro else gyr[i, 2]
+        filter_update(F, FP, P, t_s[i], gyr[i, 0], gyr[i, 1], gz, acc[i, 0], acc[i, 1], acc[i, 2])
+        w, x, y, z = filter_quat(F, FP)
+        quat_out[i, 0], quat_out[i, 1], quat_out[i, 2], quat_out[i, 3] = w, x, y, z
 
 
 class OrientationFilter:
@@ -204,6 +555,10 @@ class OrientationFilter:
     ``initialised`` / ``reinitialised`` (attitude taken from the accelerometer),
     ``ok``, ``no_correction`` (accelerometer unusable: gyro only), ``rejected`` (non-finite
     gyro or time: state unchanged).
+
+    A view over the compiled :func:`filter_update`: the state lives in ``self._F`` (the F_*
+    indices), the parameters in ``self._FP`` (P_*), the tilt EKF's covariance in ``self._P``;
+    FusionCore hands the same arrays to its kernel.
     """
 
     def __init__(self, settings: FilterSettings):
@@ -225,7 +580,6 @@ class OrientationFilter:
             raise ValueError("max_gap_s must be > 0")
         self.settings = s
         self.mode = s.mode
-        self.beta = s.beta
         self.max_gap_s = s.max_gap_s
         self.gravity_rate_gain = s.gravity_rate_gain
         self.gravity_rate_tau_s = s.gravity_rate_tau_s
@@ -239,7 +593,6 @@ class OrientationFilter:
         if not self.beta_init >= 0.0 or not s.init_s >= 0.0:
             raise ValueError("beta_init must be finite and >= 0, init_s >= 0")
         self.init_s = s.init_s
-        self._boost_t0 = None
         # accelerometer-magnitude gate (0 = off): the correction gain is scaled by
         # max(0, 1 − dev / acc_norm_tol), dev = | |a| / g − 1 |: a translation's linear
         # acceleration changes |a|, gravity does not. g = gravity_norm (units of acc), or
@@ -248,7 +601,6 @@ class OrientationFilter:
         if s.gravity_norm < 0.0:
             raise ValueError("gravity_norm must be >= 0 (0 = |a| at initialisation)")
         self._g_fixed = s.gravity_norm > 0.0
-        self.gravity_norm = s.gravity_norm if self._g_fixed else None
         # rest detection with gyro-bias learning (rest_gyro_rad_s = 0: off): rest when, for
         # rest_min_s, the low-passed (rest_tau_s) gyro minus the bias stays below
         # rest_gyro_rad_s and |a − low-passed a| below rest_acc_dev·g; at rest the bias
@@ -270,206 +622,101 @@ class OrientationFilter:
         if not self.acc_lp_tau_s >= 0.0:
             raise ValueError("acc_lp_tau_s must be finite and >= 0")
 
-    def boost(self) -> None:
-        """Restart the fast-convergence gain ramp (from the next update's time)."""
-        self._boost_t0 = None if self.init_s <= 0.0 else math.nan
+        self._F, self._FP, self._P = np.zeros(F_SIZE), np.zeros(P_SIZE), np.zeros((4, 4))
+        FP = self._FP
+        FP[P_MODE] = MODE_CODES[s.mode]
+        FP[P_BETA] = s.beta
+        FP[P_MAX_GAP] = s.max_gap_s
+        FP[P_GRG], FP[P_GRT], FP[P_ZETA] = s.gravity_rate_gain, s.gravity_rate_tau_s, s.bias_gain_zeta
+        FP[P_BINIT], FP[P_INIT_S], FP[P_ACC_TOL] = s.beta_init, s.init_s, s.acc_norm_tol
+        FP[P_G_FIXED] = s.gravity_norm
+        FP[P_REST_G], FP[P_REST_A], FP[P_REST_MIN] = s.rest_gyro_rad_s, s.rest_acc_dev, s.rest_min_s
+        FP[P_REST_TAU], FP[P_REST_BTAU], FP[P_ACC_LP] = s.rest_tau_s, s.rest_bias_tau_s, self.acc_lp_tau_s
+        FP[P_TWO] = 2.0
 
-    def beta_at(self, t_s: float) -> float:
-        if self._boost_t0 is None:
-            return self.beta
-        if math.isnan(self._boost_t0):
-            self._boost_t0 = t_s
-        x = (t_s - self._boost_t0) / self.init_s
-        if x >= 1.0:
-            self._boost_t0 = None
-            return self.beta
-        return self.beta_init + (self.beta - self.beta_init) * max(0.0, x)
+    # -- the state, read from (and for q, beta, wz written to) the kernel's arrays --
+    @property
+    def beta(self) -> float:
+        return float(self._FP[P_BETA])
 
-    def reset(self) -> None:
-        self.q = (1.0, 0.0, 0.0, 0.0)
-        self.t_s = None
-        self.initialised = False
-        self.status = "initialising"
-        self._boost_t0 = None
-        self._a_lp = None          # low-passed unit accel (gravity-rate estimate)
-        self._da_lp = (0.0, 0.0, 0.0)
-        self.gyro_bias_rad_s = [0.0, 0.0, 0.0]
-        self.rest_bias_rad_s = [0.0, 0.0, 0.0]
-        self.at_rest = False
-        self._rest_s = 0.0
-        self._rg_lp = None
-        self._ra_lp = None
-        self._qi = (1.0, 0.0, 0.0, 0.0)   # strapdown (gyro-only) frame of the inertial low-pass
-        self._ai_lp = None                # low-passed accelerometer in that frame
-        if not self._g_fixed:
-            self.gravity_norm = None
+    @beta.setter
+    def beta(self, value: float) -> None:
+        self._FP[P_BETA] = float(value)
+
+    @property
+    def q(self):
+        return filter_quat(self._F, self._FP)
+
+    @q.setter
+    def q(self, value):
+        w, x, y, z = (float(v) for v in value)
+        filter_set_quat(self._F, self._FP, w, x, y, z)
 
     @property
     def quat(self) -> np.ndarray:
-        return np.array(self.q)
+        return np.array(filter_quat(self._F, self._FP))
 
-    def _update_rest(self, g, acc, dt):
-        """Rest detector and gyro-bias learning (physical units, low-passed signals)."""
-        ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
-        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or (ax == ay == az == 0.0):
-            self._rest_s = 0.0
-            self.at_rest = False
-            return
-        k = dt / (self.rest_tau_s + dt)
-        if self._rg_lp is None:
-            self._rg_lp, self._ra_lp = list(g), [ax, ay, az]
-        gl, al = self._rg_lp, self._ra_lp
-        for i, v in enumerate(g):
-            gl[i] += k * (v - gl[i])
-        for i, v in enumerate((ax, ay, az)):
-            al[i] += k * (v - al[i])
-        b = self.rest_bias_rad_s
-        dg = math.sqrt(sum((gl[i] - b[i]) ** 2 for i in range(3)))
-        da = math.sqrt((ax - al[0]) ** 2 + (ay - al[1]) ** 2 + (az - al[2]) ** 2)
-        gn = self.gravity_norm or math.sqrt(ax * ax + ay * ay + az * az)
-        if dg <= self.rest_gyro_rad_s and da <= self.rest_acc_dev * gn:
-            self._rest_s += dt
-        else:
-            self._rest_s = 0.0
-        self.at_rest = self._rest_s >= self.rest_min_s
-        if self.at_rest:
-            kb = dt / (self.rest_bias_tau_s + dt)
-            self.rest_bias_rad_s = [b[i] + kb * (gl[i] - b[i]) for i in range(3)]
-            if not self._g_fixed:
-                self.gravity_norm += kb * (math.sqrt(al[0] ** 2 + al[1] ** 2 + al[2] ** 2) - self.gravity_norm)
+    @property
+    def t_s(self):
+        return float(self._F[F_T]) if self._F[F_HAS_T] else None
 
-    def _acc_weight(self, acc) -> float:
-        n = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
-        if not self.gravity_norm:
-            return 1.0
-        dev = abs(n / self.gravity_norm - 1.0)
-        return max(0.0, 1.0 - dev / self.acc_norm_tol)
+    @property
+    def initialised(self) -> bool:
+        return bool(self._F[F_INIT])
 
-    def _init_from(self, a, t_s, status, acc=None):
-        self.q = quat_from_accel(a)
-        if acc is not None and self.gravity_norm is None:
-            n = math.sqrt(float(acc[0]) ** 2 + float(acc[1]) ** 2 + float(acc[2]) ** 2)
-            self.gravity_norm = n if math.isfinite(n) and n > 0 else None
-        self.t_s = t_s
-        self.initialised = True
-        self.status = status
-        self._a_lp = a
-        self._da_lp = (0.0, 0.0, 0.0)
-        self._qi = (1.0, 0.0, 0.0, 0.0)
-        self._ai_lp = None
-        self.boost()
+    @initialised.setter
+    def initialised(self, value: bool) -> None:
+        self._F[F_INIT] = 1.0 if value else 0.0
 
-    def _gravity_rate_z(self, a, dt, gx, gy):
-        """Sensor-z rate that explains the gravity vector's measured motion.
+    @property
+    def status(self) -> str:
+        return STATUS_NAMES[int(self._F[F_STATUS])]
 
-        ġ = g × ω (sensor frame); ω_z moves g along (g_y, −g_x, 0). The low-passed
-        accelerometer derivative minus the part the x/y gyro explains, projected on that
-        direction, gives ω_z (least squares over the x, y components).
-        """
-        if a is None or self._a_lp is None:
-            return 0.0
-        alpha = dt / (self.gravity_rate_tau_s + dt)
-        p = self._a_lp
-        lp = (p[0] + alpha * (a[0] - p[0]), p[1] + alpha * (a[1] - p[1]), p[2] + alpha * (a[2] - p[2]))
-        d = ((lp[0] - p[0]) / dt, (lp[1] - p[1]) / dt, (lp[2] - p[2]) / dt)
-        self._a_lp = lp
-        gx_s, gy_s, gz_s = lp
-        h2 = gx_s * gx_s + gy_s * gy_s
-        if h2 < 1e-4:      # sensor z near vertical: ω_z hardly moves g, nothing to learn
-            return 0.0
-        rx = d[0] + gz_s * gy          # ġ_x − (g × ω_xy)_x
-        ry = d[1] - gz_s * gx          # ġ_y − (g × ω_xy)_y
-        wz = (gy_s * rx - gx_s * ry) / h2
-        return self.gravity_rate_gain * wz
+    @property
+    def gravity_norm(self):
+        return float(self._F[F_GN]) if self._F[F_HAS_GN] else None
 
-    def _inertial_lowpass(self, g, acc, dt):
-        """Unit accelerometer direction low-passed in the strapdown frame, or None."""
-        w, x, y, z = self._qi
-        dw, dx, dy, dz = _gyro_rate(self._qi, g[0], g[1], g[2])
-        self._qi = qi = _normalise4(w + dw * dt, x + dx * dt, y + dy * dt, z + dz * dt)
-        ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
-        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)) or ax == ay == az == 0.0:
-            return None
-        ai = _rotate(qi, (ax, ay, az))
-        lp = self._ai_lp
-        if lp is None:
-            self._ai_lp = lp = list(ai)
-        else:
-            k = dt / (self.acc_lp_tau_s + dt)
-            for i in range(3):
-                lp[i] += k * (ai[i] - lp[i])
-        return _unit_acc(_rotate_inv(qi, lp))
+    @property
+    def gyro_bias_rad_s(self) -> list:
+        return self._F[F_GB:F_GB + 3].tolist()
 
-    def _learn_bias(self, q_gyro_only, dt):
-        # correction rotation between the gyro-only and the fused step, in the sensor frame
-        w0, x0, y0, z0 = q_gyro_only
-        w1, x1, y1, z1 = self.q
-        # 2·(q_gyro* ⊗ q_fused) vector part / dt = the rate the accelerometer added
-        ex = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
-        ey = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
-        ez = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
-        k = 2.0 * self.bias_gain_zeta  # ζ in 1/s: b -= ζ·(correction rate)·Δt
-        b = self.gyro_bias_rad_s
-        lim = 0.2
-        self.gyro_bias_rad_s = [min(lim, max(-lim, b[0] - k * ex)),
-                                min(lim, max(-lim, b[1] - k * ey)),
-                                min(lim, max(-lim, b[2] - k * ez if self.mode == "full" else 0.0))]
+    @property
+    def rest_bias_rad_s(self) -> list:
+        return self._F[F_RB:F_RB + 3].tolist()
 
-    def _advance(self, g, a, acc, beta, dt):
-        """One filter step: gyro ``g`` (bias removed), unit accel ``a`` (or None), raw ``acc``."""
-        return self._step(self.q, g, a, beta, dt)
+    @property
+    def at_rest(self) -> bool:
+        return bool(self._F[F_AT_REST])
+
+    @property
+    def _boost_t0(self):
+        """None: no gain ramp; NaN: one starts at the next update; else its start time."""
+        b = self._F[F_BOOST]
+        return None if b == 0.0 else (math.nan if b == 1.0 else float(self._F[F_BOOST_T0]))
+
+    def boost(self) -> None:
+        """Restart the fast-convergence gain ramp (from the next update's time)."""
+        filter_boost(self._F, self._FP)
+
+    def beta_at(self, t_s: float) -> float:
+        return filter_beta_at(self._F, self._FP, float(t_s))
+
+    def reset(self) -> None:
+        filter_reset(self._F, self._FP, self._P)
 
     def update(self, t_s: float, gyro_rad_s, acc) -> np.ndarray:
-        t_s = float(t_s)
-        g = (float(gyro_rad_s[0]), float(gyro_rad_s[1]), float(gyro_rad_s[2]))
-        if not math.isfinite(t_s) or not _finite3(g):
-            self.status = "rejected"
-            return self.quat
-        a = _unit_acc(acc)
-        if not self.initialised:
-            if a is None:
-                self.status = "initialising"
-                self.t_s = t_s
-                return self.quat
-            self._init_from(a, t_s, "initialised", acc)
-            return self.quat
-        dt = t_s - self.t_s if self.t_s is not None else 0.0
-        if dt <= 0.0 or dt > self.max_gap_s:
-            if a is not None:
-                self._init_from(a, t_s, "reinitialised")
-                return self.quat
-            # nothing to re-initialise from: hold the estimate, restart the clock
-            self.t_s = t_s
-            self.status = "no_correction"
-            return self.quat
-        if self.mode == "projected" and self.gravity_rate_gain > 0.0:
-            g = (g[0], g[1], g[2] + self._gravity_rate_z(a, dt, g[0], g[1]))
-        if self.rest_gyro_rad_s > 0.0:
-            self._update_rest(g, acc, dt)
-            b = self.rest_bias_rad_s
-            g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
-        if self.acc_lp_tau_s > 0.0:
-            a_lp = self._inertial_lowpass(g, acc, dt)
-            if a_lp is not None:
-                a = a_lp
-        beta = self.beta_at(t_s)
-        if self.acc_norm_tol > 0.0 and a is not None:
-            beta *= self._acc_weight(acc)
-        zeta = self.bias_gain_zeta
-        if zeta > 0.0:
-            b = self.gyro_bias_rad_s
-            g = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
-            q_gyro_only = self._step(self.q, g, None, 0.0, dt)
-        try:
-            self.q = self._advance(g, a, acc, beta, dt)
-            if zeta > 0.0 and a is not None:
-                self._learn_bias(q_gyro_only, dt)
-        except FloatingPointError:
-            if a is not None:
-                self._init_from(a, t_s, "reinitialised")
-                return self.quat
-            self.q = (1.0, 0.0, 0.0, 0.0)
-            self.initialised = False
-        self.t_s = t_s
-        self.status = "ok" if a is not None else "no_correction"
-        return self.quat
+        filter_update(self._F, self._FP, self._P, float(t_s), float(gyro_rad_s[0]), float(gyro_rad_s[1]),
+                      float(gyro_rad_s[2]), float(acc[0]), float(acc[1]), float(acc[2]))
+        return np.array(filter_quat(self._F, self._FP))
+
+    def update_batch(self, t_s, gyro_rad_s, acc, no_z_gyro: bool = False) -> np.ndarray:
+        """:meth:`update` over arrays (t (n,), gyro (n, 3), acc (n, 3)) in one compiled loop:
+        the quaternions (n, 4), sample for sample what ``update`` gives."""
+        t = np.ascontiguousarray(t_s, dtype=float)
+        g = np.ascontiguousarray(gyro_rad_s, dtype=float).reshape(-1, 3)
+        a = np.ascontiguousarray(acc, dtype=float).reshape(-1, 3)
+        if not (len(t) == len(g) == len(a)):
+            raise ValueError(f"t, gyro and acc need one row per sample ({len(t)}, {len(g)}, {len(a)})")
+        out = np.empty((len(t), 4))
+        filter_batch(self._F, self._FP, self._P, t, g, a, bool(no_z_gyro), out)
+        return out
