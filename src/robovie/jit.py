@@ -17,8 +17,9 @@ function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
 from __future__ import annotations
 
 import numba
+import numba.extending
 
-__all__ = ["njit", "numba"]
+__all__ = ["fma", "njit", "numba"]
 
 
 def njit(signature):
@@ -31,3 +32,18 @@ def njit(signature):
                 raise
             return numba.njit(signature, nogil=True)(fn)
     return wrap
+
+
+@numba.extending.intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's llvm.fma.f64), for the kernels that must round as
+    numpy's BLAS does (robovie.fusion.conditioning.mat3_vec)."""
+    f8 = numba.types.float64
+    sig = f8(f8, f8, f8)
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+    return sig, codegen

@@ -13,7 +13,7 @@ def _run(statuses, dt=0.005):
     modes = []
     for i, s in enumerate(statuses):
         st.on_raw(_raw(1000.0 + i * dt, s))
-        modes.append((st.core.bias_mode, st.core.filter.vg.filter.beta if st.vgyro else st.core.filter.beta))
+        modes.append((st.core.bias_mode, st.core.filter.beta))
     return st, modes
 
 
@@ -38,7 +38,7 @@ def test_a_held_pose_starting_is_not_walking_but_a_gait_is():
     assert modes[-1] == ("standing", standing_beta)
 
 
-def test_beta_reaches_the_filter_through_the_visual_gyro_wrapper():
+def test_beta_reaches_the_filter_the_visual_gyro_wraps():
     st = FusionStage(service_config("fusion", ["fusion.use_vgyro=true"]))
     st.core.filter.beta = 0.123
     assert st.vgyro.filter.beta == 0.123

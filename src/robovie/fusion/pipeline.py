@@ -29,10 +29,10 @@ from enum import Enum
 import numpy as np
 
 from robovie.calibration import Calibration
-from robovie.frames import quat_to_matrix, roll_pitch_from_quat
+from robovie.frames import roll_pitch_from_quat
+from robovie.fusion import core_kernel as K
 from robovie.fusion import load_fusion_config
-from robovie.fusion.conditioning import (DropCounter, GyroIntegrator, MovingAverageBias, RestDetector,
-                                         TiltRateReference, adc_rail_ok, check_mapping, condition_accel)
+from robovie.fusion.conditioning import GyroIntegrator, MovingAverageBias, RestDetector, TiltRateReference, check_mapping
 from robovie.fusion.factory import make_filter
 from robovie.fusion.settings import FilterSettings
 
@@ -73,7 +73,30 @@ def _check_sections(config: dict) -> None:
             raise ConfigError(f"{sec}.{unknown[0]}", "unknown key (not in defaults.toml)")
 
 
+class _Drops:
+    """Per-axis drop counts so far (``counts``: a dict), read from the kernel's state."""
+
+    def __init__(self, S):
+        self._S = S
+
+    @property
+    def counts(self) -> dict:
+        return {k: int(v) for k, v in zip(ACC_KEYS + GYRO_KEYS, self._S[K.C_DROPS:K.C_DROPS + 5].tolist())}
+
+
+_QUALITIES = (Quality.OK, Quality.INITIALISING, Quality.REINITIALISED, Quality.DROPPED_SAMPLE, Quality.REJECTED)
+
+
 class FusionCore:
+    """One raw sample in, torso orientation out (module docstring).
+
+    ``process(sample)`` is a thin adapter: the dict's numbers in, one call of the compiled
+    per-sample kernel (robovie.fusion.core_kernel.process_k), the result dict out.
+    ``process_batch`` runs the same kernel over arrays. The state lives in arrays this
+    object owns; the stage objects (``filter``, ``gyro``, ``bias``, ``standing_bias``,
+    ``tilt_rate``, ``rest``) are views over them.
+    """
+
     def __init__(self, calibration: Calibration, imu_to_torso=None, config: dict | None = None):
         self.config = config or load_fusion_config()
         _check_sections(self.config)      # strict: the defaults live in defaults.toml only
@@ -82,46 +105,89 @@ class FusionCore:
         M = self.config["imu_to_torso"]["matrix"] if imu_to_torso is None else imu_to_torso
         self.imu_to_torso = check_mapping(M)
         cond = self.config["conditioning"]
+        b = self.config["bias"]
+        r = self.config["rest"]
+        nb, ns, nr = int(b["window_samples"]), int(b["standing_window_samples"]), int(r["window_samples"])
+        for key, n in (("bias.window_samples", nb), ("bias.standing_window_samples", ns)):
+            if n < 1:
+                raise ValueError(f"{key} must be >= 1")
+        self._S = np.zeros(K.S_SIZE)
+        self._CP = np.zeros(K.CP_SIZE)
+        self._BUF = np.zeros((K.buffer_rows(nb, ns, max(nr, 4)), 5))
+        CP, S, BUF = self._CP, self._S, self._BUF
         self.drop_threshold_counts = float(cond["drop_threshold_counts"])
         self.adc_rail = ((float(cond["adc_min_counts"]), float(cond["adc_max_counts"]))
                          if cond["reject_adc_rail"] else None)
+        CP[K.K_DROP_THR] = self.drop_threshold_counts
+        CP[K.K_REJECT_RAIL] = 1.0 if self.adc_rail else 0.0
+        CP[K.K_ADC_MIN], CP[K.K_ADC_MAX] = float(cond["adc_min_counts"]), float(cond["adc_max_counts"])
         # mounting correction (calibration [accel] mounting_rotvec_deg), applied to both
         # sensors of the board before the IMU → torso mapping
         self._imu_to_torso_corr = self.imu_to_torso @ calibration.mounting_correction()
+        CP[K.K_M:K.K_M + 9] = self._imu_to_torso_corr.reshape(9)
+        CP[K.K_ZERO:K.K_ZERO + 3] = np.asarray(calibration.acc_zero_counts, dtype=float)
+        CP[K.K_ONEG:K.K_ONEG + 3] = np.asarray(calibration.acc_one_g_counts, dtype=float)
         self.filter = make_filter(self.settings)
         # a Δt longer than this (a USB stall under max_gap_s) advances the filter in equal
         # substeps with the sample held: one normalised-gradient step of 2β·Δt would
         # overshoot the accelerometer (β 0.3, a 60 ms stall: 2° on a still robot)
         self.max_step_s = self.settings.max_step_s
         self._max_gap_s = float(self.filter.max_gap_s)
+        CP[K.K_MAX_STEP], CP[K.K_MAX_GAP] = self.max_step_s, self._max_gap_s
         # a (re)initialisation takes the attitude from one accelerometer sample: only from
         # one whose |a| is within this share of 1 g (a zero-Z dropout, §6.1.3, reads 0.2 g)
         self.init_acc_norm_tol = self.settings.init_acc_norm_tol
         self._one_g_counts = abs(float(calibration.acc_one_g_counts[2]))
-        b = self.config["bias"]
+        CP[K.K_INIT_TOL], CP[K.K_ONE_G] = self.init_acc_norm_tol, self._one_g_counts
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
                                    max_gap_s=self.filter.max_gap_s, leak_tau_s=b["leak_tau_s"],
-                                   max_rate_deg_s=b["max_rate_deg_s"])
-        self.bias = MovingAverageBias(b["window_samples"], n_axes=2)
+                                   max_rate_deg_s=b["max_rate_deg_s"],
+                                   state=S[K.S_GY:K.S_GY + K.GY_SIZE], params=CP[K.K_GY:K.K_GY + K.GYP_SIZE])
+        self.bias = MovingAverageBias(nb, n_axes=2, state=S[K.S_MB:K.S_MS], buffer=BUF[0:nb, :2])
         # walking: give back the part of the window mean that the accelerometer sees as rotation
-        self.tilt_rate = TiltRateReference(b["window_samples"]) if b["keep_tilt_rate"] else None
+        r_tr = nb + ns
+        self.tilt_rate = (TiltRateReference(nb, state=S[K.S_TR:K.S_RS], buffer=BUF[r_tr:r_tr + 2 * nb, :4])
+                          if b["keep_tilt_rate"] else None)
         self.standing_removal = bool(b["standing_removal"])
-        self.standing_bias = MovingAverageBias(b["standing_window_samples"], n_axes=2)
-        r = self.config["rest"]
+        self.standing_bias = MovingAverageBias(ns, n_axes=2, state=S[K.S_MS:K.S_TR], buffer=BUF[nb:nb + ns, :2])
+        r_rs = r_tr + 2 * nb
         self.rest = (RestDetector(r["window_samples"], r["max_acc_std_counts"], r["max_gyro_std_counts"],
                                   r["max_norm_dev"], abs(calibration.acc_one_g_counts[2]),
-                                  r["max_acc_drift_counts"])
+                                  r["max_acc_drift_counts"], state=S[K.S_RS:K.C_OM],
+                                  params=CP[K.K_RS:K.K_RS + K.RSP_SIZE], buffer=BUF[r_rs:r_rs + nr, :5])
                      if r["enabled"] else None)
         self.recover_error_rad = math.radians(float(r["recover_error_deg"]))
         # a zero-valued accelerometer axis is a dropout (§6.1.3), not a reading: the thesis leaves
         # it to the Madgwick step's bounded correction; the tilt EKF's correction is linear in the
         # residual, so one such sample (|a| ≈ 0.16 g) would move it by degrees. Skipped (counted).
         self.skip_zero_accel = bool(cond["skip_zero_accel"])
-        self.counters = {"rest_samples": 0, "recoveries": 0, "adc_rail": 0, "acc_zero": 0, "init_refused": 0}
-        self.drops = DropCounter(ACC_KEYS + GYRO_KEYS)
+        CP[K.K_SKIP_ZERO] = 1.0 if self.skip_zero_accel else 0.0
+        CP[K.K_STANDING_REMOVAL] = 1.0 if self.standing_removal else 0.0
+        CP[K.K_RECOVER] = self.recover_error_rad
+        CP[K.K_HAS_TR] = 1.0 if self.tilt_rate is not None else 0.0
+        CP[K.K_HAS_REST] = 1.0 if self.rest is not None else 0.0
+        CP[K.K_NB], CP[K.K_NS], CP[K.K_NR] = nb, ns, nr
+        self.drops = _Drops(S)
+        # the visual gyroscope (robovie.stages.fusion): its bias is removed before the filter,
+        # and it keeps the history of the filter's estimates (attach_vgyro)
+        self.vgyro = None
+        n_hist = math.ceil(self._max_gap_s / self.max_step_s) + 2 if self.max_step_s > 0.0 else 2
+        self._OUT = np.zeros(K.O_HIST + K.O_HIST_ROW * n_hist)
         self._bias_mode = "standing"
         self.set_bias_mode(self.config["bias"]["mode"])
         self._last = None
+
+    @property
+    def counters(self) -> dict:
+        return {k: int(v) for k, v in zip(K.COUNTERS, self._S[K.C_COUNT:K.C_COUNT + 5].tolist())}
+
+    def attach_vgyro(self, vgyro) -> None:
+        """Run the filter through ``vgyro`` (a VisualGyroFilter over this core's filter)."""
+        if vgyro.filter is not self.filter:
+            raise ValueError("the visual gyroscope must wrap this core's filter")
+        self.vgyro = vgyro
+        self._CP[K.K_VG_ON] = 1.0
+        self._CP[K.K_VG_HEADING_FREE] = 1.0 if vgyro.heading_free else 0.0
 
     # -- mode switch (§8.2.2: walking needs the moving-average bias removal) --
     @property
@@ -134,6 +200,7 @@ class FusionCore:
         # both moving averages run on every sample, so a switch is seamless (a fresh
         # window would high-pass the first samples after it to nothing)
         self._bias_mode = mode
+        self._CP[K.K_WALKING] = 1.0 if mode == "walking" else 0.0
         # §6.2.5: the thesis raised β for the irregular VS-IX001 gyro. Standing there is no
         # moving-average removal to bound the integrated rate, so USB stalls leave a rate
         # error that only a stronger accelerometer pull holds (filter.beta_standing);
@@ -157,127 +224,75 @@ class FusionCore:
             self.tilt_rate.reset()
         if self.rest is not None:
             self.rest.reset()
+        self._S[K.C_HAS_LAST] = 0.0
         self._last = None
 
     @property
     def at_rest(self) -> bool:
         return self.rest is not None and self.rest.at_rest
 
+    @property
+    def _omega_torso(self) -> np.ndarray:
+        return self._S[K.C_OM:K.C_OM + 3].copy()
+
     def _result(self, t, quality):
         q = self.filter.quat
         roll, pitch = roll_pitch_from_quat(q)
-        w = self._omega_torso
+        w = self._S
         return {"t": t, "quat_wxyz": q.tolist(), "roll_deg": math.degrees(roll),
-                "pitch_deg": math.degrees(pitch), "gyro_x_rad_s": float(w[0]),
-                "gyro_y_rad_s": float(w[1]), "quality": quality, "drops": dict(self.drops.counts)}
-
-    _omega_torso = np.zeros(3)
+                "pitch_deg": math.degrees(pitch), "gyro_x_rad_s": float(w[K.C_OM]),
+                "gyro_y_rad_s": float(w[K.C_OM + 1]), "quality": quality, "drops": self.drops.counts}
 
     def process(self, sample: dict) -> dict:
         try:
             t = float(sample["t"])
-            acc = [float(sample[k]) for k in ACC_KEYS]
-            gyr = [float(sample[k]) for k in GYRO_KEYS]
+            ax, ay, az = float(sample["acc_x_counts"]), float(sample["acc_y_counts"]), float(sample["acc_z_counts"])
+            gx, gy = float(sample["gyro_x_counts"]), float(sample["gyro_y_counts"])
         except (KeyError, TypeError, ValueError):
             return self._rejected(sample)
         if not math.isfinite(t):
             return self._rejected(sample)
-        thr = self.drop_threshold_counts
-        acc_ok = [self._check(k, v, thr) for k, v in zip(ACC_KEYS, acc)]
-        gyr_ok = [self._check(k, v, thr) for k, v in zip(GYRO_KEYS, gyr)]
-        dropped = not (all(acc_ok) and all(gyr_ok))
-        a_imu = (condition_accel(acc, self.calibration.acc_zero_counts, self.calibration.acc_one_g_counts)
-                 if all(acc_ok) else None)
-
-        # rest detector (accelerometer samples with an exact-zero dropout left out)
-        if self.rest is not None and a_imu is not None and all(gyr_ok) and all(v != 0.0 for v in acc):
-            self.rest.update(a_imu, gyr)
-        at_rest = self.at_rest
-
-        # gyro: offset, one integration (§6.1.3), moving-average bias removal (§8.2.2:
-        # walking; standing too unless standing_removal is off, the thesis' path)
-        omega_deg_s = self.gyro.update(t, [v if ok else 0.0 for v, ok in zip(gyr, gyr_ok)], valid=gyr_ok)
-        if at_rest:   # still: the true rate is 0, whatever the integration accumulated
-            self.gyro.reset(np.zeros(2))
-            self.gyro.t_s = t
-            omega_deg_s = np.zeros(2)
-            self.counters["rest_samples"] += 1
-        w_walk = self.bias.update(omega_deg_s)
-        if self.tilt_rate is not None:
-            a_dir = a_imu if a_imu is not None and all(v != 0.0 for v in acc) else None
-            w_walk = w_walk + self.tilt_rate.update(t, a_dir)
-        w_stand = self.standing_bias.update(omega_deg_s)
-        if self._bias_mode == "walking":
-            omega_deg_s = w_walk
-        elif self.standing_removal:
-            omega_deg_s = w_stand
-        if at_rest:
-            omega_deg_s = np.zeros(2)
-        # the 3x3 products stay numpy's (BLAS, fused multiply-add): plain Python floats round
-        # differently in the last bit, and the closed loop in mode full grows that past 1e-9
-        # (tests/golden). Python 3.13's math.fma would allow it.
-        M = self._imu_to_torso_corr
-        self._omega_torso = M @ np.array([math.radians(float(omega_deg_s[0])),
-                                          math.radians(float(omega_deg_s[1])), 0.0])
-
-        if a_imu is not None and self.skip_zero_accel and any(v == 0.0 for v in acc):
-            self.counters["acc_zero"] += 1
-            a_imu = None      # no correction from this sample, gyro propagation only
-        if a_imu is not None:
-            a_torso = M @ a_imu
-        else:
-            a_torso = (0.0, 0.0, 0.0)  # zero norm: the filter skips the correction
-        if at_rest and self.recover_error_rad > 0.0 and self.filter.initialised and a_imu is not None:
-            # recovery: at rest the accelerometer is the truth; far from it → fast gain again
-            g_est = quat_to_matrix(self.filter.quat)[2, :]
-            n = float(np.linalg.norm(a_torso))
-            if n > 0 and math.acos(max(-1.0, min(1.0, float(g_est @ a_torso) / n))) > self.recover_error_rad:
-                if getattr(self.filter, "_boost_t0", None) is None:
-                    self.filter.boost()
-                    self.counters["recoveries"] += 1
-        self._update_filter(t, self._omega_torso, a_torso)
-        st = self.filter.status
-        if st == "rejected":
+        if self.vgyro is not None:
+            self._S[K.C_VG_BIAS:K.C_VG_BIAS + 3] = self.vgyro.bias_rad_s
+        OUT = self._OUT
+        code = K.process_k(t, ax, ay, az, gx, gy, self.filter._F, self.filter._FP, self.filter._P,
+                           self._S, self._BUF, self._CP, OUT)
+        if self.vgyro is not None:
+            for k in range(int(OUT[K.O_NHIST])):
+                i = K.O_HIST + K.O_HIST_ROW * k
+                self.vgyro.record(float(OUT[i]), OUT[i + 1:i + 5].copy())
+        if code == K.Q_REJECTED:
             return self._rejected(sample)
-        if st == "initialising":
-            quality = Quality.INITIALISING
-        elif st == "reinitialised":
-            quality = Quality.REINITIALISED
-            self.gyro.reset()     # the integrated velocity is meaningless across a gap
-            self.bias.reset()
-            self.standing_bias.reset()
-            if self.tilt_rate is not None:
-                self.tilt_rate.reset()
-        elif dropped:
-            quality = Quality.DROPPED_SAMPLE
-        else:
-            quality = Quality.OK
-        self._last = self._result(t, quality)
+        o = OUT.tolist()
+        d = o[K.O_DROPS:K.O_DROPS + 5]
+        self._last = {"t": t, "quat_wxyz": o[0:4], "roll_deg": o[K.O_ROLL], "pitch_deg": o[K.O_PITCH],
+                      "gyro_x_rad_s": o[K.O_W], "gyro_y_rad_s": o[K.O_W + 1], "quality": _QUALITIES[code],
+                      "drops": {"acc_x_counts": int(d[0]), "acc_y_counts": int(d[1]), "acc_z_counts": int(d[2]),
+                                "gyro_x_counts": int(d[3]), "gyro_y_counts": int(d[4])}}
         return self._last
 
-    def _update_filter(self, t: float, omega_torso, a_torso) -> None:
-        t0 = self.filter.t_s if self.filter.initialised else None
-        gap = t0 is None or not 0.0 < t - t0 <= self._max_gap_s
-        if gap and self.init_acc_norm_tol > 0.0:
-            n = float(np.linalg.norm(a_torso)) / self._one_g_counts
-            if n > 0.0 and not abs(n - 1.0) <= self.init_acc_norm_tol:
-                # not from this one: the filter holds its estimate (or keeps initialising)
-                a_torso = (0.0, 0.0, 0.0)
-                self.counters["init_refused"] += 1
-        h = self.max_step_s
-        if h > 0.0 and not gap and t - t0 > h:
-            n_steps = math.ceil((t - t0) / h)
-            for k in range(1, n_steps):
-                self.filter.update(t0 + (t - t0) * k / n_steps, omega_torso, a_torso)
-        self.filter.update(t, omega_torso, a_torso)
-
-    def _check(self, axis: str, value: float, thr: float) -> bool:
-        ok = self.drops.check(axis, value, thr)
-        if ok and self.adc_rail is not None and not adc_rail_ok(value, *self.adc_rail):
-            self.drops.counts[axis] += 1
-            self.counters["adc_rail"] += 1
-            return False
-        return ok
+    def process_batch(self, t, acc_counts, gyro_counts) -> dict:
+        """``process`` over arrays, in one compiled loop: ``t`` (n,), ``acc_counts`` (n, 3),
+        ``gyro_counts`` (n, 2) → ``{"quat_wxyz" (n, 4), "roll_deg", "pitch_deg" (n,),
+        "gyro_rad_s" (n, 2: torso x, y), "quality" (n,) codes (index into QUALITIES),
+        "drops" (n, 5: per axis so far, ACC_KEYS + GYRO_KEYS)}``, sample for sample what
+        ``process`` returns (a non-finite t is a rejected row, repeating the last result)."""
+        if self.vgyro is not None:
+            raise ValueError("process_batch runs without the visual gyroscope (a live-only input)")
+        t = np.ascontiguousarray(t, dtype=float).reshape(-1)
+        acc = np.ascontiguousarray(acc_counts, dtype=float)
+        gyr = np.ascontiguousarray(gyro_counts, dtype=float)
+        n = t.shape[0]
+        if acc.shape != (n, 3) or gyr.shape != (n, 2):
+            raise ValueError(f"expected acc_counts ({n}, 3) and gyro_counts ({n}, 2), got {acc.shape}, {gyr.shape}")
+        out = {"quat_wxyz": np.empty((n, 4)), "roll_deg": np.empty(n), "pitch_deg": np.empty(n),
+               "gyro_rad_s": np.empty((n, 2)), "quality": np.empty(n, dtype=np.int64), "drops": np.empty((n, 5))}
+        K.process_batch_k(t, acc, gyr, self.filter._F, self.filter._FP, self.filter._P, self._S, self._BUF,
+                          self._CP, self._OUT, out["quat_wxyz"], out["roll_deg"], out["pitch_deg"],
+                          out["gyro_rad_s"], out["quality"], out["drops"])
+        if n and out["quality"][-1] != K.Q_REJECTED:
+            self._last = self._result(float(t[-1]), _QUALITIES[int(out["quality"][-1])])
+        return out
 
     def _rejected(self, sample):
         t = sample.get("t") if isinstance(sample, dict) else None
@@ -286,3 +301,6 @@ class FusionCore:
         else:
             res = dict(self._last, quality=Quality.REJECTED)
         return res
+
+
+QUALITIES = _QUALITIES

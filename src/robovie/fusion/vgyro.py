@@ -72,12 +72,17 @@ class VisualGyroFilter:
             g[2] = gyro_rad_s[2]   # no z gyro to debias, nothing observable about it here
         q = self.filter.update(t_s, g, acc)
         if self.filter.status != "rejected":
-            self._hist_t.append(float(t_s))
-            self._hist_q.append(q)
-            while self._hist_t and self._hist_t[0] < t_s - self.history_s:
-                self._hist_t.popleft()
-                self._hist_q.popleft()
+            self.record(t_s, q)
         return q
+
+    def record(self, t_s: float, q) -> None:
+        """Keep the filter's estimate q at t_s (FusionCore's kernel runs the filter, with the
+        bias removed as ``update`` removes it, and hands each estimate here)."""
+        self._hist_t.append(float(t_s))
+        self._hist_q.append(q)
+        while self._hist_t and self._hist_t[0] < t_s - self.history_s:
+            self._hist_t.popleft()
+            self._hist_q.popleft()
 
     def _estimate_at(self, t_s):
         if not self._hist_t:

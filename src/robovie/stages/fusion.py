@@ -27,22 +27,6 @@ def load_calibration_or_default(path: str | None):
     return load_calibration(path or default_calibration_path())
 
 
-class _VisualFilterAdapter:
-    """Presents the OrientationFilter interface FusionCore uses over a VisualGyroFilter."""
-
-    def __init__(self, vg: VisualGyroFilter):
-        object.__setattr__(self, "vg", vg)
-
-    def __getattr__(self, name):
-        return getattr(self.vg.filter, name)
-
-    def __setattr__(self, name, value):  # e.g. the core switching β with the bias mode
-        setattr(self.vg.filter, name, value)
-
-    def update(self, t_s, gyro_rad_s, acc):
-        return self.vg.update(t_s, gyro_rad_s, acc)
-
-
 class FusionStage:
     name = "fusion"
     outputs = (bus.ORIENT,)
@@ -56,7 +40,7 @@ class FusionStage:
         self.core = FusionCore(cal, config=cfg)
         self.vgyro = VisualGyroFilter(self.core.filter) if f["use_vgyro"] else None
         if self.vgyro is not None:
-            self.core.filter = _VisualFilterAdapter(self.vgyro)
+            self.core.attach_vgyro(self.vgyro)
         self._last_status = None
         self._pose_changes: collections.deque = collections.deque()
         self._last_vgyro_recv = None
