@@ -24,22 +24,19 @@ def _every(n):
 
 def orient_samples(t, gyr, acc, settings: FilterSettings, no_z_gyro: bool = False, progress=None) -> np.ndarray:
     """Quaternions (n, 4) ``[w, x, y, z]`` for samples ``t`` (n,), ``gyr`` (n, 3), ``acc`` (n, 3)
-    through ``make_filter(settings)``. ``progress(done, total)`` is called every ~1 % of the rows."""
+    through ``make_filter(settings)``, in compiled chunks (``update_batch``: the same update,
+    sample for sample). ``progress(done, total)`` is called every ~1 % of the rows."""
     f = make_filter(settings)
-    gyr = np.array(gyr, dtype=float)
-    if no_z_gyro:
-        gyr[:, 2] = 0.0
-    t, g, a = np.asarray(t, dtype=float).tolist(), gyr.tolist(), np.asarray(acc, dtype=float).tolist()
+    t = np.asarray(t, dtype=float)
+    gyr, acc = np.asarray(gyr, dtype=float), np.asarray(acc, dtype=float)
     n = len(t)
     every = _every(n)
-    upd = f.update
-    qs = []
-    for i in range(n):
-        upd(t[i], g[i], a[i])
-        qs.append(f.q)
-        if progress is not None and i % every == 0:
+    out = np.empty((n, 4))
+    for i in range(0, n, every):
+        if progress is not None:
             progress(i, n)
-    return np.array(qs, dtype=float).reshape(n, 4)
+        out[i:i + every] = f.update_batch(t[i:i + every], gyr[i:i + every], acc[i:i + every], no_z_gyro=no_z_gyro)
+    return out.reshape(n, 4)
 
 
 def with_angles(t, quats) -> np.ndarray:
@@ -49,18 +46,20 @@ def with_angles(t, quats) -> np.ndarray:
 
 
 def orient_raw(rows, calibration, config: dict, imu_to_torso=None, progress=None) -> np.ndarray:
-    """(n, 7) rows (torso frame) for VS-IX001 count rows in :data:`RAW_COLUMNS` order."""
+    """(n, 7) rows (torso frame) for VS-IX001 count rows in :data:`RAW_COLUMNS` order, through
+    ``FusionCore.process_batch`` in chunks (the live path's kernel, sample for sample)."""
     core = FusionCore(calibration, imu_to_torso=imu_to_torso, config=config)
     rows = np.asarray(rows, dtype=float)
     n = rows.shape[0]
     out = np.empty((n, 7))
     every = _every(n)
-    for i in range(n):
-        r = core.process(dict(zip(RAW_COLUMNS, rows[i].tolist())))
-        out[i, 0] = rows[i, 0]
-        out[i, 1:5] = r["quat_wxyz"]
-        out[i, 5] = r["roll_deg"]
-        out[i, 6] = r["pitch_deg"]
-        if progress is not None and i % every == 0:
+    for i in range(0, n, every):
+        if progress is not None:
             progress(i, n)
+        r = rows[i:i + every]
+        res = core.process_batch(r[:, 0], r[:, 1:4], r[:, 4:6])
+        out[i:i + every, 0] = r[:, 0]
+        out[i:i + every, 1:5] = res["quat_wxyz"]
+        out[i:i + every, 5] = res["roll_deg"]
+        out[i:i + every, 6] = res["pitch_deg"]
     return out
