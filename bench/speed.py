@@ -89,6 +89,48 @@ def stage_costs() -> dict:
     return out
 
 
+def broad_counts(d, n):
+    """BROAD's samples as VS-IX001 counts (t, acc x y z, gyro x y; board axes: z to the feet)."""
+    import numpy as np
+    fs = float(d["sampling_rate"])
+    acc = d["acc"][:n] / 9.81 * 1000.0
+    gyr = np.degrees(d["gyr"][:n])
+    t = np.arange(n) / fs
+    aa = np.gradient(gyr[:, :2], t, axis=0) / 5.0
+    return np.column_stack([t, acc[:, 1], acc[:, 0], -acc[:, 2], aa[:, 1], aa[:, 0]])
+
+
+def orient_rt() -> dict:
+    """``robovie orient``'s cores over 15 s of BROAD trial 01: raw counts (FusionCore) and
+    physical units (the tilt filter), recorded seconds per CPU second."""
+    import numpy as np
+    from robovie.fusion import load_fusion_config
+    from robovie.fusion.offline import orient_raw, orient_samples
+    from robovie.fusion.settings import filter_settings
+    from robovie.stages.fusion import load_calibration_or_default
+    d = np.load(BROAD)
+    fs = float(d["sampling_rate"])
+    n = int(15 * fs)
+    counts = broad_counts(d, n)
+    cfg = load_fusion_config()
+    cal = load_calibration_or_default(None)
+    out = {}
+    r = []
+    for _ in range(3):
+        c0 = time.process_time()
+        orient_raw(counts, cal, cfg)
+        r.append(time.process_time() - c0)
+    out["raw_rt_cpu"] = (n / fs) / min(r)
+    r = []
+    gyr = d["gyr"][:n].astype(float)
+    for _ in range(3):
+        c0 = time.process_time()
+        orient_samples(np.arange(n) / fs, gyr, d["acc"][:n].astype(float), filter_settings(cfg), no_z_gyro=True)
+        r.append(time.process_time() - c0)
+    out["phys_rt_cpu"] = (n / fs) / min(r)
+    return out
+
+
 def filter_costs() -> dict:
     import numpy as np
     from robovie.fusion import load_fusion_config
@@ -120,6 +162,29 @@ def filter_costs() -> dict:
             for i in range(n):
                 upd(t[i], gl[i], al[i])
         out[f"robovie {mode} filter.update"] = best(run)
+    for mode in ("tilt", "full"):
+        s = filter_settings(load_fusion_config(), mode=mode)
+        f = make_filter(s)
+        if hasattr(f, "update_batch"):      # step 3: the compiled loop (robovie orient on physical units)
+            out[f"robovie {mode} filter.update_batch"] = best(lambda s=s: make_filter(s).update_batch(t, gyr, acc))
+    # FusionCore on the same samples as VS-IX001 counts (1 g = 1000 counts, the gyro's angular
+    # acceleration at 5 deg/s² per count): the whole per-sample path, conditioning included
+    from robovie.fusion.pipeline import FusionCore
+    from robovie.stages.fusion import load_calibration_or_default
+    cal = load_calibration_or_default(None)
+    counts = broad_counts(d, n)
+    keys = ("t", "acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gyro_y_counts")
+    msgs = [dict(zip(keys, r)) for r in counts.tolist()]
+
+    def run_core():
+        core = FusionCore(cal)
+        proc = core.process
+        for m in msgs:
+            proc(m)
+    out["robovie FusionCore.process (dict in, dict out)"] = best(run_core)
+    if hasattr(FusionCore, "process_batch"):
+        out["robovie FusionCore.process_batch"] = best(
+            lambda: FusionCore(cal).process_batch(counts[:, 0], counts[:, 1:4], counts[:, 4:6]))
     try:
         import imufusion
         gdeg, ag = np.degrees(gyr), acc / 9.81
@@ -212,7 +277,7 @@ def child(out_path: str) -> int:
     import robovie
     res = {"robovie_file": robovie.__file__, "start": start_cost()}
     for name, fn in (("stages", stage_costs), ("filters", filter_costs), ("helpers", helper_costs),
-                     ("replay", replay_rt), ("simrun", simrun_rt)):
+                     ("orient", orient_rt), ("replay", replay_rt), ("simrun", simrun_rt)):
         res[name] = fn()
     Path(out_path).write_text(json.dumps(res))
     return 0
@@ -259,11 +324,13 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
         """base, [prev,] now cells and the speed-ups now vs base [and vs prev]."""
         b, n = _best(base, path, low), _best(new, path, low)
         p = _best(prev, path, low) if P else None
-        if b is None or n is None:
+        if n is None:
             return None
         sp = (lambda x, y: x / y) if low else (lambda x, y: y / x)
-        cells = [fmt.format(b)] + ([fmt.format(p) if p is not None else "—"] if P else []) + [fmt.format(n)]
-        ups = [f"{sp(b, n):.2f}×"] + ([f"{sp(p, n):.2f}×" if p is not None else "—"] if P else [])
+        cells = ([fmt.format(b) if b is not None else "—"] + ([fmt.format(p) if p is not None else "—"] if P else [])
+                 + [fmt.format(n)])
+        ups = ([f"{sp(b, n):.2f}×" if b is not None else "—"]
+               + ([f"{sp(p, n):.2f}×" if p is not None else "—"] if P else []))
         return cells, ups, (b, p, n)
 
     head_vals = "| base | " + (f"prev | " if P else "") + "now |"
@@ -327,15 +394,24 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
             if r:
                 L.append(f"| {name} | {'CPU' if clock == 'rt_cpu' else 'wall'} | " + " | ".join(r[0]) + " | "
                          + " | ".join(r[1]) + " |")
+    for name, clock in (("`robovie orient --raw` (15 s of BROAD 01 as counts: FusionCore)", "raw_rt_cpu"),
+                        ("`robovie orient` (15 s of BROAD 01, physical units: the tilt filter)", "phys_rt_cpu")):
+        r = cols(("orient", clock), "{:.0f}×", low=False)
+        if r:
+            L.append(f"| {name} | CPU | " + " | ".join(r[0]) + " | " + " | ".join(r[1]) + " |")
     sim, rep = _best(new, ("simrun", "rt_cpu"), low=False), _best(new, ("replay", "rt_cpu"), low=False)
+    proc = _best(new, ("filters", "robovie FusionCore.process (dict in, dict out)"))
+    batch = _best(new, ("filters", "robovie FusionCore.process_batch"))
     tilt = _best(new, ("filters", "robovie tilt filter.update"))
     met = lambda ok: "**met**" if ok else "**not met**"       # noqa: E731
     L += ["", "## Targets of issue 18", "",
           f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
           f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU).",
-          (f"- FusionCore ≤ 3× imufusion: {met(False)} (the tilt filter's update alone is "
-           f"{tilt / imuf:.0f}× imufusion's per-sample cost; FusionCore adds the conditioning and the stage "
-           "around it, `fusion.on` above)." if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
+          (f"- FusionCore ≤ 3× imufusion: the whole per-sample path, conditioning included, "
+           + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost, "
+              if batch else "(no batch entry), ")
+           + f"per dict through `process` {met(proc <= 3 * imuf)} ({proc / imuf:.1f}×: the dict in and out "
+           "is Python)." if imuf and proc else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
           "- The slope table over 16 seeds in ≤ 15 min, `.ci/run` in ≤ 6 min: not measured here "
           "(they follow from the sim-run factor, far from its target).", ""]
     L += ["## What each step did, and where the time goes now", "",

@@ -424,10 +424,7 @@ def rest_update(buf, st, prm, a0, a1, a2, g0, g1):
     n = buf.shape[0]
     half = n // 2
     h, L = int(st[0]), int(st[1])
-    old = np.empty(5)
-    if L == n:
-        for i in range(5):
-            old[i] = buf[h, i]
+    old = (buf[h, 0], buf[h, 1], buf[h, 2], buf[h, 3], buf[h, 4])
     buf[h, 0], buf[h, 1], buf[h, 2], buf[h, 3], buf[h, 4] = a0, a1, a2, g0, g1
     for i in range(5):
         v = buf[h, i]
@@ -458,22 +455,23 @@ def rest_update(buf, st, prm, a0, a1, a2, g0, g1):
     if L < n:
         st[3] = 0.0
         return False
-    mean = np.empty(5)
-    std = np.empty(5)
-    for i in range(5):
-        mean[i] = st[_RS_S1 + i] / n
-        std[i] = math.sqrt(max(st[_RS_S2 + i] / n - mean[i] * mean[i], 0.0))
+    m0, m1, m2, m3, m4 = (st[_RS_S1] / n, st[_RS_S1 + 1] / n, st[_RS_S1 + 2] / n, st[_RS_S1 + 3] / n,
+                          st[_RS_S1 + 4] / n)
+    s0 = math.sqrt(max(st[_RS_S2] / n - m0 * m0, 0.0))
+    s1 = math.sqrt(max(st[_RS_S2 + 1] / n - m1 * m1, 0.0))
+    s2 = math.sqrt(max(st[_RS_S2 + 2] / n - m2 * m2, 0.0))
+    s3 = math.sqrt(max(st[_RS_S2 + 3] / n - m3 * m3, 0.0))
+    s4 = math.sqrt(max(st[_RS_S2 + 4] / n - m4 * m4, 0.0))
     two = prm[5]      # x ** 2 as Python computes it (libm pow; robovie.fusion.madgwick P_TWO)
-    norm_dev = abs(math.sqrt(math.pow(mean[0], two) + math.pow(mean[1], two) + math.pow(mean[2], two))
-                   / prm[3] - 1.0)
+    norm_dev = abs(math.sqrt(math.pow(m0, two) + math.pow(m1, two) + math.pow(m2, two)) / prm[3] - 1.0)
     # a slow rotation hides in the noise of the spread but not in the mean's drift:
     # newest half vs oldest half of the window
     drift = 0.0
     for i in range(3):
         d = abs(st[_RS_H1 + i] / nh - (st[_RS_S1 + i] - st[_RS_H1 + i]) / (n - nh))
         drift = d if i == 0 else max(drift, d)
-    rest = (drift <= prm[4] and max(std[0], std[1], std[2]) <= prm[0]
-            and max(std[3], std[4]) <= prm[1] and norm_dev <= prm[2])
+    rest = (drift <= prm[4] and max(s0, s1, s2) <= prm[0]
+            and max(s3, s4) <= prm[1] and norm_dev <= prm[2])
     st[3] = 1.0 if rest else 0.0
     return rest
 

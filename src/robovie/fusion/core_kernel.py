@@ -61,7 +61,7 @@ O_HIST_ROW = 5                         # t, q (4)
 _F8 = numba.float64
 _A1 = numba.float64[::1]
 _A2 = numba.float64[:, ::1]
-_M44 = numba.float64[:, ::1]
+_M44 = numba.float64[:, :, ::1]
 
 
 def buffer_rows(window_samples: int, standing_window_samples: int, rest_window_samples: int) -> int:

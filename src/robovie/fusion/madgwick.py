@@ -28,7 +28,7 @@ import numpy as np
 from robovie.jit import njit, numba
 from robovie.fusion.settings import FilterSettings
 from robovie.frames import remove_heading_k
-from robovie.fusion.tilt_ekf import _advance_kernel, _project
+from robovie.fusion.tilt_ekf import _advance_kernel, _project_into
 
 MODES = ("thesis", "projected", "full")
 
@@ -195,7 +195,7 @@ _THESIS, _PROJECTED, _FULL, _TILT = 0, 1, 2, 3
 
 _A1 = numba.float64[:]
 _A2 = numba.float64[:, :]
-_M44 = numba.float64[:, ::1]
+_M44 = numba.float64[:, :, ::1]     # P[0]: the tilt EKF's covariance, P[1:8] its step's scratch
 _V3 = numba.types.UniTuple(_F8, 3)
 
 
@@ -306,9 +306,9 @@ def filter_reset(F, FP, P):
     if FP[P_G_FIXED] != 0.0:
         F[F_HAS_GN] = 1.0
         F[F_GN] = FP[P_G_FIXED]
-    P[:, :] = 0.0
-    P[0, 0] = P[1, 1] = P[2, 2] = 1e-2
-    P[3, 3] = 1.0
+    P[:, :, :] = 0.0
+    P[0, 0, 0] = P[0, 1, 1] = P[0, 2, 2] = 1e-2
+    P[0, 3, 3] = 1.0
 
 
 @njit(numba.void(_A1, _A1, _M44, _F8, _F8, _F8, _F8, numba.int64, numba.boolean, _F8, _F8, _F8))
@@ -337,7 +337,7 @@ def _init_from(F, FP, P, ax, ay, az, t_s, status, with_acc, cx, cy, cz):
         P0 = np.zeros((4, 4))
         P0[0, 0] = P0[1, 1] = P0[2, 2] = 1e-2
         P0[3, 3] = 1.0
-        P[:, :] = _project(ax, ay, az, P0)
+        _project_into(ax, ay, az, P0, P[0])
 
 
 @njit(_F8(_A1, _A1, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8))
@@ -452,17 +452,16 @@ def _advance(F, FP, P, g0, g1, g2, has_a, ax, ay, az, cx, cy, cz, beta, dt):
         ax = ay = az = cx = cy = cz = 0.0
     gn = F[F_GN] if F[F_HAS_GN] != 0.0 else 0.0
     err, n0, n1, n2, wz, Pn, rejected = _advance_kernel(
-        F[F_G], F[F_G + 1], F[F_G + 2], F[F_WZ], P, g0, g1, has_a, ax, ay, az, cx, cy, cz, beta, dt,
+        F[F_G], F[F_G + 1], F[F_G + 2], F[F_WZ], P[0], g0, g1, has_a, ax, ay, az, cx, cy, cz, beta, dt,
         FP[P_T_ACCN], FP[P_T_WZN], FP[P_T_WZTAU], FP[P_T_DEVG], FP[P_T_REJ], FP[P_T_VMEAN] != 0.0,
-        FP[P_ACC_LP], gn, FP[P_T_WZMAX])
+        FP[P_ACC_LP], gn, FP[P_T_WZMAX], P)
     if rejected:
         F[F_ACC_REJ] += 1.0
     if err != 0:
         return False
     F[F_G], F[F_G + 1], F[F_G + 2] = n0, n1, n2
     F[F_WZ] = wz
-    if Pn is not P:
-        P[:, :] = Pn
+    P[0, :, :] = Pn
     # the estimate goes through its quaternion and back, as the Python filter's q property did
     w, x, y, z = _swing_k(n0, n1, n2)
     filter_set_quat(F, FP, w, x, y, z)
@@ -622,7 +621,7 @@ class OrientationFilter:
         if not self.acc_lp_tau_s >= 0.0:
             raise ValueError("acc_lp_tau_s must be finite and >= 0")
 
-        self._F, self._FP, self._P = np.zeros(F_SIZE), np.zeros(P_SIZE), np.zeros((4, 4))
+        self._F, self._FP, self._P = np.zeros(F_SIZE), np.zeros(P_SIZE), np.zeros((8, 4, 4))
         FP = self._FP
         FP[P_MODE] = MODE_CODES[s.mode]
         FP[P_BETA] = s.beta

@@ -84,6 +84,7 @@ class _Drops:
         return {k: int(v) for k, v in zip(ACC_KEYS + GYRO_KEYS, self._S[K.C_DROPS:K.C_DROPS + 5].tolist())}
 
 
+_AXES = ACC_KEYS + GYRO_KEYS
 _QUALITIES = (Quality.OK, Quality.INITIALISING, Quality.REINITIALISED, Quality.DROPPED_SAMPLE, Quality.REJECTED)
 
 
@@ -252,23 +253,22 @@ class FusionCore:
             return self._rejected(sample)
         if not math.isfinite(t):
             return self._rejected(sample)
-        if self.vgyro is not None:
-            self._S[K.C_VG_BIAS:K.C_VG_BIAS + 3] = self.vgyro.bias_rad_s
+        vg = self.vgyro
+        if vg is not None:
+            self._S[K.C_VG_BIAS:K.C_VG_BIAS + 3] = vg.bias_rad_s
+        f = self.filter
         OUT = self._OUT
-        code = K.process_k(t, ax, ay, az, gx, gy, self.filter._F, self.filter._FP, self.filter._P,
-                           self._S, self._BUF, self._CP, OUT)
-        if self.vgyro is not None:
+        code = K.process_k(t, ax, ay, az, gx, gy, f._F, f._FP, f._P, self._S, self._BUF, self._CP, OUT)
+        if vg is not None:
             for k in range(int(OUT[K.O_NHIST])):
                 i = K.O_HIST + K.O_HIST_ROW * k
-                self.vgyro.record(float(OUT[i]), OUT[i + 1:i + 5].copy())
+                vg.record(float(OUT[i]), OUT[i + 1:i + 5].copy())
         if code == K.Q_REJECTED:
             return self._rejected(sample)
-        o = OUT.tolist()
-        d = o[K.O_DROPS:K.O_DROPS + 5]
-        self._last = {"t": t, "quat_wxyz": o[0:4], "roll_deg": o[K.O_ROLL], "pitch_deg": o[K.O_PITCH],
-                      "gyro_x_rad_s": o[K.O_W], "gyro_y_rad_s": o[K.O_W + 1], "quality": _QUALITIES[code],
-                      "drops": {"acc_x_counts": int(d[0]), "acc_y_counts": int(d[1]), "acc_z_counts": int(d[2]),
-                                "gyro_x_counts": int(d[3]), "gyro_y_counts": int(d[4])}}
+        o = OUT[:K.O_NHIST].tolist()
+        self._last = {"t": t, "quat_wxyz": o[0:4], "roll_deg": o[4], "pitch_deg": o[5],
+                      "gyro_x_rad_s": o[6], "gyro_y_rad_s": o[7], "quality": _QUALITIES[code],
+                      "drops": dict(zip(_AXES, map(int, o[8:13])))}
         return self._last
 
     def process_batch(self, t, acc_counts, gyro_counts) -> dict:

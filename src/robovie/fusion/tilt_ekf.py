@@ -53,17 +53,16 @@ def _tangent_basis(gx, gy, gz):
     return e1, e2
 
 
-@njit(_M(_F8, _F8, _F8, _M))
-def _project(g0, g1, g2, P):
-    """Remove the (meaningless) rotation about g from the δ block of P (T P T, T = I − g gᵀ);
-    a new array."""
+@njit(numba.void(_F8, _F8, _F8, _M, _M))
+def _project_into(g0, g1, g2, P, out):
+    """Remove the (meaningless) rotation about g from the δ block of P (T P T, T = I − g gᵀ),
+    into ``out`` (another array than P)."""
     g = (g0, g1, g2)
     v = (P[0, 0] * g0 + P[0, 1] * g1 + P[0, 2] * g2,       # P_δδ g
          P[1, 0] * g0 + P[1, 1] * g1 + P[1, 2] * g2,
          P[2, 0] * g0 + P[2, 1] * g1 + P[2, 2] * g2)
     c = v[0] * g0 + v[1] * g1 + v[2] * g2
     gpw = g0 * P[0, 3] + g1 * P[1, 3] + g2 * P[2, 3]
-    out = np.zeros((4, 4))
     for i in range(3):
         gi, vi = g[i], v[i]
         for j in range(i, 3):
@@ -74,6 +73,13 @@ def _project(g0, g1, g2, P):
         out[i, 3] = x
         out[3, i] = x
     out[3, 3] = P[3, 3]
+
+
+@njit(_M(_F8, _F8, _F8, _M))
+def _project(g0, g1, g2, P):
+    """:func:`_project_into` a new array."""
+    out = np.zeros((4, 4))
+    _project_into(g0, g1, g2, P, out)
     return out
 
 
@@ -83,15 +89,17 @@ _ERRORS = {1: "gravity estimate collapsed", 2: "tilt EKF innovation covariance",
 
 @njit(numba.types.Tuple((numba.int64, _F8, _F8, _F8, _F8, _M, numba.boolean))(
     _F8, _F8, _F8, _F8, _M, _F8, _F8, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8,
-    _F8, _F8, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8))
+    _F8, _F8, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8, numba.float64[:, :, ::1]))
 def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz, beta, dt,
                     acc_noise, wz_noise, wz_tau_s, acc_dev_gain, acc_reject_dev, acc_vector_mean,
-                    acc_lp_tau_s, gravity_norm, wz_max_rad_s):
+                    acc_lp_tau_s, gravity_norm, wz_max_rad_s, W):
     """One EKF step (TiltFilter._advance): (error, g, ω_z, P, accelerometer rejected).
 
     ``has_a``: (ax, ay, az) is the unit accelerometer direction to correct with and
     (cx, cy, cz) the raw sample; ``gravity_norm`` 0: not known yet. error ≠ 0 (_ERRORS):
-    the step failed, the rest is to be ignored."""
+    the step failed, the rest is to be ignored. ``W`` (7+, 4, 4): the step's scratch matrices
+    (W[1:8]; allocating them each step cost more than the arithmetic); the returned P is one
+    of them (or P itself), to be copied by the caller."""
     rejected = False
     # -- predict: g ← exp(−[ω dt]×) g, P ← F P Fᵀ + Q, F = [[Φ, −dt e_z], [0, λ]] --
     Phi = _rodrigues(gx, gy, wz, dt)
@@ -104,7 +112,7 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
         return 1, g0x, g0y, g0z, wz, P, rejected
     g = (g[0] / n, g[1] / n, g[2] / n)
     lam = math.exp(-dt / wz_tau_s) if wz_tau_s > 0.0 else 1.0
-    A = np.empty((4, 4))
+    A = W[1]
     for i in range(3):
         Ph = Phi[i]
         for j in range(4):
@@ -112,7 +120,7 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
     for j in range(4):
         A[2, j] = A[2, j] - dt * P[3, j]
         A[3, j] = lam * P[3, j]
-    Pn = np.empty((4, 4))
+    Pn = W[2]
     for i in range(4):
         for j in range(3):
             Ph = Phi[j]
@@ -125,7 +133,8 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
     Pn[1, 1] += sg2
     Pn[3, 3] += wz_noise * wz_noise * dt
     wz *= lam
-    P = _project(g[0], g[1], g[2], Pn)
+    P = W[3]
+    _project_into(g[0], g[1], g[2], Pn, P)
     # -- correct with the accelerometer direction (2-D, in the tangent plane at g) --
     dev = 0.0
     g_units = 0.0     # |a| / g of the raw sample (0: g not known yet)
@@ -166,8 +175,9 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
             return 2, g[0], g[1], g[2], wz, P, rejected
         i00, i01, i11 = s11 / det, -s01 / det, s00 / det
         # M = P3 Hᵀ (3x2): columns (pab, pbb, pbw) and (−paa, −pab, −paw); K = M S⁻¹
-        M = np.array([[pab, -paa], [pbb, -pab], [pbw, -paw]])
-        K = np.empty((3, 2))
+        M = W[4]
+        M[0, 0], M[0, 1], M[1, 0], M[1, 1], M[2, 0], M[2, 1] = pab, -paa, pbb, -pab, pbw, -paw
+        K = W[5]
         for i in range(3):
             m0, m1 = M[i, 0], M[i, 1]
             K[i, 0] = m0 * i00 + m1 * i01
@@ -176,7 +186,10 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
         db = K[1, 0] * y1 + K[1, 1] * y2
         dw = K[2, 0] * y1 + K[2, 1] * y2
         # P3 ← P3 − K Mᵀ
-        P3 = np.array([[paa, pab, paw], [pab, pbb, pbw], [paw, pbw, pww]])
+        P3 = W[6]
+        P3[0, 0], P3[0, 1], P3[0, 2] = paa, pab, paw
+        P3[1, 0], P3[1, 1], P3[1, 2] = pab, pbb, pbw
+        P3[2, 0], P3[2, 1], P3[2, 2] = paw, pbw, pww
         for i in range(3):
             for j in range(3):
                 P3[i, j] -= K[i, 0] * M[j, 0] + K[i, 1] * M[j, 1]
@@ -194,7 +207,9 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
             return 1, g[0], g[1], g[2], wz, P, rejected
         g = (gn[0] / n, gn[1] / n, gn[2] / n)
         wz += dw
-        P = _project(g[0], g[1], g[2], P)
+        Pc = W[7]
+        _project_into(g[0], g[1], g[2], P, Pc)
+        P = Pc
     total = 0.0
     for i in range(4):
         row = 0.0
