@@ -26,10 +26,6 @@ import math
 
 import numpy as np
 
-from robovie.jit import njit, numba
-
-_F8 = numba.float64
-
 GRAVITY_M_S2 = 9.80665
 
 
@@ -157,65 +153,16 @@ def rot_z(angle_rad):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-@njit(_F8(_F8, _F8))
-def hypot2_k(a, b):
-    """CPython's ``math.hypot(a, b)`` (3.11 vector_norm: lossless scaling, Dekker squaring,
-    one differential correction) compiled, so a kernel rounds as the Python path does:
-    libm's hypot differs in the last bit for ~1 % of arguments."""
-    a = abs(a)
-    b = abs(b)
-    mx = max(a, b)
-    if math.isinf(mx):
-        return mx
-    if math.isnan(a) or math.isnan(b):
-        return math.nan
-    if mx == 0.0:
-        return mx
-    _m, max_e = math.frexp(mx)
-    scale = math.ldexp(1.0, -max_e)
-    csum, frac1, frac2 = 1.0, 0.0, 0.0
-    for x in (a, b):
-        x *= scale
-        t = x * 134217729.0               # Veltkamp split, 2**27 + 1
-        hi = t - (t - x)
-        lo = x - hi
-        p = hi * hi
-        q = hi * lo + lo * hi
-        z = p + q
-        zz = p - z + q + lo * lo
-        s = csum + z
-        frac2 += (csum - s) + z
-        csum = s
-        frac1 += zz
-    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
-    x = -h
-    t = x * 134217729.0
-    xh = t - (t - x)
-    xl = x - xh
-    t = h * 134217729.0
-    yh = t - (t - h)
-    yl = h - yh
-    p = xh * yh
-    q = xh * yl + xl * yh
-    z = p + q
-    zz = p - z + q + xl * yl
-    s = csum + z
-    frac2 += (csum - s) + z
-    csum = s
-    frac1 += zz
-    x = csum - 1.0 + (frac1 + frac2)
-    h += x / (2.0 * h)
-    return h / scale
+def remove_heading(q):
+    """Swing–twist split about earth z: the swing (heading-free) part of ``q``.
 
-
-@njit(numba.types.UniTuple(_F8, 4)(_F8, _F8, _F8, _F8))
-def remove_heading_k(qw, qx, qy, qz):
-    """:func:`remove_heading` of a unit quaternion, compiled (the fusion kernels call it)."""
-    n = hypot2_k(qw, qz)
+    ``q`` = twist_z ⊗ swing; returns ``swing`` with w ≥ 0. Used where yaw is unobservable.
+    """
+    qw, qx, qy, qz = _normalized4(q)
+    n = math.hypot(qw, qz)
     if n < 1e-12:  # 180° swing: any twist; pick none
-        if qw >= 0:
-            return qw, qx, qy, qz
-        return -qw, -qx, -qy, -qz
+        q = np.array([qw, qx, qy, qz])
+        return q if qw >= 0 else -q
     # conj(twist) ⊗ q, twist = [w/n, 0, 0, z/n] (quat_multiply's formula with its zeros)
     tw, tz = qw / n, -(qz / n)
     sw = tw * qw - 0.0 * qx - 0.0 * qy - tz * qz
@@ -223,19 +170,8 @@ def remove_heading_k(qw, qx, qy, qz):
     sy = tw * qy - 0.0 * qz + 0.0 * qw + tz * qx
     sz = tw * qz + 0.0 * qy - 0.0 * qx + tz * qw
     m = math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
-    sw, sx, sy, sz = sw / m, sx / m, sy / m, sz / m
-    if sw >= 0:
-        return sw, sx, sy, sz
-    return -sw, -sx, -sy, -sz
-
-
-def remove_heading(q):
-    """Swing–twist split about earth z: the swing (heading-free) part of ``q``.
-
-    ``q`` = twist_z ⊗ swing; returns ``swing`` with w ≥ 0. Used where yaw is unobservable.
-    """
-    qw, qx, qy, qz = _normalized4(q)
-    return np.array(remove_heading_k(qw, qx, qy, qz))
+    swing = [sw / m, sx / m, sy / m, sz / m]
+    return np.array(swing) if swing[0] >= 0 else -np.array(swing)
 
 
 def inclination_rad(q):

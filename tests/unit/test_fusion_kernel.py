@@ -150,3 +150,14 @@ def test_the_core_kernels_have_one_signature_and_running_compiles_nothing(sim_ro
         core.process(dict(zip(KEYS, r.tolist())))
     core.process_batch(rows[:, 0], rows[:, 1:4], rows[:, 4:6])
     assert [len(k.signatures) for k in kernels] == [1, 1]
+
+
+def test_the_compiled_heading_removal_is_frames_remove_heading_bit_for_bit():
+    """madgwick's compiled copy (robovie.frames stays numba-free) and frames.remove_heading."""
+    from robovie.frames import remove_heading
+    from robovie.fusion.madgwick import _remove_heading_k
+    rng = np.random.default_rng(2)
+    qs = rng.normal(size=(5000, 4))
+    qs[:5, 0] = qs[:5, 3] = 0.0                     # the 180° swings
+    for q in qs:
+        assert _remove_heading_k(*q.tolist()) == tuple(remove_heading(q).tolist())

@@ -27,7 +27,6 @@ import numpy as np
 
 from robovie.jit import njit, numba
 from robovie.fusion.settings import FilterSettings
-from robovie.frames import remove_heading_k
 from robovie.fusion.tilt_ekf import _advance_kernel, _project_into
 
 MODES = ("thesis", "projected", "full")
@@ -218,11 +217,86 @@ def _swing_k(ax, ay, az):
     return (w / n, x / n, y / n, 0.0)
 
 
+@njit(_F8(_F8, _F8))
+def _hypot2_k(a, b):
+    """CPython's ``math.hypot(a, b)`` (3.11 vector_norm: lossless scaling, Dekker squaring,
+    one differential correction) compiled, so a kernel rounds as the Python path does:
+    libm's hypot differs in the last bit for ~1 % of arguments."""
+    a = abs(a)
+    b = abs(b)
+    mx = max(a, b)
+    if math.isinf(mx):
+        return mx
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    if mx == 0.0:
+        return mx
+    _m, max_e = math.frexp(mx)
+    scale = math.ldexp(1.0, -max_e)
+    csum, frac1, frac2 = 1.0, 0.0, 0.0
+    for x in (a, b):
+        x *= scale
+        t = x * 134217729.0               # Veltkamp split, 2**27 + 1
+        hi = t - (t - x)
+        lo = x - hi
+        p = hi * hi
+        q = hi * lo + lo * hi
+        z = p + q
+        zz = p - z + q + lo * lo
+        s = csum + z
+        frac2 += (csum - s) + z
+        csum = s
+        frac1 += zz
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    x = -h
+    t = x * 134217729.0
+    xh = t - (t - x)
+    xl = x - xh
+    t = h * 134217729.0
+    yh = t - (t - h)
+    yl = h - yh
+    p = xh * yh
+    q = xh * yl + xl * yh
+    z = p + q
+    zz = p - z + q + xl * yl
+    s = csum + z
+    frac2 += (csum - s) + z
+    csum = s
+    frac1 += zz
+    x = csum - 1.0 + (frac1 + frac2)
+    h += x / (2.0 * h)
+    return h / scale
+
+
+@njit(_Q(_F8, _F8, _F8, _F8))
+def _remove_heading_unit_k(qw, qx, qy, qz):
+    """frames.remove_heading of a unit quaternion, compiled for the projected step. A second
+    spelling of that helper: robovie.frames stays free of numba (importing it costs every
+    service seconds of start), so tests/unit/test_fusion_kernel.py holds the two equal bit
+    for bit."""
+    n = _hypot2_k(qw, qz)
+    if n < 1e-12:  # 180° swing: any twist; pick none
+        if qw >= 0:
+            return qw, qx, qy, qz
+        return -qw, -qx, -qy, -qz
+    # conj(twist) ⊗ q, twist = [w/n, 0, 0, z/n] (quat_multiply's formula with its zeros)
+    tw, tz = qw / n, -(qz / n)
+    sw = tw * qw - 0.0 * qx - 0.0 * qy - tz * qz
+    sx = tw * qx + 0.0 * qw + 0.0 * qz - tz * qy
+    sy = tw * qy - 0.0 * qz + 0.0 * qw + tz * qx
+    sz = tw * qz + 0.0 * qy - 0.0 * qx + tz * qw
+    m = math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+    sw, sx, sy, sz = sw / m, sx / m, sy / m, sz / m
+    if sw >= 0:
+        return sw, sx, sy, sz
+    return -sw, -sx, -sy, -sz
+
+
 @njit(_Q(_F8, _F8, _F8, _F8))
 def _remove_heading_k(w, x, y, z):
     """frames.remove_heading (normalises first, as it does)."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
-    return remove_heading_k(w / n, x / n, y / n, z / n)
+    return _remove_heading_unit_k(w / n, x / n, y / n, z / n)
 
 
 @njit(_V3(_F8, _F8, _F8, _F8, _F8, _F8, _F8))
