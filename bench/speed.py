@@ -417,14 +417,14 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
     L += ["## What each step did, and where the time goes now", "",
           "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
           "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
-          "- Step 2 (this tree): every schema validates through per-field functions built once (an "
+          "- Step 2 (`f6349bf`, the prev column): every schema validates through per-field functions built once (an "
           "accepting path that only takes what is plainly valid; anything else goes to the full check, "
           "which gives the verdict and its message: same refusals, tests/unit/test_bus_fast_validate.py), "
           "the publisher name and derived id cached; the tilt EKF and the Madgwick thesis/full steps "
           "compiled with numba (robovie/jit.py: explicit signatures, compiled or loaded at import, i.e. "
           "at a service's start, cache=True, no fastmath; the kernels are the algorithms' only source). "
           "Golden traces (tests/golden) unchanged within 1e-9.",
-          "- Where the time goes now (cProfile of `sim-run --sim physics` 6° uphill, share of the event "
+          "- Where the time went after step 2 (cProfile of `sim-run --sim physics` 6° uphill, share of the event "
           "loop): the bridge's cycle 33 % (pyusb's real code path into the simulated board, the MuJoCo "
           "body's step 15 %, of it `mj_step` 6 %), fusion 18 % (the EKF step, kernel and adapter, is ~10 % of it: the rest is "
           "the Python around it — conditioning, rest detection, the filter's per-sample bookkeeping, small "
@@ -434,7 +434,45 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
+    L += STEP3
     return "\n".join(L)
+
+
+STEP3 = [
+    "## Step 3: FusionCore's whole per-sample path as one compiled kernel, and batch entry points", "",
+    "- `robovie.fusion.core_kernel.process_k` is FusionCore.process without the dict: the drop and ADC-rail "
+    "checks, the accelerometer conditioning, the rest detector, the gyro integrator with its leak, both "
+    "moving-average bias windows, the tilt-rate reference, the mounting / IMU → torso mapping, the recovery "
+    "boost, the init-refuse rule, the max_step substeps and the filter update, in one numba call. The filter "
+    "update of every mode (its Δt, gaps, initialisation, gain ramp, rest detection and bias learning, strapdown "
+    "low-pass, ζ) is one compiled function too (`madgwick.filter_update`); OrientationFilter, TiltFilter and "
+    "the conditioning classes are views over the same compiled functions and state arrays, so each algorithm "
+    "has one source. `FusionCore.process(dict)` stays the live API (parse → one kernel call → dict); "
+    "`FusionCore.process_batch` and `OrientationFilter.update_batch` loop the same kernels inside numba, and "
+    "`robovie orient` (raw counts and physical units) runs on them.",
+    "- Equal results: the golden traces (tests/golden) are unchanged; beyond them the new FusionCore was "
+    "compared with the Python of before on 21 awkward workloads (the simulated walk, the same with "
+    "dropouts, zero axes, ADC-rail reads, gaps, repeated, backward and NaN times, and BROAD 01 as counts, "
+    "each in 7 configurations: every mode, ζ, the strapdown low-pass, standing removal, bias-mode switches, "
+    "a reset) and on the visual-gyroscope path: bit for bit the same. Three roundings had to be matched: "
+    "numpy's `M @ v` (OpenBLAS dgemv sums fma(m2, v2, fma(m0, v0, m1·v1)) here: `conditioning.mat3_vec`, "
+    "checked against numpy by tests/unit/test_fusion_kernel.py), Python's `x ** 2` (libm pow, which differs "
+    "from x·x for ~0.1 % of x: `math.pow` with a run-time exponent) and `math.hypot` (CPython's own "
+    "algorithm, not libm's: written out in `madgwick._hypot2_k`). tests/unit/test_fusion_kernel.py shows "
+    "`process_batch` == `process` bit for bit on the simulated walk, the perturbed walk and BROAD counts.",
+    "- The kernels allocate nothing per sample (the tilt EKF's step matrices live in a workspace beside its "
+    "covariance): that halved the kernel's cost.",
+    "- Start: the new kernels are loaded from numba's cache at import (the start row above; compiling them "
+    "with no cache takes ~20-60 s once, which scripts/setup and the Dockerfile do at install).",
+    "- Where the time goes now: `fusion.on` is no longer a large part of anything. cProfile of the "
+    "replay-pipeline run above: MCAP writing ~37 % (the mcap writer's chunk building and each message's "
+    "JSON schema/metadata), the slope estimator ~25 % (its FK measurement in Python), the bus contract "
+    "(encode, validate) ~17 %, the corrector ~6 %, fusion ~5 %, config loading ~6 %. Replay's 300× and "
+    "sim-run's 20× need those compiled or batched (the slope measurement with its FK as one kernel, a "
+    "batch path for slope / corrector, MCAP written in bulk), not more fusion work: putting replay-pipeline's "
+    "fusion stage on `process_batch` would gain at most the ~5 % it costs.",
+    "",
+]
 
 
 def main(argv=None) -> int:
