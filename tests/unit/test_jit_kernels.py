@@ -11,14 +11,17 @@ import numba
 import numpy as np
 import pytest
 
-from robovie.fusion import madgwick, tilt
+from robovie.fusion import madgwick, tilt, tilt_ekf
 from robovie.fusion.factory import make_filter
 from robovie.fusion.settings import FILTER_MODES, filter_settings
 
 KERNELS = {"tilt._advance_kernel": tilt._advance_kernel, "tilt._project": tilt._project,
            "tilt._rodrigues": tilt._rodrigues, "tilt._tangent_basis": tilt._tangent_basis,
            "madgwick._step_full_k": madgwick._step_full_k, "madgwick._step_thesis_k": madgwick._step_thesis_k,
-           "madgwick._normalise4_k": madgwick._normalise4_k, "madgwick._gyro_rate_k": madgwick._gyro_rate_k}
+           "madgwick._normalise4_k": madgwick._normalise4_k, "madgwick._gyro_rate_k": madgwick._gyro_rate_k,
+           "madgwick.filter_update": madgwick.filter_update, "madgwick.filter_batch": madgwick.filter_batch,
+           "madgwick._step_k": madgwick._step_k, "madgwick._remove_heading_k": madgwick._remove_heading_k,
+           "tilt_ekf._project_into": tilt_ekf._project_into}
 
 
 def _signatures():

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from robovie.jit import njit, numba
 from robovie.fusion.conditioning import (GY_SIZE, GYP_SIZE, MB_HEAD, RS_SIZE, RSP_SIZE, TR_SIZE, adc_rail_ok,
                                          condition_accel_k, drop_ok, gyro_update, mat3_vec, mavg_reset,
@@ -259,4 +257,4 @@ def process_batch_k(t, acc, gyr, F, FP, P, S, BUF, CP, OUT, quat, roll_deg, pitc
             drops[i, j] = OUT[O_DROPS + j]
 
 
-__all__ = ["process_k", "process_batch_k", "np"]
+__all__ = ["process_k", "process_batch_k"]
