@@ -408,7 +408,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
           f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU).",
           (f"- FusionCore ≤ 3× imufusion: the whole per-sample path, conditioning included, "
-           + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost, "
+           + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost), "
               if batch else "(no batch entry), ")
            + f"per dict through `process` {met(proc <= 3 * imuf)} ({proc / imuf:.1f}×: the dict in and out "
            "is Python)." if imuf and proc else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
@@ -462,6 +462,13 @@ STEP3 = [
     "`process_batch` == `process` bit for bit on the simulated walk, the perturbed walk and BROAD counts.",
     "- The kernels allocate nothing per sample (the tilt EKF's step matrices live in a workspace beside its "
     "covariance): that halved the kernel's cost.",
+    "- Noise: three runs of this bench on the loaded machine (load 4–7) gave FusionCore.process_batch 1.5–2.6× "
+    "imufusion's per-sample cost and process (dict) 4.6–5.8×, `fusion.on` in the pipeline 3.3–3.7× faster than "
+    "the previous step. The whole-loop and sim-run lines move by less than the run-to-run spread of the "
+    "bridge's cycle: fusion's saving (~130 µs × 1600 calls ≈ 0.2 s of ~2 s) is real but not resolved there. "
+    "`fusion.on` in the loop (55 µs p50) is well above process() alone (6 µs): the stage's bias-mode choice, "
+    "the visual gyroscope's history (on by default) and cache pressure from the rest of the loop; the kernel "
+    "itself measured 13 µs p50 inside the loop against 2–4 µs alone.",
     "- Start: the new kernels are loaded from numba's cache at import (the start row above; compiling them "
     "with no cache takes ~20-60 s once, which scripts/setup and the Dockerfile do at install).",
     "- Where the time goes now: `fusion.on` is no longer a large part of anything. cProfile of the "
