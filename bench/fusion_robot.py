@@ -68,9 +68,7 @@ def run(scenario: str, sets: list[str], seconds: float, seed: int = 0, mounting:
         from dataclasses import replace
         from robovie.fusion.pipeline import FusionCore
         cal = replace(fs.core.calibration, acc_mounting_rotvec_deg=(0.0, 0.0, 0.0))
-        filt = fs.core.filter
-        fs.core = FusionCore(cal, config=cfg)
-        fs.core.filter = filt
+        fs.core = FusionCore(cal, config=cfg)      # its own filter, of the same settings (use_vgyro is off)
     cam = VisualGyroSim(15.0, 0.05, 0.5, 1) if cfg["fusion"]["use_vgyro"] else None
     model = load_robot_model()
     errs, ts = [], []

@@ -161,3 +161,19 @@ def test_the_compiled_heading_removal_is_frames_remove_heading_bit_for_bit():
     qs[:5, 0] = qs[:5, 3] = 0.0                     # the 180° swings
     for q in qs:
         assert _remove_heading_k(*q.tolist()) == tuple(remove_heading(q).tolist())
+
+
+def test_a_parameter_set_after_construction_is_refused_not_ignored():
+    """The kernels read their parameters from arrays filled at construction: a later
+    assignment would silently change nothing, so it is an error (β and q stay settable)."""
+    from robovie.fusion.factory import make_filter
+    from robovie.fusion.settings import filter_settings
+    core = FusionCore(load_calibration_or_default(None))
+    with pytest.raises(AttributeError, match="max_step_s"):
+        core.max_step_s = 0.0
+    f = make_filter(filter_settings(mode="tilt"))
+    with pytest.raises(AttributeError, match="acc_noise"):
+        f.acc_noise = 0.5
+    f.beta = 0.2
+    f.q = (1.0, 0.0, 0.0, 0.0)
+    assert f.beta == 0.2

@@ -644,6 +644,7 @@ class OrientationFilter:
         self._configure(settings, settings.acc_lp_tau_s if settings.mode == "full" else 0.0)
         self._step = _STEPS[settings.mode]
         self.reset()
+        self._built = True
 
     def _configure(self, s: FilterSettings, acc_lp_tau_s: float) -> None:
         """The parameters every mode shares (the tilt EKF's too)."""
@@ -706,6 +707,19 @@ class OrientationFilter:
         FP[P_REST_G], FP[P_REST_A], FP[P_REST_MIN] = s.rest_gyro_rad_s, s.rest_acc_dev, s.rest_min_s
         FP[P_REST_TAU], FP[P_REST_BTAU], FP[P_ACC_LP] = s.rest_tau_s, s.rest_bias_tau_s, self.acc_lp_tau_s
         FP[P_TWO] = 2.0
+
+    # the parameters are copied into the kernel's arrays at construction: setting one afterwards
+    # would change nothing, so it is refused (β, q and the tilt filter's ω_z are settable state)
+    _FIXED = frozenset({"mode", "max_gap_s", "gravity_rate_gain", "gravity_rate_tau_s", "bias_gain_zeta",
+                        "beta_init", "init_s", "acc_norm_tol", "rest_gyro_rad_s", "rest_acc_dev", "rest_min_s",
+                        "rest_tau_s", "rest_bias_tau_s", "acc_lp_tau_s", "acc_noise", "wz_noise", "wz_tau_s",
+                        "acc_dev_gain", "wz_max_rad_s", "acc_reject_dev", "acc_vector_mean", "settings"})
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and getattr(self, "_built", False):
+            raise AttributeError(f"{name} is fixed when the filter is built (robovie.fusion.factory.make_filter"
+                                 f"(settings.changed({name}=...)) builds one with another value)")
+        object.__setattr__(self, name, value)
 
     # -- the state, read from (and for q, beta, wz written to) the kernel's arrays --
     @property

@@ -177,6 +177,18 @@ class FusionCore:
         self._bias_mode = "standing"
         self.set_bias_mode(self.config["bias"]["mode"])
         self._last = None
+        self._built = True
+
+    # copied into the kernel's arrays (or handed to it) at construction: replacing one afterwards
+    # would change nothing the kernel computes, so it is refused
+    _FIXED = frozenset({"config", "settings", "calibration", "imu_to_torso", "drop_threshold_counts", "adc_rail",
+                        "filter", "max_step_s", "init_acc_norm_tol", "gyro", "bias", "tilt_rate", "standing_removal",
+                        "standing_bias", "rest", "recover_error_rad", "skip_zero_accel", "drops"})
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and getattr(self, "_built", False):
+            raise AttributeError(f"FusionCore.{name} is fixed at construction (build a FusionCore with another config)")
+        object.__setattr__(self, name, value)
 
     @property
     def counters(self) -> dict:

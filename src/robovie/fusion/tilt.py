@@ -80,6 +80,7 @@ class TiltFilter(OrientationFilter):
         FP[P_T_VMEAN] = 1.0 if self.acc_vector_mean else 0.0
         self._step = _STEPS["projected"]      # the gyro-only step (ζ is refused above, so unused)
         self.reset()
+        self._built = True
 
     # -- state: g (unit, sensor frame), ω_z, covariance P (4x4: δ, ω_z) --
     @property
