@@ -469,8 +469,10 @@ STEP3 = [
     "`fusion.on` in the loop (55 µs p50) is well above process() alone (6 µs): the stage's bias-mode choice, "
     "the visual gyroscope's history (on by default) and cache pressure from the rest of the loop; the kernel "
     "itself measured 13 µs p50 inside the loop against 2–4 µs alone.",
-    "- Start: the new kernels are loaded from numba's cache at import (the start row above; compiling them "
-    "with no cache takes ~20-60 s once, which scripts/setup and the Dockerfile do at install).",
+    "- Start: the new kernels are loaded from numba's cache at import (the start row above: +0.1 s CPU over the "
+    "previous step in this run, +0.45 s in a noisier one). Compiling every fusion kernel with no cache "
+    "(`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline`) took 33 s CPU (50 s wall at load 4.6), once: "
+    "scripts/setup and the Dockerfile do it at install, so a service's start only loads them.",
     "- Where the time goes now: `fusion.on` is no longer a large part of anything. cProfile of the "
     "replay-pipeline run above: MCAP writing ~37 % (the mcap writer's chunk building and each message's "
     "JSON schema/metadata), the slope estimator ~25 % (its FK measurement in Python), the bus contract "
