@@ -89,6 +89,48 @@ def stage_costs() -> dict:
     return out
 
 
+def broad_counts(d, n):
+    """BROAD's samples as VS-IX001 counts (t, acc x y z, gyro x y; board axes: z to the feet)."""
+    import numpy as np
+    fs = float(d["sampling_rate"])
+    acc = d["acc"][:n] / 9.81 * 1000.0
+    gyr = np.degrees(d["gyr"][:n])
+    t = np.arange(n) / fs
+    aa = np.gradient(gyr[:, :2], t, axis=0) / 5.0
+    return np.column_stack([t, acc[:, 1], acc[:, 0], -acc[:, 2], aa[:, 1], aa[:, 0]])
+
+
+def orient_rt() -> dict:
+    """``robovie orient``'s cores over 15 s of BROAD trial 01: raw counts (FusionCore) and
+    physical units (the tilt filter), recorded seconds per CPU second."""
+    import numpy as np
+    from robovie.fusion import load_fusion_config
+    from robovie.fusion.offline import orient_raw, orient_samples
+    from robovie.fusion.settings import filter_settings
+    from robovie.stages.fusion import load_calibration_or_default
+    d = np.load(BROAD)
+    fs = float(d["sampling_rate"])
+    n = int(15 * fs)
+    counts = broad_counts(d, n)
+    cfg = load_fusion_config()
+    cal = load_calibration_or_default(None)
+    out = {}
+    r = []
+    for _ in range(3):
+        c0 = time.process_time()
+        orient_raw(counts, cal, cfg)
+        r.append(time.process_time() - c0)
+    out["raw_rt_cpu"] = (n / fs) / min(r)
+    r = []
+    gyr = d["gyr"][:n].astype(float)
+    for _ in range(3):
+        c0 = time.process_time()
+        orient_samples(np.arange(n) / fs, gyr, d["acc"][:n].astype(float), filter_settings(cfg), no_z_gyro=True)
+        r.append(time.process_time() - c0)
+    out["phys_rt_cpu"] = (n / fs) / min(r)
+    return out
+
+
 def filter_costs() -> dict:
     import numpy as np
     from robovie.fusion import load_fusion_config
@@ -120,6 +162,29 @@ def filter_costs() -> dict:
             for i in range(n):
                 upd(t[i], gl[i], al[i])
         out[f"robovie {mode} filter.update"] = best(run)
+    for mode in ("tilt", "full"):
+        s = filter_settings(load_fusion_config(), mode=mode)
+        f = make_filter(s)
+        if hasattr(f, "update_batch"):      # step 3: the compiled loop (robovie orient on physical units)
+            out[f"robovie {mode} filter.update_batch"] = best(lambda s=s: make_filter(s).update_batch(t, gyr, acc))
+    # FusionCore on the same samples as VS-IX001 counts (1 g = 1000 counts, the gyro's angular
+    # acceleration at 5 deg/s² per count): the whole per-sample path, conditioning included
+    from robovie.fusion.pipeline import FusionCore
+    from robovie.stages.fusion import load_calibration_or_default
+    cal = load_calibration_or_default(None)
+    counts = broad_counts(d, n)
+    keys = ("t", "acc_x_counts", "acc_y_counts", "acc_z_counts", "gyro_x_counts", "gyro_y_counts")
+    msgs = [dict(zip(keys, r)) for r in counts.tolist()]
+
+    def run_core():
+        core = FusionCore(cal)
+        proc = core.process
+        for m in msgs:
+            proc(m)
+    out["robovie FusionCore.process (dict in, dict out)"] = best(run_core)
+    if hasattr(FusionCore, "process_batch"):
+        out["robovie FusionCore.process_batch"] = best(
+            lambda: FusionCore(cal).process_batch(counts[:, 0], counts[:, 1:4], counts[:, 4:6]))
     try:
         import imufusion
         gdeg, ag = np.degrees(gyr), acc / 9.81
@@ -212,7 +277,7 @@ def child(out_path: str) -> int:
     import robovie
     res = {"robovie_file": robovie.__file__, "start": start_cost()}
     for name, fn in (("stages", stage_costs), ("filters", filter_costs), ("helpers", helper_costs),
-                     ("replay", replay_rt), ("simrun", simrun_rt)):
+                     ("orient", orient_rt), ("replay", replay_rt), ("simrun", simrun_rt)):
         res[name] = fn()
     Path(out_path).write_text(json.dumps(res))
     return 0
@@ -259,11 +324,13 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
         """base, [prev,] now cells and the speed-ups now vs base [and vs prev]."""
         b, n = _best(base, path, low), _best(new, path, low)
         p = _best(prev, path, low) if P else None
-        if b is None or n is None:
+        if n is None:
             return None
         sp = (lambda x, y: x / y) if low else (lambda x, y: y / x)
-        cells = [fmt.format(b)] + ([fmt.format(p) if p is not None else "—"] if P else []) + [fmt.format(n)]
-        ups = [f"{sp(b, n):.2f}×"] + ([f"{sp(p, n):.2f}×" if p is not None else "—"] if P else [])
+        cells = ([fmt.format(b) if b is not None else "—"] + ([fmt.format(p) if p is not None else "—"] if P else [])
+                 + [fmt.format(n)])
+        ups = ([f"{sp(b, n):.2f}×" if b is not None else "—"]
+               + ([f"{sp(p, n):.2f}×" if p is not None else "—"] if P else []))
         return cells, ups, (b, p, n)
 
     head_vals = "| base | " + (f"prev | " if P else "") + "now |"
@@ -327,28 +394,37 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
             if r:
                 L.append(f"| {name} | {'CPU' if clock == 'rt_cpu' else 'wall'} | " + " | ".join(r[0]) + " | "
                          + " | ".join(r[1]) + " |")
+    for name, clock in (("`robovie orient --raw` (15 s of BROAD 01 as counts: FusionCore)", "raw_rt_cpu"),
+                        ("`robovie orient` (15 s of BROAD 01, physical units: the tilt filter)", "phys_rt_cpu")):
+        r = cols(("orient", clock), "{:.0f}×", low=False)
+        if r:
+            L.append(f"| {name} | CPU | " + " | ".join(r[0]) + " | " + " | ".join(r[1]) + " |")
     sim, rep = _best(new, ("simrun", "rt_cpu"), low=False), _best(new, ("replay", "rt_cpu"), low=False)
+    proc = _best(new, ("filters", "robovie FusionCore.process (dict in, dict out)"))
+    batch = _best(new, ("filters", "robovie FusionCore.process_batch"))
     tilt = _best(new, ("filters", "robovie tilt filter.update"))
     met = lambda ok: "**met**" if ok else "**not met**"       # noqa: E731
     L += ["", "## Targets of issue 18", "",
           f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
           f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU).",
-          (f"- FusionCore ≤ 3× imufusion: {met(False)} (the tilt filter's update alone is "
-           f"{tilt / imuf:.0f}× imufusion's per-sample cost; FusionCore adds the conditioning and the stage "
-           "around it, `fusion.on` above)." if imuf else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
+          (f"- FusionCore ≤ 3× imufusion: the whole per-sample path, conditioning included, "
+           + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost), "
+              if batch else "(no batch entry), ")
+           + f"per dict through `process` {met(proc <= 3 * imuf)} ({proc / imuf:.1f}×: the dict in and out "
+           "is Python)." if imuf and proc else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
           "- The slope table over 16 seeds in ≤ 15 min, `.ci/run` in ≤ 6 min: not measured here "
           "(they follow from the sim-run factor, far from its target).", ""]
     L += ["## What each step did, and where the time goes now", "",
           "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
           "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
-          "- Step 2 (this tree): every schema validates through per-field functions built once (an "
+          "- Step 2 (`f6349bf`, the prev column): every schema validates through per-field functions built once (an "
           "accepting path that only takes what is plainly valid; anything else goes to the full check, "
           "which gives the verdict and its message: same refusals, tests/unit/test_bus_fast_validate.py), "
           "the publisher name and derived id cached; the tilt EKF and the Madgwick thesis/full steps "
           "compiled with numba (robovie/jit.py: explicit signatures, compiled or loaded at import, i.e. "
           "at a service's start, cache=True, no fastmath; the kernels are the algorithms' only source). "
           "Golden traces (tests/golden) unchanged within 1e-9.",
-          "- Where the time goes now (cProfile of `sim-run --sim physics` 6° uphill, share of the event "
+          "- Where the time went after step 2 (cProfile of `sim-run --sim physics` 6° uphill, share of the event "
           "loop): the bridge's cycle 33 % (pyusb's real code path into the simulated board, the MuJoCo "
           "body's step 15 %, of it `mj_step` 6 %), fusion 18 % (the EKF step, kernel and adapter, is ~10 % of it: the rest is "
           "the Python around it — conditioning, rest detection, the filter's per-sample bookkeeping, small "
@@ -358,7 +434,54 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
+    L += STEP3
     return "\n".join(L)
+
+
+STEP3 = [
+    "## Step 3: FusionCore's whole per-sample path as one compiled kernel, and batch entry points", "",
+    "- `robovie.fusion.core_kernel.process_k` is FusionCore.process without the dict: the drop and ADC-rail "
+    "checks, the accelerometer conditioning, the rest detector, the gyro integrator with its leak, both "
+    "moving-average bias windows, the tilt-rate reference, the mounting / IMU → torso mapping, the recovery "
+    "boost, the init-refuse rule, the max_step substeps and the filter update, in one numba call. The filter "
+    "update of every mode (its Δt, gaps, initialisation, gain ramp, rest detection and bias learning, strapdown "
+    "low-pass, ζ) is one compiled function too (`madgwick.filter_update`); OrientationFilter, TiltFilter and "
+    "the conditioning classes are views over the same compiled functions and state arrays, so each algorithm "
+    "has one source. `FusionCore.process(dict)` stays the live API (parse → one kernel call → dict); "
+    "`FusionCore.process_batch` and `OrientationFilter.update_batch` loop the same kernels inside numba, and "
+    "`robovie orient` (raw counts and physical units) runs on them.",
+    "- Equal results: the golden traces (tests/golden) are unchanged; beyond them the new FusionCore was "
+    "compared with the Python of before on 21 awkward workloads (the simulated walk, the same with "
+    "dropouts, zero axes, ADC-rail reads, gaps, repeated, backward and NaN times, and BROAD 01 as counts, "
+    "each in 7 configurations: every mode, ζ, the strapdown low-pass, standing removal, bias-mode switches, "
+    "a reset) and on the visual-gyroscope path: bit for bit the same. Three roundings had to be matched: "
+    "numpy's `M @ v` (OpenBLAS dgemv sums fma(m2, v2, fma(m0, v0, m1·v1)) here: `conditioning.mat3_vec`, "
+    "checked against numpy by tests/unit/test_fusion_kernel.py), Python's `x ** 2` (libm pow, which differs "
+    "from x·x for ~0.1 % of x: `math.pow` with a run-time exponent) and `math.hypot` (CPython's own "
+    "algorithm, not libm's: written out in `madgwick._hypot2_k`). tests/unit/test_fusion_kernel.py shows "
+    "`process_batch` == `process` bit for bit on the simulated walk, the perturbed walk and BROAD counts.",
+    "- The kernels allocate nothing per sample (the tilt EKF's step matrices live in a workspace beside its "
+    "covariance): that halved the kernel's cost.",
+    "- Noise: three runs of this bench on the loaded machine (load 4–7) gave FusionCore.process_batch 1.5–2.6× "
+    "imufusion's per-sample cost and process (dict) 4.6–5.8×, `fusion.on` in the pipeline 3.3–3.7× faster than "
+    "the previous step. The whole-loop and sim-run lines move by less than the run-to-run spread of the "
+    "bridge's cycle: fusion's saving (~130 µs × 1600 calls ≈ 0.2 s of ~2 s) is real but not resolved there. "
+    "`fusion.on` in the loop (55 µs p50) is well above process() alone (6 µs): the stage's bias-mode choice, "
+    "the visual gyroscope's history (on by default) and cache pressure from the rest of the loop; the kernel "
+    "itself measured 13 µs p50 inside the loop against 2–4 µs alone.",
+    "- Start: the new kernels are loaded from numba's cache at import (the start row above: +0.1 s CPU over the "
+    "previous step in this run, +0.45 s in a noisier one). Compiling every fusion kernel with no cache "
+    "(`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline`) took 33 s CPU (50 s wall at load 4.6), once: "
+    "scripts/setup and the Dockerfile do it at install, so a service's start only loads them.",
+    "- Where the time goes now: `fusion.on` is no longer a large part of anything. cProfile of the "
+    "replay-pipeline run above: MCAP writing ~37 % (the mcap writer's chunk building and each message's "
+    "JSON schema/metadata), the slope estimator ~25 % (its FK measurement in Python), the bus contract "
+    "(encode, validate) ~17 %, the corrector ~6 %, fusion ~5 %, config loading ~6 %. Replay's 300× and "
+    "sim-run's 20× need those compiled or batched (the slope measurement with its FK as one kernel, a "
+    "batch path for slope / corrector, MCAP written in bulk), not more fusion work: putting replay-pipeline's "
+    "fusion stage on `process_batch` would gain at most the ~5 % it costs.",
+    "",
+]
 
 
 def main(argv=None) -> int:
