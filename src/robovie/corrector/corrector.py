@@ -19,6 +19,13 @@ Sign conventions (robovie.frames; motor senses from the robot model / robovie.ki
   i.e. uphill, when falling forward); the uphill arm's shoulder roll is raised sideways by
   eq. 7.3 (right arm, φ > 0) or eq. 7.4 (left arm, φ < 0), the downhill arm stays at the side.
 
+* Balance terms beyond the thesis (issue 19, every gain 0 = the thesis): gyro damping, the
+  torso's rate about torso y (x) turns both ankle and/or hip pitches (rolls) against it; lateral
+  balance, the torso's roll from upright turns the ankle and/or hip rolls against it. While
+  the gait plays only (standing, fusion's rate is not bounded by the walking bias removal). Added
+  after the smoothing (they must be fast), only on a tick whose inputs are fresh and valid,
+  never held: a stale orientation drops them at once (the rate limit below spreads the step).
+
 Smoothing (eq. 7.6) is applied to the four correction drivers (slope pitch/roll, arm θ/φ),
 not to the joint offsets: for the ankles and arms the offsets are linear in the drivers, so
 this is the thesis' filter on those targets; while walking it keeps the time-variant offsets
@@ -39,13 +46,25 @@ import numpy as np
 from robovie import frames
 from robovie.corrector import load_corrector_config
 from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
-                                    arm_roll_right_deg, raise_height_m)
+                                    arm_roll_right_deg, clamp_abs, lateral_balance_deg,
+                                    raise_height_m, rate_damping_deg)
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
 _NUMERIC = ("c_b", "c_r", "c", "c_walking", "c_before_slope", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
             "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
-            "fall_clear_deg", "tick_s")
+            "fall_clear_deg", "tick_s",
+            # balance terms beyond the thesis (issue 19); 0 = the thesis
+            "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
+            "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
+            "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s")
+# the balance terms' gains: each drives one joint kind of both legs from one input
+_BALANCE_GAINS = {"gyro_ankle_pitch_rad_per_rad_s": ("ankle_pitch", "rate_y"),
+                  "gyro_hip_pitch_rad_per_rad_s": ("hip_pitch", "rate_y"),
+                  "gyro_ankle_roll_rad_per_rad_s": ("ankle_roll", "rate_x"),
+                  "gyro_hip_roll_rad_per_rad_s": ("hip_roll", "rate_x"),
+                  "lateral_ankle_roll_deg_per_deg": ("ankle_roll", "roll"),
+                  "lateral_hip_roll_deg_per_deg": ("hip_roll", "roll")}
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +96,8 @@ def _wrap_deg(a: float) -> float:
 class Corrector:
     """``tick(now_s, orient, slope, pose=None) -> CorrectorOutput``.
 
-    * ``orient``: ``(torso_quat_wxyz, t_s)`` or None.
+    * ``orient``: ``(torso_quat_wxyz, t_s)``, or ``(torso_quat_wxyz, t_s, (gyro_x_rad_s, gyro_y_rad_s))``
+      with the torso's rates (torso frame) for the gyro damping terms, or None.
     * ``slope``: ``(estimate, t_s)`` or None; ``estimate`` has ``slope_pitch_deg``,
       ``slope_roll_deg``, ``ready`` (a :class:`robovie.slope.SlopeEstimate`).
     * ``pose``: ``(pose_index, since_s)`` of the walk now playing, or None = standing
@@ -115,6 +135,10 @@ class Corrector:
                 raise ValueError("robot model joints need axis_in_torso for the shoulders")
             self._s_sp[s] = float(a_p[1])
             self._s_sr[s] = float(a_r[0])
+        # motor sign of each leg joint kind the balance terms drive (pitch about +y, roll about +x)
+        self._s_leg = {s: {j: kinematics.motor_axis_in_torso(s, j)[0 if j.endswith("roll") else 1]
+                           for j in ("hip_pitch", "ankle_pitch", "hip_roll", "ankle_roll")} for s in SIDES}
+        self._leg_name = {s: dict(zip(kinematics.LEG_JOINTS, self._leg[s])) for s in SIDES}
         self.enabled = True
         self.falls = 0
         self.reset()
@@ -179,15 +203,32 @@ class Corrector:
                              f"not finish within ramp_s")
 
     # -- inputs ---------------------------------------------------------------------------
+    def _rates(self, orient):
+        """The torso's rates (ω_x, ω_y) rad/s carried with the orientation, or None: absent (a
+        2-tuple: the thesis' input), not two finite numbers, or beyond max_rate_rad_s (a broken
+        integration, not a motion to damp). None switches the damping terms off."""
+        try:
+            if len(orient) < 3 or orient[2] is None:
+                return None
+            wx, wy = (float(v) for v in orient[2])
+        except (TypeError, ValueError):
+            return None
+        lim = self.params["max_rate_rad_s"]
+        if not (math.isfinite(wx) and math.isfinite(wy)) or abs(wx) > lim or abs(wy) > lim:
+            return None
+        return wx, wy
+
     def _orientation(self, now_s, orient):
         """(quat, t, reason)."""
         if orient is None:
             return None, math.nan, "no orientation"
         try:
-            q, t = orient
+            q, t = orient[0], orient[1]
+            if len(orient) not in (2, 3):
+                raise ValueError
             q = np.asarray(q, dtype=float)
             t = float(t)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, IndexError):
             return None, math.nan, "orientation invalid"
         if q.shape != (4,) or not np.all(np.isfinite(q)):
             return None, t, "orientation invalid"
@@ -287,6 +328,36 @@ class Corrector:
         off["left_shoulder_roll"] += self._s_sr["left"] * -arm_roll_left_deg(phi, p["c_r"])
         return off, side, dh, note
 
+    def _balance(self, orient, roll_deg):
+        """The balance terms beyond the thesis (issue 19): ({joint: motor offset deg}, note).
+        Gyro damping from the torso's rates (pitch rate → ankle/hip pitch, roll rate → ankle/hip
+        roll) and lateral balance from the torso's roll (→ ankle/hip roll), the same geometric
+        angle on both legs, each joint kind's sum capped to ±balance_max_deg. Every gain 0 = the
+        thesis: nothing is added. A missing or invalid rate switches the damping terms off."""
+        p = self.params
+        geo = dict.fromkeys(("ankle_pitch", "hip_pitch", "ankle_roll", "hip_roll"), 0.0)
+        rates = self._rates(orient)
+        src = {"roll": roll_deg, "rate_x": rates and rates[0], "rate_y": rates and rates[1]}
+        note = ""
+        for key, (joint, inp) in _BALANCE_GAINS.items():
+            g = p[key]
+            if g == 0.0:
+                continue
+            x = src[inp]
+            if x is None:
+                note = "no valid rate: gyro damping off"
+                continue
+            geo[joint] += (lateral_balance_deg(x, g, p["lateral_deadband_deg"]) if inp == "roll"
+                           else rate_damping_deg(x, g))
+        off = {}
+        for joint, v in geo.items():
+            if v == 0.0:
+                continue
+            v = clamp_abs(v, p["balance_max_deg"])
+            for s in SIDES:
+                off[self._leg_name[s][joint]] = self._s_leg[s][joint] * v
+        return off, note
+
     # -- main -----------------------------------------------------------------------------
     def tick(self, now_s, orient, slope, pose=None) -> CorrectorOutput:
         p = self.params
@@ -338,6 +409,7 @@ class Corrector:
             reasons.append("time invalid")
 
         side, dh, note = None, 0.0, ""
+        bal, bal_note = {}, ""      # balance terms: fresh inputs only, never held over a bad tick
         if not reasons:
             roll_t, pitch_t = frames.roll_pitch_from_quat(q)
             if p["arm_input"] == "torso":
@@ -360,6 +432,11 @@ class Corrector:
                 side, dh = None, 0.0
             else:
                 self._held = raw
+                if gait:   # walking only: standing, fusion's rate is the integrated angular acceleration with
+                    # no bias removal, and it ran away (−5 rad/s against a true ±1) once the terms moved the
+                    # robot in the stand-to-walk blend (randomised seed 6, flat: fell standing); OP3 and
+                    # B-Human also balance their walk, not the stand
+                    bal, bal_note = self._balance(orient, math.degrees(roll_t))
         active = not reasons
         if active:
             self._envelope = min(1.0, self._envelope + dt / p["ramp_in_s"])
@@ -369,7 +446,7 @@ class Corrector:
         cap, rate, env = p["max_offset_deg"], p["rate_limit_deg_per_tick"], self._envelope
         out, limited = {}, []
         for n in self.names:
-            target = max(-cap, min(cap, env * self._held[n]))
+            target = max(-cap, min(cap, env * (self._held[n] + bal.get(n, 0.0))))
             prev = self._out[n]
             y = prev + max(-rate, min(rate, target - prev))
             lo, hi = self._limits[n]
@@ -389,6 +466,8 @@ class Corrector:
                 parts.append("ramping in")
             if note:
                 parts.append(note)
+            if bal_note:
+                parts.append(bal_note)
             if limited:
                 parts.append("limited: " + ", ".join(limited))
             reason = "; ".join(parts)

@@ -64,3 +64,34 @@ class Smoother:
         c, k = self.c, 1.0 - self.c
         self.y = [k * yi + c * xi for yi, xi in zip(self.y, x)]
         return self.y
+
+
+# -- balance terms beyond the thesis (issue 19) ------------------------------------------------
+# Each returns the GEOMETRIC rotation (deg, about torso +y for pitch, +x for roll, right-hand
+# rule) of a leg joint that turns the torso back against its measured motion when the foot is
+# on the ground: a positive rotation of the sole/leg relative to the torso about +y pitches the
+# torso back (the same sense the slope correction turns the ankles on a plane that falls away
+# ahead), about +x rolls the torso's left side down. The corrector multiplies by each motor's
+# sign (robovie.kinematics.motor_axis_in_torso).
+
+def rate_damping_deg(rate_rad_s: float, gain_rad_per_rad_s: float) -> float:
+    """Gyro damping (OP3's walking balance, B-Human's gyro feedback): gain × the torso's rate
+    about the joint's axis, rad per rad/s, as a geometric angle in degrees. A torso pitching
+    forward (ω_y > 0) turns the ankle/hip so as to pitch it back; the same for roll (ω_x > 0 =
+    left side going up)."""
+    return math.degrees(gain_rad_per_rad_s * rate_rad_s)
+
+
+def lateral_balance_deg(torso_roll_deg: float, gain_deg_per_deg: float, deadband_deg: float = 0.0) -> float:
+    """Lateral balance, proportional part: gain × the torso's roll away from upright (the
+    slope-corrected target; frames roll, + = left side up) outside a dead-band of ±deadband_deg
+    (the walk's own small sway is left alone), as a geometric roll in degrees."""
+    r = torso_roll_deg
+    if abs(r) <= deadband_deg:
+        return 0.0
+    return gain_deg_per_deg * (r - math.copysign(deadband_deg, r))
+
+
+def clamp_abs(x: float, cap: float) -> float:
+    """x limited to ±cap."""
+    return max(-cap, min(cap, x))

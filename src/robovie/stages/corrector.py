@@ -14,7 +14,11 @@ from robovie.walk import load_walk
 # run-time parameters a lab may change (corrector set KEY=VALUE); bounds live in the core
 LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_before_slope", "foot_follow_pitch", "max_slope_roll_deg",
                "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s",
-               "ramp_in_s", "fall_tilt_deg", "fall_clear_deg", "arm_input", "before_slope_ready")
+               "ramp_in_s", "fall_tilt_deg", "fall_clear_deg", "arm_input", "before_slope_ready",
+               # balance terms beyond the thesis (issue 19)
+               "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
+               "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
+               "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s")
 
 
 class CorrectorStage:
@@ -30,7 +34,9 @@ class CorrectorStage:
         if not cfg["stage"].get("enabled", True):   # started switched off (stage.enabled = false)
             self.core.set_enabled(False)
         self.pose = PoseTracker(self.walk, cfg["stage"]["pose_max_age_s"])
-        self.orient = None      # (quat, t, roll_deg, pitch_deg)
+        self.orient = None      # (quat, t, (gyro_x_rad_s, gyro_y_rad_s)): the newest orientation and the
+                                # torso's rates averaged over the orientations since the last motor tick
+        self._rate_sum, self._rate_n = [0.0, 0.0], 0
         self.slope = None       # (view, t)
         self.last = None
         self.falls = 0
@@ -64,7 +70,18 @@ class CorrectorStage:
 
     def on_orient(self, msg: dict) -> None:
         if msg["quality"] not in ("initialising", "rejected"):
-            self.orient = (msg["quat_wxyz"], msg["t"])
+            # The rates are averaged over the motor tick (4 orientations at 200 Hz per 50 Hz tick): the
+            # walk's ω has most of its power above 20 Hz (impacts, servo ringing; fusion/README.md), which
+            # one sample per tick would alias into the gyro damping terms.
+            gx, gy = msg.get("gyro_x_rad_s"), msg.get("gyro_y_rad_s")
+            if gx is None or gy is None:          # no rates: the damping terms stay off (the core's check)
+                self.orient = (msg["quat_wxyz"], msg["t"], None)
+                return
+            self._rate_sum[0] += gx
+            self._rate_sum[1] += gy
+            self._rate_n += 1
+            n = self._rate_n
+            self.orient = (msg["quat_wxyz"], msg["t"], (self._rate_sum[0] / n, self._rate_sum[1] / n))
 
     def on_slope(self, msg: dict) -> None:
         self.slope = (SimpleNamespace(**msg), msg["t"])  # the attribute view the core reads
@@ -72,6 +89,7 @@ class CorrectorStage:
     def step(self, now: float) -> tuple[dict, dict | None]:
         """(the robovie/offsets message, a fall event message or None)."""
         out = self.core.tick(now, self.orient, self.slope, self.pose.pose_at(now))
+        self._rate_sum, self._rate_n = [0.0, 0.0], 0   # the next tick averages the orientations after this one
         self.last = out
         msg = dict(t=now, offsets_deg=out.offsets_deg, active=bool(out.active and out.envelope > 0),
                    reason=out.reason[:200])
