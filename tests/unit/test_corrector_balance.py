@@ -1,0 +1,247 @@
+"""Balance terms beyond the thesis (issue 19): gyro damping on ankles and hips, lateral balance
+on the ankle/hip rolls. Laws (signs, scale, dead-band, saturation) and the corrector's wiring:
+every gain 0 is exactly the thesis' output, the terms act while walking only, a missing,
+invalid or over-range rate switches the damping off, a stale orientation drops the terms at
+once, the stage averages the rates over the motor tick."""
+import math
+from types import SimpleNamespace
+
+import pytest
+
+from robovie import frames, kinematics
+from robovie.corrector import Corrector, load_corrector_config
+from robovie.corrector.laws import clamp_abs, lateral_balance_deg, rate_damping_deg
+from robovie.robot_model import load_robot_model
+
+MODEL = load_robot_model()
+DT = 0.02
+UP = frames.quat_from_roll_pitch(0.0, 0.0)
+SHIPPED_ON = ()   # the terms shipped on (bench/results/terms.md)
+GAINS = ("gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
+         "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg")
+
+
+def est(pitch=0.0, roll=0.0, ready=True):
+    return SimpleNamespace(slope_pitch_deg=pitch, slope_roll_deg=roll, ready=ready)
+
+
+def q_of(roll_deg, pitch_deg):
+    return frames.quat_from_roll_pitch(math.radians(roll_deg), math.radians(pitch_deg))
+
+
+def walk():
+    """4 poses: each foot in turn lifted 1.5 cm and moved 1 cm (test_corrector_core's walk)."""
+    from robovie.walk import walk_from_dict
+    poses = []
+    for k, (lift_l, lift_r, dx) in enumerate([(0.015, 0, 0.01), (0, 0, 0), (0, 0.015, -0.01), (0, 0, 0)]):
+        j = dict(MODEL.erect_pose_deg)
+        for side, lift in (("left", lift_l), ("right", lift_r)):
+            f = MODEL.erect_foot_pose(side)
+            f = kinematics.FootPose(dx if side == "left" else -dx, 0.0, f.dz_m + lift)
+            j = kinematics.with_leg_joints_deg(MODEL, side, j, kinematics.leg_ik(MODEL.leg, side, f))
+        poses.append({"name": f"p{k}", "status": k + 1, "time_s": 0.25, "joints_deg": j})
+    return walk_from_dict({"name": "synthetic", "pose": poses}, MODEL)
+
+
+WALK = None
+
+
+def corrector(walking=True, **gains):
+    global WALK
+    if WALK is None:
+        WALK = walk()
+    cfg = load_corrector_config()
+    cfg["gains"].update(gains)
+    return Corrector(MODEL, WALK if walking else None, cfg)
+
+
+def run(c, n, rates=(0.0, 0.0), q=UP, slope=est(), t0=0.0, pose=(1, 0.1), orient_t=None):
+    out = None
+    for k in range(n):
+        t = t0 + k * DT
+        o = (q, t if orient_t is None else orient_t) if rates == "none" else \
+            (q, t if orient_t is None else orient_t, rates)
+        out = c.tick(t, o, (slope, t), pose)
+    return out, t0 + n * DT
+
+
+# -- laws ----------------------------------------------------------------------------------------
+def test_rate_damping_is_gain_times_rate_in_degrees():
+    assert rate_damping_deg(1.0, 0.03) == pytest.approx(math.degrees(0.03))
+    assert rate_damping_deg(-2.0, 0.05) == pytest.approx(-math.degrees(0.1))
+    assert rate_damping_deg(3.0, 0.0) == 0.0
+
+
+def test_lateral_balance_dead_band_and_gain():
+    assert lateral_balance_deg(1.5, 0.5, 2.0) == 0.0                  # inside the dead-band
+    assert lateral_balance_deg(5.0, 0.5, 2.0) == pytest.approx(1.5)   # (5 − 2)·0.5, continuous at the edge
+    assert lateral_balance_deg(-5.0, 0.5, 2.0) == pytest.approx(-1.5)
+    assert lateral_balance_deg(-4.0, 1.0) == pytest.approx(-4.0)
+    assert clamp_abs(9.0, 6.0) == 6.0 and clamp_abs(-9.0, 6.0) == -6.0 and clamp_abs(1.0, 6.0) == 1.0
+
+
+# -- wiring ---------------------------------------------------------------------------------------
+def test_shipped_gains_are_zero_and_zero_gains_are_exactly_the_thesis():
+    cfg = load_corrector_config()
+    assert all(cfg["gains"][k] == 0.0 for k in GAINS if k not in SHIPPED_ON)
+    thesis, rated = corrector(**dict.fromkeys(GAINS, 0.0)), corrector(**dict.fromkeys(GAINS, 0.0))
+    t = 0.0
+    for k in range(200):   # walking on a slope with a moving torso: the rates must change nothing
+        pose = WALK.pose_at((k * DT) % WALK.period_s)
+        q = q_of(3.0 * math.sin(k / 7.0), 2.0 * math.cos(k / 5.0))
+        a = thesis.tick(t, (q, t), (est(-6.0, 4.0), t), pose)
+        b = rated.tick(t, (q, t, (2.0 * math.sin(k / 3.0), -1.5)), (est(-6.0, 4.0), t), pose)
+        assert a.offsets_deg == b.offsets_deg and a.reason == b.reason
+        t += DT
+
+
+def _geometric(c, out, joint):
+    """The offset of ``joint`` on each leg as the geometric rotation (motor value × motor sign)."""
+    axis = 0 if joint.endswith("roll") else 1
+    return {s: out.offsets_deg[f"{s}_{joint}"] * kinematics.motor_axis_in_torso(s, joint)[axis]
+            for s in ("left", "right")}
+
+
+@pytest.mark.parametrize("joint,rate,key", [
+    ("ankle_pitch", (0.0, 1.0), "gyro_ankle_pitch_rad_per_rad_s"),
+    ("hip_pitch", (0.0, 1.0), "gyro_hip_pitch_rad_per_rad_s"),
+    ("ankle_roll", (1.0, 0.0), "gyro_ankle_roll_rad_per_rad_s"),
+    ("hip_roll", (1.0, 0.0), "gyro_hip_roll_rad_per_rad_s")])
+def test_damping_turns_the_joint_against_the_torso_rate(joint, rate, key):
+    """Pitching forward (ω_y > 0) turns both legs the way the slope term turns the ankles for a
+    plane falling away ahead (the torso is pitched back); rolling left side up (ω_x > 0) the way
+    it turns them for a plane with the left side higher (the torso's left side goes down)."""
+    g = 0.04
+    base = dict.fromkeys(GAINS, 0.0)
+    c0, c = corrector(**base), corrector(**{**base, key: g})
+    o0, _ = run(c0, 60, rates=rate)
+    o, _ = run(c, 60, rates=rate)
+    d = {s: _geometric(c, o, joint)[s] - _geometric(c0, o0, joint)[s] for s in ("left", "right")}
+    assert d["left"] == pytest.approx(math.degrees(g), abs=1e-9)
+    assert d["right"] == pytest.approx(math.degrees(g), abs=1e-9)
+    # the slope term's sense, for the ankles (a tested convention, test_corrector_core)
+    slope = est(pitch=5.0) if joint.endswith("pitch") else est(roll=5.0)
+    s_ref, _ = run(corrector(walking=False, **base), 300, slope=slope, pose=None)
+    ankle = "ankle_pitch" if joint.endswith("pitch") else "ankle_roll"
+    assert all(v > 1.0 for v in _geometric(c0, s_ref, ankle).values())
+    # opposite rate, opposite offset
+    on, _ = run(corrector(**{**base, key: g}), 60, rates=(-rate[0], -rate[1]))
+    assert _geometric(c, on, joint)["left"] - _geometric(c0, o0, joint)["left"] == pytest.approx(-math.degrees(g))
+
+
+def test_the_damped_sole_turns_as_on_the_matching_plane():
+    """The pitch-rate terms on hip and ankle together turn the sole relative to the torso about
+    +y, as the downhill plane's ankle correction does (the torso, feet flat, pitched back)."""
+    base = dict.fromkeys(GAINS, 0.0)
+    c0 = corrector(**base)
+    c = corrector(**{**base, "gyro_ankle_pitch_rad_per_rad_s": 0.02, "gyro_hip_pitch_rad_per_rad_s": 0.02})
+    o0, _ = run(c0, 60, rates=(0.0, 1.0))
+    o, _ = run(c, 60, rates=(0.0, 1.0))
+    cmd = WALK.joints_deg_at(WALK.time_of(1, 0.1))          # run()'s pose
+    for s in ("left", "right"):
+        j0 = {n: cmd[n] + o0.offsets_deg[n] for n in cmd}
+        j1 = {n: cmd[n] + o.offsets_deg[n] for n in cmd}
+        R0, _ = kinematics.sole_in_torso(MODEL, s, kinematics.leg_joints_rad(MODEL, s, j0))
+        R1, _ = kinematics.sole_in_torso(MODEL, s, kinematics.leg_joints_rad(MODEL, s, j1))
+        _, p0 = frames.roll_pitch_from_quat(frames.matrix_to_quat(R0))
+        _, p1 = frames.roll_pitch_from_quat(frames.matrix_to_quat(R1))
+        assert math.degrees(p1 - p0) == pytest.approx(2 * math.degrees(0.02), abs=1e-6)
+
+
+def test_lateral_term_answers_the_torso_roll_beyond_the_dead_band():
+    base = dict.fromkeys(GAINS, 0.0)
+    c0 = corrector(**base)
+    c = corrector(**{**base, "lateral_ankle_roll_deg_per_deg": 0.5, "lateral_deadband_deg": 1.0})
+    o0, _ = run(c0, 60, q=q_of(4.0, 0.0))
+    o, _ = run(c, 60, q=q_of(4.0, 0.0))
+    d = _geometric(c, o, "ankle_roll")["left"] - _geometric(c0, o0, "ankle_roll")["left"]
+    assert d == pytest.approx(0.5 * 3.0, abs=1e-6)           # left side up 4°: (4 − 1)·0.5 against it
+    o0, _ = run(corrector(**base), 60, q=q_of(0.8, 0.0))
+    o, _ = run(corrector(**{**base, "lateral_ankle_roll_deg_per_deg": 0.5, "lateral_deadband_deg": 1.0}), 60,
+               q=q_of(0.8, 0.0))
+    assert o.offsets_deg == o0.offsets_deg                    # inside the dead-band: nothing
+
+
+def test_terms_are_capped_by_balance_max_deg():
+    base = dict.fromkeys(GAINS, 0.0)
+    c0 = corrector(**base)
+    c = corrector(**{**base, "gyro_ankle_roll_rad_per_rad_s": 0.2, "lateral_ankle_roll_deg_per_deg": 2.0})
+    cap = c.params["balance_max_deg"]
+    o0, _ = run(c0, 60, rates=(5.0, 0.0), q=q_of(8.0, 0.0))
+    o, _ = run(c, 60, rates=(5.0, 0.0), q=q_of(8.0, 0.0))   # 57° + 16° asked
+    d = _geometric(c, o, "ankle_roll")["right"] - _geometric(c0, o0, "ankle_roll")["right"]
+    assert d == pytest.approx(cap, abs=1e-9)
+
+
+def test_standing_adds_no_balance_term():
+    base = dict.fromkeys(GAINS, 0.05)
+    o0, _ = run(corrector(walking=False, **dict.fromkeys(GAINS, 0.0)), 60, rates=(2.0, 2.0), q=q_of(3, 2), pose=None)
+    o, _ = run(corrector(walking=False, **base), 60, rates=(2.0, 2.0), q=q_of(3, 2), pose=None)
+    assert o.offsets_deg == o0.offsets_deg
+
+
+@pytest.mark.parametrize("rates", ["none", None, (math.nan, 0.0), (0.0, 100.0), ("a", 0.0), (1.0,)])
+def test_missing_or_invalid_rate_switches_the_damping_off(rates):
+    g = {**dict.fromkeys(GAINS, 0.0), "gyro_ankle_roll_rad_per_rad_s": 0.05, "gyro_ankle_pitch_rad_per_rad_s": 0.05}
+    o0, _ = run(corrector(**dict.fromkeys(GAINS, 0.0)), 60, rates="none")
+    o, _ = run(corrector(**g), 60, rates=rates)
+    assert o.offsets_deg == o0.offsets_deg and o.active
+    assert "gyro damping off" in o.reason
+
+
+def test_a_stale_orientation_drops_the_terms_at_once():
+    """Going stale, the damped corrector's output meets the thesis' within the rate limit's
+    steps (balance_max_deg / rate_limit_deg_per_tick ticks), then both ramp to zero together."""
+    g = {**dict.fromkeys(GAINS, 0.0), "gyro_ankle_roll_rad_per_rad_s": 0.1}
+    c0, c = corrector(**dict.fromkeys(GAINS, 0.0)), corrector(**g)
+    _, t = run(c0, 100, rates=(1.0, 0.0), slope=est(roll=5.0))
+    _, t = run(c, 100, rates=(1.0, 0.0), slope=est(roll=5.0))
+    t_last = t - DT
+    n_meet = math.ceil(c.params["balance_max_deg"] / c.params["rate_limit_deg_per_tick"]) + 1
+    k = 0
+    while t < t_last + 1.0:
+        a = c0.tick(t, (UP, t_last, (1.0, 0.0)), (est(roll=5.0), t), (1, 0.1))
+        b = c.tick(t, (UP, t_last, (1.0, 0.0)), (est(roll=5.0), t), (1, 0.1))
+        if not b.active:
+            k += 1
+            assert "orientation stale" in b.reason
+            if k >= n_meet:
+                assert b.offsets_deg == pytest.approx(a.offsets_deg, abs=1e-9)
+        t += DT
+    assert k > n_meet and all(v == 0.0 for v in b.offsets_deg.values())
+
+
+def test_negative_or_huge_gains_are_refused():
+    c = corrector()
+    for key in GAINS:
+        with pytest.raises(ValueError, match=key):
+            c.set_params(**{key: -0.01})
+    with pytest.raises(ValueError, match="gyro_ankle_pitch_rad_per_rad_s"):
+        c.set_params(gyro_ankle_pitch_rad_per_rad_s=1.0)
+
+
+# -- stage -----------------------------------------------------------------------------------------
+def _orient_msg(t, gx, gy, **kw):
+    return {"t": t, "quat_wxyz": list(UP), "roll_deg": 0.0, "pitch_deg": 0.0, "gyro_x_rad_s": gx,
+            "gyro_y_rad_s": gy, "quality": "ok", **kw}
+
+
+def test_stage_averages_the_rates_over_the_motor_tick_and_exposes_the_keys():
+    from robovie.stages.config import service_config
+    from robovie.stages.corrector import LIVE_PARAMS, CorrectorStage
+    stage = CorrectorStage(service_config("corrector"), model=MODEL, walk=walk())
+    for k, (gx, gy) in enumerate([(0.0, 1.0), (1.0, 1.0), (2.0, -1.0), (3.0, 3.0)]):
+        stage.on_orient(_orient_msg(0.005 * k, gx, gy))
+    assert stage.orient[1] == pytest.approx(0.015) and stage.orient[2] == pytest.approx((1.5, 1.0))
+    stage.step(0.02)
+    stage.on_orient(_orient_msg(0.02, -4.0, 0.5))
+    assert stage.orient[2] == pytest.approx((-4.0, 0.5))       # a new tick's mean
+    stage.step(0.04)
+    assert stage.orient[2] == pytest.approx((-4.0, 0.5))       # nothing new: the newest kept (its t ages)
+    msg = _orient_msg(0.05, 0.0, 0.0)
+    del msg["gyro_x_rad_s"]
+    stage.on_orient(msg)
+    assert stage.orient[2] is None                              # no rate: the damping is off
+    for key in GAINS + ("lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s"):
+        assert key in LIVE_PARAMS
+    assert stage.set_params({"gyro_ankle_roll_rad_per_rad_s": 0.04})["params"]["gyro_ankle_roll_rad_per_rad_s"] == 0.04
