@@ -245,3 +245,21 @@ def test_stage_averages_the_rates_over_the_motor_tick_and_exposes_the_keys():
     for key in GAINS + ("lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s"):
         assert key in LIVE_PARAMS
     assert stage.set_params({"gyro_ankle_roll_rad_per_rad_s": 0.04})["params"]["gyro_ankle_roll_rad_per_rad_s"] == 0.04
+
+
+# -- physics: one short run per term --------------------------------------------------------------
+def _flat(seed, *sets):
+    from robovie.physics.lockstep import run_lockstep
+    return run_lockstep("flat", seed, robot="randomised", stand_s=2.0, duration_s=4.0,
+                        overrides=[f"corrector:gains.{s}" for s in sets])
+
+
+def test_physics_ankle_roll_damping_keeps_randomised_seed_6_walking_on_flat_ground():
+    """Randomised seed 6 (hip-roll servo offsets +1.0°/+1.6°) rocks sideways over its stance foot
+    with growing roll and falls in the walk's second step (bench/results/terms.md); the ankle
+    rolls damping the torso's roll rate keep it walking, the roll small."""
+    off = _flat(6)
+    on = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.03")
+    assert off.fell and 0.0 < off.fall_t_s < 4.0
+    assert not on.fell and on.progress_m > 0.1
+    assert on.torso_roll_max_deg < 10.0
