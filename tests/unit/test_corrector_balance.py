@@ -10,7 +10,8 @@ import pytest
 
 from robovie import frames, kinematics
 from robovie.corrector import Corrector, load_corrector_config
-from robovie.corrector.laws import clamp_abs, lateral_balance_deg, rate_damping_deg
+from robovie.corrector.laws import (clamp_abs, dead_band, lateral_balance_deg, rate_damping_deg, stance_sides,
+                                    torso_pitch_integral_step)
 from robovie.robot_model import load_robot_model
 
 MODEL = load_robot_model()
@@ -18,7 +19,8 @@ DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
 SHIPPED_ON = ()   # the terms shipped on (bench/results/terms.md)
 GAINS = ("gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
-         "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg")
+         "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
+         "torso_pitch_integral_deg_per_deg_s")
 
 
 def est(pitch=0.0, roll=0.0, ready=True):
@@ -78,6 +80,25 @@ def test_lateral_balance_dead_band_and_gain():
     assert lateral_balance_deg(-5.0, 0.5, 2.0) == pytest.approx(-1.5)
     assert lateral_balance_deg(-4.0, 1.0) == pytest.approx(-4.0)
     assert clamp_abs(9.0, 6.0) == 6.0 and clamp_abs(-9.0, 6.0) == -6.0 and clamp_abs(1.0, 6.0) == 1.0
+
+
+def test_torso_pitch_integral_law_dead_band_and_anti_windup():
+    assert dead_band(0.5, 1.0) == 0.0 and dead_band(3.0, 1.0) == 2.0 and dead_band(-3.0, 1.0) == -2.0
+    i = 0.0
+    for _ in range(50):                    # 4° forward, 1° dead-band, 0.5 deg/(deg·s), 1 s
+        i = torso_pitch_integral_step(i, 4.0, 0.5, 1.0, 0.02, 6.0)
+    assert i == pytest.approx(1.5)
+    for _ in range(500):
+        i = torso_pitch_integral_step(i, 4.0, 0.5, 1.0, 0.02, 6.0)
+    assert i == 6.0                        # held at the cap
+    assert torso_pitch_integral_step(i, -0.9, 0.5, 1.0, 0.02, 6.0) == 6.0   # inside the band: kept
+    assert torso_pitch_integral_step(i, -11.0, 0.5, 1.0, 0.02, 6.0) == pytest.approx(5.9)
+
+
+def test_stance_sides_from_the_commanded_feet():
+    assert stance_sides({"left": -0.20, "right": -0.182}, 0.003) == ("left",)
+    assert stance_sides({"left": -0.181, "right": -0.20}, 0.003) == ("right",)
+    assert stance_sides({"left": -0.200, "right": -0.199}, 0.003) == ("left", "right")
 
 
 # -- wiring ---------------------------------------------------------------------------------------
@@ -263,3 +284,24 @@ def test_physics_ankle_roll_damping_keeps_randomised_seed_6_walking_on_flat_grou
     assert off.fell and 0.0 < off.fall_t_s < 4.0
     assert not on.fell and on.progress_m > 0.1
     assert on.torso_roll_max_deg < 10.0
+
+
+def test_torso_pitch_integral_drives_the_stance_hip_only_and_restarts_when_standing():
+    """Pose 0 of the test walk lifts the left foot (reached at pose 1's start): the right leg is in stance, and
+    both are down at pose 1 (pose 2's start). A torso leaning
+    4° forward for 1 s (1° dead-band, 0.5 deg/(deg·s)) pitches the stance hip back by 1.5°."""
+    base = dict.fromkeys(GAINS, 0.0)
+    g = {**base, "torso_pitch_integral_deg_per_deg_s": 0.5}
+    c0, c = corrector(**base), corrector(**g)
+    o0, t = run(c0, 50, q=q_of(0.0, 4.0), pose=(1, 0.0))
+    o, t = run(c, 50, q=q_of(0.0, 4.0), pose=(1, 0.0))
+    d = {s: _geometric(c, o, "hip_pitch")[s] - _geometric(c0, o0, "hip_pitch")[s] for s in ("left", "right")}
+    assert d["right"] == pytest.approx(1.5, abs=0.05)          # + = torso pitched back (the damping's sense)
+    assert d["left"] == pytest.approx(0.0, abs=1e-9)            # the swing hip is the walk's
+    o, _ = run(c, 50, q=q_of(0.0, 4.0), pose=(2, 0.0), t0=t)   # double support: both hips
+    assert min(abs(v) for v in _geometric(c, o, "hip_pitch").values()) > 1.5
+    run(c, 2, q=q_of(0.0, 4.0), pose=None, t0=t + 1.0)           # standing: the sum is forgotten
+    assert c._pitch_integral_deg == 0.0
+    o, _ = run(corrector(**g), 50, q=q_of(0.0, -0.8), pose=(1, 0.0))   # inside the dead-band: nothing
+    o0, _ = run(corrector(**base), 50, q=q_of(0.0, -0.8), pose=(1, 0.0))
+    assert o.offsets_deg == o0.offsets_deg

@@ -47,7 +47,8 @@ from robovie import frames
 from robovie.corrector import load_corrector_config
 from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, clamp_abs, lateral_balance_deg,
-                                    raise_height_m, rate_damping_deg)
+                                    raise_height_m, rate_damping_deg, stance_sides,
+                                    torso_pitch_integral_step)
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
@@ -57,7 +58,8 @@ _NUMERIC = ("c_b", "c_r", "c", "c_walking", "c_before_slope", "foot_follow_pitch
             # balance terms beyond the thesis (issue 19); 0 = the thesis
             "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
             "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
-            "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s")
+            "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
+            "torso_pitch_deadband_deg", "stance_tolerance_m")
 # the balance terms' gains: each drives one joint kind of both legs from one input
 _BALANCE_GAINS = {"gyro_ankle_pitch_rad_per_rad_s": ("ankle_pitch", "rate_y"),
                   "gyro_hip_pitch_rad_per_rad_s": ("hip_pitch", "rate_y"),
@@ -153,6 +155,7 @@ class Corrector:
         self._last_now = None
         self._fallen = False
         self._last_cmd = dict(self.erect_deg)
+        self._pitch_integral_deg = 0.0   # the stance hip's torso-pitch integral (walking, fresh inputs only)
 
     def set_enabled(self, enabled: bool) -> None:
         """Switch corrections on/off; off ramps the offsets to zero over ramp_s."""
@@ -328,7 +331,7 @@ class Corrector:
         off["left_shoulder_roll"] += self._s_sr["left"] * -arm_roll_left_deg(phi, p["c_r"])
         return off, side, dh, note
 
-    def _balance(self, orient, roll_deg):
+    def _balance(self, orient, roll_deg, pitch_deg=0.0, cmd=None, dt=0.0):
         """The balance terms beyond the thesis (issue 19): ({joint: motor offset deg}, note).
         Gyro damping from the torso's rates (pitch rate → ankle/hip pitch, roll rate → ankle/hip
         roll) and lateral balance from the torso's roll (→ ankle/hip roll), the same geometric
@@ -349,13 +352,22 @@ class Corrector:
                 continue
             geo[joint] += (lateral_balance_deg(x, g, p["lateral_deadband_deg"]) if inp == "roll"
                            else rate_damping_deg(x, g))
+        per_side = {s: dict(geo) for s in SIDES}
+        ki = p["torso_pitch_integral_deg_per_deg_s"]
+        if ki > 0.0 and cmd is not None:
+            self._pitch_integral_deg = torso_pitch_integral_step(
+                self._pitch_integral_deg, pitch_deg, ki, p["torso_pitch_deadband_deg"],
+                min(dt, 2.0 * p["tick_s"]), p["balance_max_deg"])   # a long pause does not kick the sum
+            dz = {s: self._kin.leg_fk(self.model.leg, s, self._kin.leg_joints_rad(self.model, s, cmd)).dz_m
+                  for s in SIDES}
+            for s in stance_sides(dz, p["stance_tolerance_m"]):
+                per_side[s]["hip_pitch"] += self._pitch_integral_deg
         off = {}
-        for joint, v in geo.items():
-            if v == 0.0:
-                continue
-            v = clamp_abs(v, p["balance_max_deg"])
-            for s in SIDES:
-                off[self._leg_name[s][joint]] = self._s_leg[s][joint] * v
+        cap = p["balance_max_deg"]
+        for s in SIDES:
+            for joint, v in per_side[s].items():
+                if v != 0.0:
+                    off[self._leg_name[s][joint]] = self._s_leg[s][joint] * clamp_abs(v, cap)
         return off, note
 
     # -- main -----------------------------------------------------------------------------
@@ -409,7 +421,7 @@ class Corrector:
             reasons.append("time invalid")
 
         side, dh, note = None, 0.0, ""
-        bal, bal_note = {}, ""      # balance terms: fresh inputs only, never held over a bad tick
+        bal, bal_note, balanced = {}, "", False   # balance terms: fresh inputs only, never held over a bad tick
         if not reasons:
             roll_t, pitch_t = frames.roll_pitch_from_quat(q)
             if p["arm_input"] == "torso":
@@ -436,7 +448,10 @@ class Corrector:
                     # no bias removal, and it ran away (−5 rad/s against a true ±1) once the terms moved the
                     # robot in the stand-to-walk blend (randomised seed 6, flat: fell standing); OP3 and
                     # B-Human also balance their walk, not the stand
-                    bal, bal_note = self._balance(orient, math.degrees(roll_t))
+                    bal, bal_note = self._balance(orient, math.degrees(roll_t), math.degrees(pitch_t), cmd, dt)
+                    balanced = True
+        if not balanced:
+            self._pitch_integral_deg = 0.0   # standing, or a bad tick: the integral starts again from zero
         active = not reasons
         if active:
             self._envelope = min(1.0, self._envelope + dt / p["ramp_in_s"])

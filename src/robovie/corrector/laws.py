@@ -82,14 +82,34 @@ def rate_damping_deg(rate_rad_s: float, gain_rad_per_rad_s: float) -> float:
     return math.degrees(gain_rad_per_rad_s * rate_rad_s)
 
 
+def dead_band(x: float, band: float) -> float:
+    """x less a dead-band of ±band: 0 inside, continuous at its edges."""
+    if abs(x) <= band:
+        return 0.0
+    return x - math.copysign(band, x)
+
+
 def lateral_balance_deg(torso_roll_deg: float, gain_deg_per_deg: float, deadband_deg: float = 0.0) -> float:
     """Lateral balance, proportional part: gain × the torso's roll away from upright (the
     slope-corrected target; frames roll, + = left side up) outside a dead-band of ±deadband_deg
     (the walk's own small sway is left alone), as a geometric roll in degrees."""
-    r = torso_roll_deg
-    if abs(r) <= deadband_deg:
-        return 0.0
-    return gain_deg_per_deg * (r - math.copysign(deadband_deg, r))
+    return gain_deg_per_deg * dead_band(torso_roll_deg, deadband_deg)
+
+
+def torso_pitch_integral_step(integral_deg: float, torso_pitch_deg: float, gain_deg_per_deg_s: float,
+                              deadband_deg: float, dt_s: float, cap_deg: float) -> float:
+    """rUNSWift's walk: the stance hip pitch integrates the torso's pitch away from upright
+    beyond a dead-band (frames pitch, + = leaning forward), gain deg of hip per deg·s, the sum
+    held to ±cap_deg (anti-windup). A persistent lean (servo offsets, a slope estimate biased by
+    them) is pitched back; the gait's own pitch swing inside the dead-band is left alone."""
+    return clamp_abs(integral_deg + gain_deg_per_deg_s * dead_band(torso_pitch_deg, deadband_deg) * dt_s, cap_deg)
+
+
+def stance_sides(foot_dz_m: dict, tolerance_m: float) -> tuple:
+    """The legs in stance from the walk's commanded feet: those whose sole (dz along torso z,
+    negative down) is within tolerance_m of the lowest one; both in double support."""
+    low = min(foot_dz_m.values())
+    return tuple(s for s, dz in foot_dz_m.items() if dz <= low + tolerance_m)
 
 
 def clamp_abs(x: float, cap: float) -> float:

@@ -18,7 +18,8 @@ LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_before_slope", "foot_follow_pi
                # balance terms beyond the thesis (issue 19)
                "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
                "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
-               "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s")
+               "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
+               "torso_pitch_deadband_deg", "stance_tolerance_m")
 
 
 class CorrectorStage:
