@@ -1,7 +1,9 @@
 """Corrector core: joint offsets that keep the torso upright on a slope (SPEC §6, §7;
 thesis §7.1.4, §8). Pure core (no bus, no I/O); defaults in ``defaults.toml`` beside this file.
 
-* :mod:`robovie.corrector.laws` — eq. 7.2–7.4 arm saturation, eq. 7.6 smoothing, §7.1.1 raise.
+* :mod:`robovie.corrector.laws` — eq. 7.2–7.4 arm saturation, eq. 7.6 smoothing, §7.1.1 raise;
+  the balance terms beyond the thesis (issue 19: gyro damping, lateral balance, the stance hip's
+  torso-pitch integral; every gain 0 = the thesis, bench/results/terms.md).
 * :class:`Corrector` — standing and walking corrections with the safety layer.
 """
 from __future__ import annotations
