@@ -3,6 +3,7 @@ on the ankle/hip rolls. Laws (signs, scale, dead-band, saturation) and the corre
 every gain 0 is exactly the thesis' output, the terms act while walking only, a missing,
 invalid or over-range rate switches the damping off, a stale orientation drops the terms at
 once, the stage averages the rates over the motor tick."""
+import functools
 import math
 from types import SimpleNamespace
 
@@ -269,6 +270,7 @@ def test_stage_averages_the_rates_over_the_motor_tick_and_exposes_the_keys():
 
 
 # -- physics: one short run per term --------------------------------------------------------------
+@functools.lru_cache(maxsize=None)
 def _flat(seed, *sets):
     from robovie.physics.lockstep import run_lockstep
     return run_lockstep("flat", seed, robot="randomised", stand_s=2.0, duration_s=4.0,
@@ -305,3 +307,29 @@ def test_torso_pitch_integral_drives_the_stance_hip_only_and_restarts_when_stand
     o, _ = run(corrector(**g), 50, q=q_of(0.0, -0.8), pose=(1, 0.0))   # inside the dead-band: nothing
     o0, _ = run(corrector(**base), 50, q=q_of(0.0, -0.8), pose=(1, 0.0))
     assert o.offsets_deg == o0.offsets_deg
+
+
+def test_physics_lateral_roll_term_alone_keeps_randomised_seed_6_walking_on_flat_ground():
+    """The same fall answered by the torso's roll instead of its rate: ankle rolls turned 1° per
+    degree of torso roll beyond ±1° (no damping) keep seed 6 walking, the roll small."""
+    off = _flat(6)
+    on = _flat(6, "lateral_ankle_roll_deg_per_deg=1.0", "lateral_deadband_deg=1.0")
+    assert off.fell and 0.0 < off.fall_t_s < 4.0
+    assert not on.fell and on.progress_m > 0.1
+    assert on.torso_roll_max_deg < 10.0
+
+
+def test_physics_torso_pitch_integral_pitches_a_leaning_walk_back():
+    """Randomised seed 8 on a 10° sideways incline walks leaning forward by about 1° (the slope
+    term corrects the plane, not the lean); the stance hip's torso-pitch integral (2 deg per
+    deg·s, 1° dead-band) halves the lean over a 5 s walk."""
+    from robovie.physics.lockstep import run_lockstep
+
+    def walk(*sets):
+        return run_lockstep("incline_sideways", 8, slope_deg=10.0, robot="randomised", stand_s=2.0, duration_s=5.0,
+                            overrides=["corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.03",
+                                       *(f"corrector:gains.{s}" for s in sets)])
+    off, on = walk(), walk("torso_pitch_integral_deg_per_deg_s=2.0")
+    assert not off.fell and not on.fell
+    assert off.torso_pitch_mean_deg > 0.8                       # the lean the term answers
+    assert on.torso_pitch_mean_deg < off.torso_pitch_mean_deg - 0.3
