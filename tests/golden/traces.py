@@ -74,10 +74,15 @@ def _recorder(pipeline) -> list:
     return log
 
 
+# The corrector's balance terms beyond the thesis (issue 19, shipped on where bench/results/terms.md
+# measured a gain) held at the thesis' 0: these traces are the cores' numbers at 2aaace1.
+THESIS_CORRECTOR = ("corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.0",)
+
+
 def sim_walk(mode: str) -> dict:
     from robovie.stages.loop import ClosedLoop
 
-    overrides = [] if mode == "tilt" else [f'fusion:filter.mode="{mode}"']
+    overrides = [*THESIS_CORRECTOR] + ([] if mode == "tilt" else [f'fusion:filter.mode="{mode}"'])
     loop = ClosedLoop(scenario="fixed:pitch_deg=6", walk="default", overrides=overrides, seed=0)
     log = _recorder(loop.pipeline)
     loop.run(8.0)                 # stand 4 s, blend 0.5 s, 3.5 s walking
@@ -91,7 +96,8 @@ def physics_walk() -> dict:
 
     def tap(t, key, msg, payload):
         log.append([t, key, _computed(msg)])
-    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,))
+    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,),
+                     overrides=THESIS_CORRECTOR)
     d = s.as_dict()
     d.pop("wall_s")
     d.pop("cpu_s")

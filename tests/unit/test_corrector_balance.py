@@ -18,7 +18,7 @@ from robovie.robot_model import load_robot_model
 MODEL = load_robot_model()
 DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
-SHIPPED_ON = ()   # the terms shipped on (bench/results/terms.md)
+SHIPPED_ON = ("gyro_ankle_roll_rad_per_rad_s",)   # the terms shipped on (bench/results/terms.md)
 GAINS = ("gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
          "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
          "torso_pitch_integral_deg_per_deg_s")
@@ -106,6 +106,7 @@ def test_stance_sides_from_the_commanded_feet():
 def test_shipped_gains_are_zero_and_zero_gains_are_exactly_the_thesis():
     cfg = load_corrector_config()
     assert all(cfg["gains"][k] == 0.0 for k in GAINS if k not in SHIPPED_ON)
+    assert cfg["gains"]["gyro_ankle_roll_rad_per_rad_s"] == 0.03
     thesis, rated = corrector(**dict.fromkeys(GAINS, 0.0)), corrector(**dict.fromkeys(GAINS, 0.0))
     t = 0.0
     for k in range(200):   # walking on a slope with a moving torso: the rates must change nothing
@@ -281,8 +282,8 @@ def test_physics_ankle_roll_damping_keeps_randomised_seed_6_walking_on_flat_grou
     """Randomised seed 6 (hip-roll servo offsets +1.0°/+1.6°) rocks sideways over its stance foot
     with growing roll and falls in the walk's second step (bench/results/terms.md); the ankle
     rolls damping the torso's roll rate keep it walking, the roll small."""
-    off = _flat(6)
-    on = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.03")
+    off = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.0")
+    on = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.03")   # the shipped gain, stated
     assert off.fell and 0.0 < off.fall_t_s < 4.0
     assert not on.fell and on.progress_m > 0.1
     assert on.torso_roll_max_deg < 10.0
@@ -312,8 +313,8 @@ def test_torso_pitch_integral_drives_the_stance_hip_only_and_restarts_when_stand
 def test_physics_lateral_roll_term_alone_keeps_randomised_seed_6_walking_on_flat_ground():
     """The same fall answered by the torso's roll instead of its rate: ankle rolls turned 1° per
     degree of torso roll beyond ±1° (no damping) keep seed 6 walking, the roll small."""
-    off = _flat(6)
-    on = _flat(6, "lateral_ankle_roll_deg_per_deg=1.0", "lateral_deadband_deg=1.0")
+    off = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.0")
+    on = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.0", "lateral_ankle_roll_deg_per_deg=1.0", "lateral_deadband_deg=1.0")
     assert off.fell and 0.0 < off.fall_t_s < 4.0
     assert not on.fell and on.progress_m > 0.1
     assert on.torso_roll_max_deg < 10.0
