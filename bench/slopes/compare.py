@@ -1,7 +1,7 @@
 """Side by side: several bench/slopes/run.py outputs (their .json) on the same seeds and grid,
 e.g. a control term off and on (issue 19, bench/results/terms.md).
 
-    .venv/bin/python bench/slopes/compare.py LABEL=out.json [LABEL=out.json ...] [--md OUT.md]
+    .venv/bin/python bench/slopes/compare.py LABEL=out.json[.gz] [LABEL=out.json ...] [--md OUT.md]
 
 Per scenario and slope: successes out of the seeds, the seeds that fell (walk time, which way,
 ``s`` = standing before the walk), the median of the torso's largest roll and pitch while
@@ -10,6 +10,7 @@ walking and of its tilt RMS over the seeds that did not fall, and the median pro
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import statistics
 import sys
@@ -67,7 +68,8 @@ def main(argv=None) -> int:
         label, sep, path = item.partition("=")
         if not sep:
             ap.error(f"{item!r}: need LABEL=path.json")
-        all_rows += rows(label, json.loads(Path(path).read_text()))
+        raw = Path(path).read_bytes()
+        all_rows += rows(label, json.loads(gzip.decompress(raw) if path.endswith(".gz") else raw))
     text = table(all_rows) + "\n\nWay: F forward, B backward, L to the left, R to the right; s = standing, before the walk. " \
         "roll/pitch max, tilt rms: median over the seeds that did not fall; progress: median over all.\n"
     print(text)
