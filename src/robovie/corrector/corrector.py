@@ -335,8 +335,9 @@ class Corrector:
         """The balance terms beyond the thesis (issue 19): ({joint: motor offset deg}, note).
         Gyro damping from the torso's rates (pitch rate → ankle/hip pitch, roll rate → ankle/hip
         roll) and lateral balance from the torso's roll (→ ankle/hip roll), the same geometric
-        angle on both legs, each joint kind's sum capped to ±balance_max_deg. Every gain 0 = the
-        thesis: nothing is added. A missing or invalid rate switches the damping terms off."""
+        angle on both legs; the torso-pitch integral on the stance legs' hip pitch (stance from
+        the commanded feet, ``cmd``). Each joint's sum capped to ±balance_max_deg. Every gain 0 =
+        the thesis: nothing is added. A missing or invalid rate switches the damping terms off."""
         p = self.params
         geo = dict.fromkeys(("ankle_pitch", "hip_pitch", "ankle_roll", "hip_roll"), 0.0)
         rates = self._rates(orient)
