@@ -310,14 +310,29 @@ def test_torso_pitch_integral_drives_the_stance_hip_only_and_restarts_when_stand
     assert o.offsets_deg == o0.offsets_deg
 
 
-def test_physics_lateral_roll_term_alone_keeps_randomised_seed_6_walking_on_flat_ground():
-    """The same fall answered by the torso's roll instead of its rate: ankle rolls turned 1° per
-    degree of torso roll beyond ±1° (no damping) keep seed 6 walking, the roll small."""
-    off = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.0")
-    on = _flat(6, "gyro_ankle_roll_rad_per_rad_s=0.0", "lateral_ankle_roll_deg_per_deg=1.0", "lateral_deadband_deg=1.0")
-    assert off.fell and 0.0 < off.fall_t_s < 4.0
-    assert not on.fell and on.progress_m > 0.1
-    assert on.torso_roll_max_deg < 10.0
+def test_physics_lateral_roll_term_answers_the_torso_roll_the_slope_term_leaves():
+    """A 4° sideways plane with the slope term's roll switched off (max_slope_roll_deg 0): the
+    walking torso keeps ≈ 6° of roll. The lateral term (0.5 deg per deg beyond ±0.5°) turns the
+    ankle rolls by gain × the fused roll beyond the band, in the slope term's sense, and the walk
+    goes on. (It is shipped off: on the bench it made the walk fall, bench/results/terms.md.)"""
+    import numpy as np
+
+    from robovie.physics.lockstep import run_lockstep
+
+    def walk(*sets):
+        s = run_lockstep("incline_sideways", 0, slope_deg=4.0, robot="randomised", stand_s=2.0, duration_s=3.0,
+                         trace=True, overrides=["corrector:limits.max_slope_roll_deg=0",
+                                                *(f"corrector:gains.{x}" for x in sets)])
+        rows = [r for r in s.extra["trace"] if r["walk_t"] is not None]
+        sign = kinematics.motor_axis_in_torso("right", "ankle_roll")[0]
+        ankle = np.mean([sign * r["offsets"].get("right_ankle_roll", 0.0) for r in rows])
+        return s, ankle, np.mean([r["fusion_roll_deg"] for r in rows])
+    off, ankle_off, roll_off = walk()
+    on, ankle_on, roll_on = walk("lateral_ankle_roll_deg_per_deg=0.5", "lateral_deadband_deg=0.5")
+    assert not off.fell and not on.fell
+    assert roll_off > 4.0 and abs(ankle_off) < 0.2                      # the roll the slope term leaves
+    assert ankle_on == pytest.approx(0.5 * (roll_on - 0.5), abs=0.5)   # the term's answer, in the slope's sense
+    assert ankle_on > 1.5
 
 
 def test_physics_torso_pitch_integral_pitches_a_leaning_walk_back():
