@@ -75,9 +75,10 @@ def _recorder(pipeline) -> list:
 
 
 # Keys whose shipped default changed after 2aaace1 for an intended change of behaviour
-# (issue 19), held at their old values here: the traces keep proving that the compiled cores
-# compute what the Python did, on the path they were recorded on.
-LEGACY = ["slope-estimator:walking_cycle.enabled=false"]
+# (issue 19: the slope's gait-cycle mean, bench/results/slope_cycle.md; the ankle-roll gyro
+# damping, bench/results/terms.md), held at their old values here: the traces keep proving
+# that the compiled cores compute what the Python did, on the path they were recorded on.
+LEGACY = ["slope-estimator:walking_cycle.enabled=false", "corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.0"]
 
 
 def sim_walk(mode: str) -> dict:
