@@ -49,7 +49,8 @@ def test_tune_runs_resumes_and_writes_its_result(tmp_path):
     assert trials[0].user_attrs["origin"] == "shipped defaults"
     for t in trials:
         assert set(t.params) == {p.key for p in space}
-        assert all(p.low <= t.params[p.key] <= p.high for p in space)
+        assert all((t.params[p.key] in p.choices) if p.choices else (p.low <= t.params[p.key] <= p.high)
+                   for p in space)
         assert t.user_attrs["families"] == {} or set(t.user_attrs["families"]) == {"incline_sideways"}
 
     res = load_result(tmp_path / "s.toml")

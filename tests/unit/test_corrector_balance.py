@@ -344,6 +344,9 @@ def test_physics_torso_pitch_integral_pitches_a_leaning_walk_back():
     def walk(*sets):
         return run_lockstep("incline_sideways", 8, slope_deg=10.0, robot="randomised", stand_s=2.0, duration_s=5.0,
                             overrides=["corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.03",
+                                       # the walk the term was measured on: the slope's per-sample
+                                       # walking filter (the gait-cycle mean leans it less, 0.74°)
+                                       "slope-estimator:walking_cycle.enabled=false",
                                        *(f"corrector:gains.{s}" for s in sets)])
     off, on = walk(), walk("torso_pitch_integral_deg_per_deg_s=2.0")
     assert not off.fell and not on.fell

@@ -317,3 +317,28 @@ def test_bad_pose_ramps_out():
         out = c.tick(t, (UP, t), (est(roll=5.0), t), (99, float("nan")))
         t += DT
     assert "pose invalid" in out.reason and all(v == 0 for v in out.offsets_deg.values())
+
+
+def test_walking_slope_rate_follows_a_step_of_the_estimate_at_the_rate():
+    """gains.walking_slope_rate_deg_s (issue 19): walking, the slope driver moves toward the
+    estimate at the rate, not by eq. 7.6's c_walking; the arms keep eq. 7.6; 0 = eq. 7.6."""
+    walk = synthetic_walk()
+    pose = walk.pose_at(0.2)
+    rate = 5.0
+    fast = Corrector(MODEL, walk, load_corrector_config(
+        overrides={"gains": {"walking_slope_rate_deg_s": rate, "foot_follow_pitch": 0.0}}))
+    slow = Corrector(MODEL, walk, load_corrector_config(overrides={"gains": {"foot_follow_pitch": 0.0}}))
+    for c in (fast, slow):
+        run(c, 100, pose=pose)                     # ramped in on flat ground
+    ankle = "left_ankle_pitch"
+    seen = {}
+    for name, c in (("fast", fast), ("slow", slow)):
+        out, _ = run(c, 50, slope=est(pitch=-8.0), pose=pose, t0=2.0)     # 1 s after an 8° step
+        seen[name] = abs(out.offsets_deg[ankle])
+        assert c._smooth.y[0] == pytest.approx(-rate * 1.0 if name == "fast" else -8.0 * (1 - (1 - 0.01) ** 50),
+                                              rel=0.05)
+    assert seen["fast"] == pytest.approx(rate * 1.0, rel=0.05) and seen["slow"] < 3.5   # 5° against 3.2°
+    out, _ = run(fast, 50, slope=est(pitch=-8.0), pose=pose, t0=3.0)    # 2 s: there, and held
+    assert fast._smooth.y[0] == -8.0
+    with pytest.raises(ValueError, match="walking_slope_rate_deg_s"):
+        fast.set_params(walking_slope_rate_deg_s=-1.0)
