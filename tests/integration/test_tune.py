@@ -104,12 +104,12 @@ def _start_and_cut(tmp_path, sig):
     return p.returncode, "".join(seen) + rest
 
 
-@pytest.mark.parametrize("sig, rc", [(signal.SIGINT, 130), (signal.SIGKILL, -signal.SIGKILL)])
+@pytest.mark.parametrize("sig, rc", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)])
 def test_a_cut_off_trial_runs_again_with_its_values(tmp_path, sig, rc):
     code, out = _start_and_cut(tmp_path, sig)
     assert code == rc, out
-    if sig == signal.SIGINT:
-        assert "trial 0 runs again" in out
+    if sig != signal.SIGKILL:                    # Ctrl-C or a stop: the tool queues the cut trial itself
+        assert "trial 0 runs again" in out and "run the same command to resume" in out
     assert _complete(tmp_path) == []
     r = _run(tmp_path, 1)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -75,6 +75,14 @@ def run(args) -> int:
         print("robovie tune: --trials must be >= 1", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.study).with_suffix(".toml")
+    # Ctrl-C and a stop (kill, systemd, docker stop) both cut the trial cleanly: it is queued to
+    # run again. Set here explicitly: a shell's background job starts with SIGINT ignored.
+    import signal
+
+    def _stop(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
     try:
         with Study(args.study, cfg, seeds, args.overrides, log=lambda m: print(m, flush=True)) as st:
             done = len(st.complete_trials())
@@ -83,9 +91,10 @@ def run(args) -> int:
                   flush=True)
             try:
                 st.optimize(args.trials, int(cfg["run"]["workers"]), out=out)
-            except KeyboardInterrupt:
-                print("robovie tune: interrupted; run the same command to resume", file=sys.stderr)
-                return 130
+            except KeyboardInterrupt as e:
+                name = str(e) or "SIGINT"
+                print(f"robovie tune: stopped ({name}); run the same command to resume", file=sys.stderr)
+                return 128 + int(getattr(signal, name, signal.SIGINT))
             if st.best() is None:
                 print("robovie tune: no feasible trial (every one fell or leaned on flat ground): no result written",
                       file=sys.stderr)
