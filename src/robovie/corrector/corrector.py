@@ -52,8 +52,8 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-_NUMERIC = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch", "max_slope_roll_deg", "max_slope_pitch_deg",
-            "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
+_NUMERIC = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
+            "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s",
             # balance terms beyond the thesis (issue 19); 0 = the thesis
             "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
@@ -435,13 +435,13 @@ class Corrector:
             # the feet; and the walking gyro bias removal cannot follow a fast torso turn)
             gait = pose is not None and self.walk is not None and len(self.walk.poses) > 1
             self._smooth.c = p["c_walking"] if gait else p["c_before_slope"] if placing else p["c"]
-            rate = p["walking_slope_rate_deg_s"]
-            if gait and rate > 0.0:
+            slope_rate = p["walking_slope_rate_deg_s"]
+            if gait and slope_rate > 0.0:
                 # issue 19, a faster answer to a tilting plane: walking, the slope drivers follow
                 # the (already filtered, walking_cycle) estimate at up to this rate instead of
                 # eq. 7.6's τ ≈ 2 s; the arms' drivers keep eq. 7.6
                 y_sp, y_sr = self._smooth.y[0], self._smooth.y[1]
-                d = rate * min(dt, 2.0 * p["tick_s"])      # a long pause does not jump
+                d = slope_rate * min(dt, 2.0 * p["tick_s"])      # a long pause does not jump
                 sp = y_sp + max(-d, min(d, sp - y_sp))
                 sr = y_sr + max(-d, min(d, sr - y_sr))
                 _, _, theta, phi = self._smooth.step((y_sp, y_sr, theta, phi))

@@ -12,8 +12,8 @@ from robovie.stages.pose import PoseTracker
 from robovie.walk import load_walk
 
 # run-time parameters a lab may change (corrector set KEY=VALUE); bounds live in the core
-LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch", "max_slope_roll_deg",
-               "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s",
+LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
+               "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s",
                "ramp_in_s", "fall_tilt_deg", "fall_clear_deg", "arm_input", "before_slope_ready",
                # balance terms beyond the thesis (issue 19)
                "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
