@@ -46,7 +46,11 @@ def test_gyro_wizard_recovers_offsets_and_scales_and_plots(procs, probe, tmp_pat
     rig(procs, probe, tmp_path)
     # 3 s still: the offset is a mean of ~600 samples of 2 counts of noise (σ 0.08 count), so
     # 0.3 is 3.6σ; with 1.5 s (σ 0.12) a plain noise outlier failed it now and then
-    cal, log = wizard(tmp_path, "gyro", "--move-s", "1.0", "--still-s", "3.0", "--rotate-s", "1.0",
+    # a 2 s rotation: the scale is the integral of the angular acceleration the bridge sampled
+    # during it. A 1 s rotation once gave 5.27 against 4.8 (9.9 %) on CI beside the compose
+    # build, and passed on the re-run: a pause in the sampling is the likely cause, and over 2 s
+    # the same pause weighs half
+    cal, log = wizard(tmp_path, "gyro", "--move-s", "1.0", "--still-s", "3.0", "--rotate-s", "2.0",
                       "--after-s", "1.0")
     np.testing.assert_allclose(cal.gyro_offset_counts, TRUE["gyro"]["offset_counts"], atol=0.3)
     np.testing.assert_allclose(cal.gyro_scale_deg_per_count_s2, TRUE["gyro"]["scale_deg_per_count_s2"], rtol=0.08)
