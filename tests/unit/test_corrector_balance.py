@@ -15,6 +15,8 @@ from robovie.corrector.laws import (clamp_abs, dead_band, lateral_balance_deg, r
                                     torso_pitch_integral_step)
 from robovie.robot_model import load_robot_model
 
+from corrector_walks import synthetic_walk
+
 MODEL = load_robot_model()
 DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
@@ -32,18 +34,7 @@ def q_of(roll_deg, pitch_deg):
     return frames.quat_from_roll_pitch(math.radians(roll_deg), math.radians(pitch_deg))
 
 
-def walk():
-    """4 poses: each foot in turn lifted 1.5 cm and moved 1 cm (test_corrector_core's walk)."""
-    from robovie.walk import walk_from_dict
-    poses = []
-    for k, (lift_l, lift_r, dx) in enumerate([(0.015, 0, 0.01), (0, 0, 0), (0, 0.015, -0.01), (0, 0, 0)]):
-        j = dict(MODEL.erect_pose_deg)
-        for side, lift in (("left", lift_l), ("right", lift_r)):
-            f = MODEL.erect_foot_pose(side)
-            f = kinematics.FootPose(dx if side == "left" else -dx, 0.0, f.dz_m + lift)
-            j = kinematics.with_leg_joints_deg(MODEL, side, j, kinematics.leg_ik(MODEL.leg, side, f))
-        poses.append({"name": f"p{k}", "status": k + 1, "time_s": 0.25, "joints_deg": j})
-    return walk_from_dict({"name": "synthetic", "pose": poses}, MODEL)
+walk = synthetic_walk      # test_corrector_core's walk
 
 
 WALK = None

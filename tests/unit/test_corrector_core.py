@@ -9,6 +9,8 @@ from robovie import frames, kinematics
 from robovie.corrector import Corrector, load_corrector_config
 from robovie.robot_model import load_robot_model
 
+from corrector_walks import synthetic_walk
+
 MODEL = load_robot_model()
 DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
@@ -197,20 +199,6 @@ def test_set_params_validates_and_names_the_key():
 
 
 # -- walking -------------------------------------------------------------------------------
-def synthetic_walk():
-    """4 poses: each foot in turn lifted 1.5 cm and moved 1 cm, built with the IK."""
-    from robovie.walk import walk_from_dict
-    poses = []
-    for k, (lift_l, lift_r, dx) in enumerate([(0.015, 0, 0.01), (0, 0, 0), (0, 0.015, -0.01), (0, 0, 0)]):
-        j = dict(MODEL.erect_pose_deg)
-        for side, lift in (("left", lift_l), ("right", lift_r)):
-            f = MODEL.erect_foot_pose(side)
-            f = kinematics.FootPose(dx if side == "left" else -dx, 0.0, f.dz_m + lift)
-            j = kinematics.with_leg_joints_deg(MODEL, side, j, kinematics.leg_ik(MODEL.leg, side, f))
-        poses.append({"name": f"p{k}", "status": k + 1, "time_s": 0.25, "joints_deg": j})
-    return walk_from_dict({"name": "synthetic", "pose": poses}, MODEL)
-
-
 @pytest.mark.parametrize("phase", [0.05, 0.2, 0.3, 0.55, 0.7, 0.9])
 def test_walking_time_variant_raise_fk_of_commanded_plus_offsets(phase):
     walk = synthetic_walk()
