@@ -79,6 +79,9 @@ def _recorder(pipeline) -> list:
 # damping, bench/results/terms.md), held at their old values here: the traces keep proving
 # that the compiled cores compute what the Python did, on the path they were recorded on.
 LEGACY = ["slope-estimator:walking_cycle.enabled=false", "corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.0"]
+# and the physics' experimenter's hand (config/sim.toml hold_s, issue 19: it touches the
+# 6° uphill robot's sag in its first seconds)
+LEGACY_SIM = ["sim.hold_s=0"]
 
 
 def sim_walk(mode: str) -> dict:
@@ -99,7 +102,7 @@ def physics_walk() -> dict:
     def tap(t, key, msg, payload):
         log.append([t, key, _computed(msg)])
     s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=2.0, taps=(tap,),
-                     overrides=LEGACY)
+                     overrides=LEGACY, sim_overrides=LEGACY_SIM)
     d = s.as_dict()
     d.pop("wall_s")
     d.pop("cpu_s")

@@ -51,3 +51,20 @@ def test_a_bad_set_exits_2_before_running(capsys, bad):
     assert main(["sim-run", "--set", bad, "--json"]) == 2
     err = capsys.readouterr()
     assert err.out == "" and "--set" in err.err and len(err.err.strip().splitlines()) == 1
+
+
+def test_hold_is_the_sim_config_hold_and_a_bad_one_exits_2(capsys):
+    # --hold S = config/sim.toml's hold_s (shipped 3 s): 12° uphill, seed 2 of the randomised robot falls standing without the
+    # hand (fall_t_s < 0: before the walk), not while the hand holds it
+    bare = _json_run(capsys, "--scenario", "incline_uphill", "--slope", "12", "--seed", "2", "--robot", "randomised",
+                     "--duration", "0.5", "--hold", "0")
+    held = _json_run(capsys, "--scenario", "incline_uphill", "--slope", "12", "--seed", "2", "--robot", "randomised",
+                     "--duration", "0.5", "--hold", "3")
+    assert bare["fell"] and bare["fall_t_s"] < 0.0
+    assert held["fall_t_s"] is None or held["fall_t_s"] > 0.0
+    s = run_lockstep("incline_uphill", 2, slope_deg=12.0, duration_s=0.5, robot="randomised",
+                     sim_overrides=["sim.hold_s=3.0"]).sim_run_summary()
+    assert s["torso_pitch_mean_deg"] == held["torso_pitch_mean_deg"]
+    assert main(["sim-run", "--hold", "-1", "--json"]) == 2
+    err = capsys.readouterr()
+    assert err.out == "" and "--hold" in err.err

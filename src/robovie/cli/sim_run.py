@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--corrections", choices=("on", "off"), default="on", help="the corrector (default on)")
     p.add_argument("--duration", type=float, default=10.0, metavar="S",
                    help="walking time after the stand and blend of config/sim.toml (default 10 s)")
+    p.add_argument("--hold", type=float, default=None, metavar="S",
+                   help="physics: the experimenter's hand behind the placed robot until board time S, then let go "
+                        "(a backstop: it never stands the robot up); default config/sim.toml's hold_s")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
                    help="change a stage's config key, e.g. corrector:gains.c_walking=0.02 (repeatable)")
     p.add_argument("--tuned", default=None, metavar="FILE",
@@ -66,8 +69,13 @@ def run(args) -> int:
     except ConfigError as e:
         print(f"robovie sim-run: --set: {e}", file=sys.stderr)
         return 2
+    if args.hold is not None and not (args.hold >= 0 and math.isfinite(args.hold)):
+        print(f"robovie sim-run: --hold must be a time >= 0 s, not {args.hold}", file=sys.stderr)
+        return 2
+    sim_overrides = [] if args.hold is None else [f"sim.hold_s={args.hold}"]
     s = run_lockstep(args.scenario, args.seed, slope_deg=args.slope, corrections=args.corrections == "on",
-                     duration_s=args.duration, overrides=overrides, body=args.sim, robot=args.robot)
+                     duration_s=args.duration, overrides=overrides, body=args.sim, robot=args.robot,
+                     sim_overrides=sim_overrides)
     d = s.sim_run_summary()
     if args.json:
         print(json.dumps(d, allow_nan=False, default=str) if _finite(d) else json.dumps(_nan_to_none(d)))

@@ -15,6 +15,11 @@ simulated board, the bridge and every service run unchanged on top of it.
   anti-alias); the VS-IX001 "gyro" input is the angular acceleration, by differencing
   the site's angular velocity between board steps.  The board feeds both through the
   VS-IX001 quirk model (``robovie.sim.imu_model``) unchanged.
+* The experimenter's hand (``hold_s`` > 0): a backstop behind the placed robot until board
+  time ``hold_s``. It pushes (a torque on the torso, ``[hold]``) only when the torso tips
+  further from vertical than it was placed, so it never stands the robot up: the
+  corrections must, and at ``hold_s`` the hand lets go (issue 19, placing the robot on a
+  slope; §8.6: the thesis' robot stood still on its incline before the walk).
 * ``truth()``: torso orientation, plane tilt under the robot, commanded and actual
   joints, fallen (and when), torso position, forward progress, heading, foot contacts.
 """
@@ -46,7 +51,8 @@ class PhysicsBody:
     """
 
     def __init__(self, model=None, cfg: dict | None = None, floor: Floor | None = None,
-                 tilt_fn=None, perturb: dict | None = None, initial_joints_deg: dict | None = None):
+                 tilt_fn=None, perturb: dict | None = None, initial_joints_deg: dict | None = None,
+                 hold_s: float = 0.0):
         if model is None:
             from robovie.robot_model import load_robot_model
             model = load_robot_model()
@@ -87,6 +93,17 @@ class PhysicsBody:
 
         erect = dict(model.erect_pose_deg)
         self._place(dict(initial_joints_deg or erect))
+        self.hold_s = float(hold_s)
+        if not (self.hold_s >= 0.0 and math.isfinite(self.hold_s)):
+            raise ValueError(f"hold_s must be a time >= 0 s, not {hold_s}")
+        h = cfg["hold"]
+        self._hand_k = float(h["stiffness_nm_per_rad"])
+        self._hand_c = float(h["damping_nm_s_per_rad"])
+        # the hand's limit: the tilt the robot was placed at (its torso square to the plane), plus the play
+        self._hand_limit_rad = inclination_rad(matrix_to_quat(self.torso_matrix())) + math.radians(
+            float(h["play_deg"]))
+        self.held = self.hold_s > 0.0
+        self.hand_torque_max_nm = 0.0
         self.target = self._joints_rad(self.d.qpos)
         self.sensed = self.target.copy()
         self.commanded_deg = {k: float(v) for k, v in (initial_joints_deg or erect).items()}
@@ -206,8 +223,31 @@ class PhysicsBody:
         self.d.mocap_quat[self._mocap] = matrix_to_quat(plane_matrix(pitch, roll))
 
     # --- physics --------------------------------------------------------------------------
+    def _hand(self, t_s: float) -> None:
+        """The experimenter's backstop (see the module docstring): a spring-damper torque on
+        the torso toward vertical, only beyond the placed tilt, until ``hold_s``."""
+        d, b = self.d, self._torso
+        if t_s >= self.hold_s:
+            d.xfrc_applied[b, 3:6] = 0.0
+            self.held = False
+            return
+        z = d.xmat[b].reshape(3, 3)[:, 2]                        # the torso's up axis in the world
+        tilt = math.acos(max(-1.0, min(1.0, float(z[2]))))
+        excess = tilt - self._hand_limit_rad
+        if excess <= 0.0:
+            d.xfrc_applied[b, 3:6] = 0.0
+            return
+        axis = np.array([z[1], -z[0], 0.0])                     # z × world up: turns z back toward vertical
+        axis /= max(np.linalg.norm(axis), 1e-12)
+        w = d.cvel[b, 0:3]                                      # the torso's angular velocity (world frame)
+        tau = (self._hand_k * excess - self._hand_c * float(w @ axis)) * axis
+        d.xfrc_applied[b, 3:6] = tau
+        self.hand_torque_max_nm = max(self.hand_torque_max_nm, float(np.linalg.norm(tau)))
+
     def _physics_step(self, t_s: float) -> None:
         d = self.d
+        if self.held:
+            self._hand(t_s)
         if self._mocap is not None:
             self._set_mocap(t_s)
         q = d.qpos[self._qadr]
@@ -340,7 +380,7 @@ class PhysicsBody:
                 "torso_pos_m": self.torso_pos().tolist(), "progress_m": self.progress_m(),
                 "heading_rad": self.heading_rad(),
                 "angular_velocity_rad_s": self._omega.tolist(),
-                "fallen": self.fallen, "fall_t_s": self.fall_t_s,
+                "fallen": self.fallen, "fall_t_s": self.fall_t_s, "held": self.held,
                 "feet_in_contact": self.feet_in_contact(),
                 "commanded_joints_deg": dict(self.commanded_deg),
                 "joints_deg": dict(zip(self.names, joints.tolist()))}

@@ -22,13 +22,14 @@ def make_perturbation(cfg: dict, n_joints: int, seed: int | None) -> dict | None
 
 
 def physics_body(scenario: dict, seed: int | None, model, physics_cfg: dict | None = None,
-                 robot: str = "spread", randomisation_cfg: dict | None = None):
+                 robot: str = "spread", randomisation_cfg: dict | None = None, hold_s: float = 0.0):
     """(PhysicsBody on the scenario's floor, the rate the board steps it at).
 
     ``scenario``: a normalised dict (:func:`robovie.physics.scenarios.scenario_dict`);
     ``robot``: ``nominal``, ``spread`` (issue 8: servo offsets, strength, friction) or
     ``randomised`` (issue 19: randomisation.toml) of ``seed``; ``seed=None`` = nominal.
-    The body's ``robot_params`` says which robot it is (every drawn value)."""
+    The body's ``robot_params`` says which robot it is (every drawn value). ``hold_s``: the
+    experimenter's hand until then (:class:`~robovie.physics.body.PhysicsBody`)."""
     from robovie.physics.mjcf import link_names
     from robovie.physics.randomisation import check_robot, draw_robot, load_randomisation_config, robot_report
 
@@ -42,7 +43,7 @@ def physics_body(scenario: dict, seed: int | None, model, physics_cfg: dict | No
         pert = make_perturbation(pcfg, len(model.joints), seed)
     else:
         pert = None
-    body = PhysicsBody(model, pcfg, floor, tilt_fn=tilt_fn, perturb=pert)
+    body = PhysicsBody(model, pcfg, floor, tilt_fn=tilt_fn, perturb=pert, hold_s=hold_s)
     if kind == "spread":     # by joint, as the randomised robot's
         pert = {k: (dict(zip(model.joints, v.tolist())) if isinstance(v, np.ndarray) else v) for k, v in pert.items()}
     # the bus jitter is the in-process loop's (the lockstep adds it when it runs with it), not the body's

@@ -44,6 +44,8 @@ class BoardSpec:
     robot: str = "spread"          # physics: nominal | spread (issue 8) | randomised (issue 19) robot of the seed
     slope_deg: float | None = None  # physics bench presets (incline_uphill, ...): their slope
     servo_units_per_deg: float = 0.0  # the servos' true scale for every joint; 0 = the robot model's
+    hold_s: float = 0.0            # physics: the experimenter's hand behind the placed robot until this board time
+                                   # (at most stand_s: the hand is gone before the blend and the walk)
 
     def with_(self, **kw) -> "BoardSpec":
         return replace(self, **kw)
@@ -89,6 +91,7 @@ def validate_sim_config(cfg: dict) -> None:
     require(cfg, "sim.truth_hz", 0 < s["truth_hz"] <= 1000, "must be in (0, 1000]")
     require(cfg, "sim.stand_s", s["stand_s"] >= 0, "must be >= 0")
     require(cfg, "sim.blend_s", s["blend_s"] >= 0, "must be >= 0")
+    require(cfg, "sim.hold_s", s["hold_s"] >= 0, "must be >= 0 (0: no hand)")
     require(cfg, "sim.servo_units_per_deg", s["servo_units_per_deg"] >= 0, "must be >= 0 (0: the robot model's)")
     from robovie.sim.server import FAULTS
     require(cfg, "sim.usb_fault", s["usb_fault"] in FAULTS, f"must be one of {', '.join(FAULTS)}")
@@ -156,7 +159,8 @@ def build_board(spec: BoardSpec, clock=None, model=None) -> SimBoard:
     imu = Vsix001Model(cfg["imu"], np.random.default_rng(spec.seed), imu_quirks(spec))
     if spec.body == "physics":
         from robovie.physics.factory import physics_body
-        body, body_rate_hz = physics_body(sc, spec.seed, model, robot=spec.robot)
+        body, body_rate_hz = physics_body(sc, spec.seed, model, robot=spec.robot,
+                                          hold_s=min(spec.hold_s, spec.stand_s))   # let go before the walk
         b = SimBoard(cfg["board"], imu, body, motion, offset_map(spec, model),
                      status_var=model.status_var, clock=clock, body_rate_hz=body_rate_hz)
         b.physics = body
