@@ -70,7 +70,8 @@ def _job(args):
     t0 = time.perf_counter()
     s = run_lockstep("flat" if slope == 0 else family, seed, slope_deg=None if slope == 0 else slope,
                      corrections=corr, oracle=oracle, duration_s=run_cfg["duration_s"], overrides=overrides,
-                     robot=run_cfg["robot"])
+                     robot=run_cfg["robot"],
+                     sim_overrides=[f"sim.hold_s={run_cfg['hold_s']}"] if run_cfg.get("hold_s") is not None else [])
     d = s.as_dict()
     d.pop("extra")
     d.update({k: v for k, v in s.extra.items() if k != "trace"})
@@ -146,6 +147,8 @@ def main(argv=None) -> int:
     ap.add_argument("--slopes", default=None, metavar="DEG,DEG",
                     help="evaluate these slopes (multiples of step_deg) instead of bisecting: a smoke run, a curve")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="walk time per run (default config's)")
+    ap.add_argument("--hold", type=float, default=None, metavar="S",
+                    help="the experimenter's hand behind the placed robot until S (default config/sim.toml's hold_s)")
     ap.add_argument("--out", default=str(REPO / "bench/results/slopes"))
     ap.add_argument("--max-deg", type=float, default=None)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
@@ -172,6 +175,10 @@ def main(argv=None) -> int:
         if not args.duration > 0:
             ap.error("--duration must be > 0")
         run_cfg["duration_s"] = float(args.duration)
+    if args.hold is not None:
+        if not args.hold >= 0:
+            ap.error("--hold must be >= 0 s")
+        run_cfg["hold_s"] = float(args.hold)
     try:
         seeds = parse_seeds(args.seeds if args.seeds is not None else run_cfg["seeds"], seed_sets())
     except ValueError as e:
@@ -304,6 +311,7 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
     from robovie.sim.factory import sim_config
     from robovie.stages.pipeline import pipeline_defaults
     sim, pipe = sim_config()["sim"], pipeline_defaults()
+    hold = min(run_cfg.get("hold_s", sim["hold_s"]), sim["stand_s"])
     stages = ("shipped defaults" if not args.overrides
               else f"the tune result `{args.tuned}`: " + ", ".join(f"`{o}`" for o in args.overrides) if args.tuned
               else "shipped defaults except " + ", ".join(f"`{o}`" for o in args.overrides))
@@ -334,8 +342,9 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
              f"MuJoCo model `robovie.physics` (defaults.toml), the services' stages in the one event loop "
              f"(`robovie.physics.lockstep`: usb-bridge → fusion → slope-estimator → corrector, {stages}), seeds "
              f"{seeds} ({robot_text(run_cfg['robot'])}). Success: no fall and ≥ {run_cfg['min_progress_m']} m in "
-             f"{run_cfg['duration_s']:.0f} s of walking (after {sim['stand_s']} s erect, {sim['blend_s']} s blend: "
-             f"config/sim.toml; bus hop {pipe['bus_delay_s'] * 1e3:g} ms: config/pipeline.toml). Largest slope "
+             f"{run_cfg['duration_s']:.0f} s of walking (after {sim['stand_s']} s erect, "
+             + (f"the hand behind it for the first {hold:g} s, " if hold > 0 else "placed with no hand, ")
+             + f"{sim['blend_s']} s blend: config/sim.toml; bus hop {pipe['bus_delay_s'] * 1e3:g} ms: config/pipeline.toml). Largest slope "
              f"passed by **every** seed / **75 %** / **half** of them, "
              + (f"on the grid {', '.join(f'{g * step:g}°' for g in sorted(set(searches[0].grid) | {0}))}"
                 if searches and searches[0].grid else f"bisection at {step}° (monotone success assumed)") + ".",
