@@ -59,7 +59,7 @@ _NUMERIC = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_befor
             "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
             "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
             "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
-            "torso_pitch_deadband_deg", "stance_tolerance_m")
+            "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg")
 # the balance terms' gains: each drives one joint kind of both legs from one input
 _BALANCE_GAINS = {"gyro_ankle_pitch_rad_per_rad_s": ("ankle_pitch", "rate_y"),
                   "gyro_hip_pitch_rad_per_rad_s": ("hip_pitch", "rate_y"),
@@ -323,6 +323,15 @@ class Corrector:
             for short, name in zip(kin.LEG_JOINTS, self._leg[s]):
                 off[name] += _wrap_deg(math.degrees(q[short] - q_cmd[short]))
         note = "; ".join(notes)
+        wide = p["wide_stance_deg_per_deg"]
+        if wide > 0.0 and side is not None:
+            # issue 19, a wider base on a sideways incline: the downhill leg abducts (hip roll), its
+            # ankle roll turns back so the sole stays on the plane; the support reaches further out
+            # on the side the centre of mass falls to (geometric: about torso +x, + = foot to +y)
+            low = "right" if side == "left" else "left"
+            w = min(wide * abs(sr), p["wide_stance_max_deg"]) * (1.0 if low == "left" else -1.0)
+            off[self._leg_name[low]["hip_roll"]] += self._s_leg[low]["hip_roll"] * w
+            off[self._leg_name[low]["ankle_roll"]] -= self._s_leg[low]["ankle_roll"] * w
         th_arm = arm_pitch_deg(theta, p["c_b"])  # eq. 7.2, about torso +y
         for s in SIDES:
             off[f"{s}_shoulder_pitch"] += self._s_sp[s] * th_arm
