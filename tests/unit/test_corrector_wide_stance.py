@@ -70,3 +70,19 @@ def test_out_of_range_gain_is_refused():
     cfg["gains"]["wide_stance_deg_per_deg"] = -0.1
     with pytest.raises(ValueError, match="wide_stance_deg_per_deg"):
         Corrector(MODEL, None, cfg)
+
+
+def test_physics_the_wider_base_keeps_the_robot_standing_on_16_deg_sideways():
+    # bench/results/hold.md: randomised seed 0 on 16° sideways (left side up) falls to the right
+    # (downhill) standing, after the hand lets go; with the downhill (right) leg abducted it
+    # still stands when the walk starts
+    from robovie.physics.lockstep import run_lockstep
+
+    def run(k):
+        return run_lockstep("incline_sideways", 0, slope_deg=16.0, duration_s=0.3, robot="randomised",
+                            overrides=[f"corrector:gains.wide_stance_deg_per_deg={k}"], trace=True)
+    narrow, wide = run(0.0), run(0.25)
+    assert narrow.fell and narrow.fall_t_s < 0.0 and narrow.fall_cause() == "fell to the right (standing, before the walk)"
+    assert not wide.fell
+    stood = [r for r in wide.extra["trace"] if r["walk_t"] is None and r["t"] > 3.5]   # alone, the hand gone at 3 s
+    assert stood and all(r["offsets"]["right_hip_roll"] != 0.0 and abs(r["torso_roll_deg"]) < 3.0 for r in stood)
