@@ -79,8 +79,12 @@ def run(args) -> int:
     # run again. Set here explicitly: a shell's background job starts with SIGINT ignored.
     import signal
 
+    from robovie.tune.study import request_stop
+
     def _stop(signum, frame):
-        raise KeyboardInterrupt(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if not request_stop(name):          # else the workers' wait loop raises it at its next tick
+            raise KeyboardInterrupt(name)
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     try:

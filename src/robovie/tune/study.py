@@ -73,25 +73,66 @@ def _curriculum_job(job) -> dict:
 
 class Runner:
     """The worker processes a study's trials share (started once: numba's kernels and MuJoCo
-    load once per worker, not per run)."""
+    load once per worker, not per run).
+
+    A stop (Ctrl-C, SIGTERM) while the workers run is taken at the wait loop's next tick
+    (:func:`request_stop`), not raised wherever the signal lands: a KeyboardInterrupt inside the
+    pool's own locks could leave ``terminate()`` waiting for ever. The workers ignore SIGINT
+    (a Ctrl-C reaches the whole process group); the parent ends them."""
+
+    TICK_S = 0.25
 
     def __init__(self, workers: int):
         self.workers = int(workers)
+        self.stop: str | None = None
+        self.waiting = False
         # spawn: the workers do not inherit the parent's Optuna storage or its locks
-        self.pool = (multiprocessing.get_context("spawn").Pool(self.workers) if self.workers > 1 else None)
+        self.pool = (multiprocessing.get_context("spawn").Pool(self.workers, initializer=_worker_init)
+                     if self.workers > 1 else None)
 
     def map(self, fn, jobs):
         jobs = list(jobs)
         if self.pool is None:
             return [fn(j) for j in jobs]
         # longest first would need costs we do not know; chunks of one keep both cores busy
-        return list(self.pool.imap_unordered(fn, jobs, chunksize=1))
+        it = self.pool.imap_unordered(fn, jobs, chunksize=1)
+        out: list = []
+        self.waiting = True
+        try:
+            while len(out) < len(jobs):
+                if self.stop is not None:
+                    raise KeyboardInterrupt(self.stop)
+                try:
+                    out.append(it.next(timeout=self.TICK_S))
+                except multiprocessing.TimeoutError:
+                    pass
+        finally:
+            self.waiting = False
+        return out
 
     def close(self):
         if self.pool is not None:
             self.pool.terminate()
             self.pool.join()
             self.pool = None
+
+
+_ACTIVE: list[Runner] = []       # the runner of the study being optimised (one per process)
+
+
+def request_stop(name: str) -> bool:
+    """A signal handler's call: True if the running workers' wait loop takes the stop (the
+    handler then returns), False if the caller should raise KeyboardInterrupt itself."""
+    for r in _ACTIVE:
+        r.stop = name
+        if r.waiting:
+            return True
+    return False
+
+
+def _worker_init() -> None:
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def evaluate(values: dict, cfg: dict, seeds: list[int], fixed: list[str], runner: Runner) -> dict:
@@ -219,6 +260,7 @@ class Study:
         """Run trials until the study holds ``n_total`` complete ones; the result file is
         rewritten after each. Returns the number of trials run now."""
         runner = Runner(workers)
+        _ACTIVE.append(runner)
         ran = 0
         try:
             while len(self.complete_trials()) < n_total:
@@ -235,6 +277,7 @@ class Study:
                 self.log(f"interrupted: trial {cut.number} runs again, with the same values, on the next start")
             raise
         finally:
+            _ACTIVE.remove(runner)
             runner.close()
         return ran
 
