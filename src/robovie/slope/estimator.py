@@ -2,18 +2,18 @@
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from robovie.slope import load_slope_config
-from robovie.slope.kalman import RestInitializer, SlopeKalman
-from robovie.slope.measure import measure_slope
+from robovie.slope import kernel, load_slope_config
+from robovie.slope.kalman import RestInitializer, SlopeKalman, check_noise
+from robovie.slope.kernel import BAD_REASONS
+from robovie.slope.measure import leg_joints_deg, measure_params
 
 MODES = ("standing", "walking")
-BAD_REASONS = ("bad_time", "stale", "out_of_order", "nan_orientation", "missing_offsets",
-               "nan_joints", "bad_pose", "kinematics")
+_REJECTED = ("",) + BAD_REASONS
+_NO_LEG = np.zeros(10)
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,32 +35,44 @@ class SlopeEstimate:
 
 class CycleMean:
     """Mean of the (roll, pitch) measurements of the last ``period_s`` (by their times):
-    over one gait cycle the walk's periodic sway averages out (walking_cycle, issue 19)."""
+    over one gait cycle the walk's periodic sway averages out (walking_cycle, issue 19).
 
-    def __init__(self, period_s: float):
-        self.period_s = float(period_s)
+    A view over :func:`robovie.slope.kernel.cycle_add`, its state (``state[offset:]``, the
+    layout CY_*) and its window ``ring`` (t, roll, pitch rows; grown when full)."""
+
+    def __init__(self, period_s: float, *, state=None, offset: int = 0, capacity: int = 256):
+        self._s = np.zeros(kernel.CY_SIZE) if state is None else state
+        self._o = int(offset)
+        self.ring = np.zeros((int(capacity), 3))
+        self._s[self._o + kernel.CY_PERIOD] = float(period_s)
         self.reset()
 
+    @property
+    def period_s(self) -> float:
+        return float(self._s[self._o + kernel.CY_PERIOD])
+
     def reset(self) -> None:
-        self._buf: deque = deque()
-        self._sum = [0.0, 0.0]
-        self._adds = 0
+        o = self._o
+        self._s[o + kernel.CY_HEAD:o + kernel.CY_SIZE] = 0.0
+
+    def __len__(self) -> int:
+        return int(self._s[self._o + kernel.CY_N])
+
+    def make_room(self) -> None:
+        """Double the window's rows when it is full (the kernel adds one row per sample)."""
+        n = len(self)
+        if n < self.ring.shape[0]:
+            return
+        size = self.ring.shape[0]
+        head = int(self._s[self._o + kernel.CY_HEAD])
+        new = np.zeros((2 * size, 3))
+        new[:n] = self.ring[(head + np.arange(n)) % size]
+        self.ring = new
+        self._s[self._o + kernel.CY_HEAD] = 0.0
 
     def add(self, t_s: float, z) -> tuple[float, float]:
-        buf, s = self._buf, self._sum
-        buf.append((t_s, z[0], z[1]))
-        s[0] += z[0]
-        s[1] += z[1]
-        while buf[0][0] <= t_s - self.period_s:
-            _, a, b = buf.popleft()
-            s[0] -= a
-            s[1] -= b
-        self._adds += 1
-        if self._adds % 1024 == 0:    # exact again now and then: no drift of the running sums on a long walk
-            s[0] = math.fsum(r[1] for r in buf)
-            s[1] = math.fsum(r[2] for r in buf)
-        n = len(buf)
-        return (s[0] / n, s[1] / n)
+        self.make_room()
+        return kernel.cycle_add(self._s, self._o, self.ring, float(t_s), float(z[0]), float(z[1]))
 
 
 def _finite_map(d) -> bool:
@@ -82,6 +94,10 @@ class SlopeEstimator:
 
     ``measure`` may replace the FK measurement: ``measure(torso_quat, joints_deg) ->
     (slope_pitch_rad, slope_roll_rad)`` (tests, simulators).
+
+    The update is one compiled call (robovie.slope.kernel.update_k, issue 18) over the state
+    arrays this object owns; ``kf``, ``init`` and ``cycle`` are views into them.
+    :meth:`update_batch` runs the same kernel over arrays.
     """
 
     def __init__(self, model=None, walk=None, config: dict | None = None, *, measure=None,
@@ -90,10 +106,13 @@ class SlopeEstimator:
         self.model = model
         self.walk = walk
         feet = self.cfg["measurement"]["feet"]
+        self._feet = feet
         if measure is None:
             if model is None:
                 raise ValueError("SlopeEstimator needs a robot model or a measure function")
-            measure = lambda q, j: measure_slope(model, q, j, feet)  # noqa: E731
+            self._mp = measure_params(model, feet)
+        else:
+            self._mp = np.zeros(1)
         self._measure = measure
         if standing_pose_deg is None and model is not None:
             standing_pose_deg = dict(model.erect_pose_deg)
@@ -105,24 +124,90 @@ class SlopeEstimator:
         self._max_age_s = float(self.cfg["input"]["max_age_s"])
         self._ready_timeout_s = float(self.cfg["input"]["ready_timeout_s"])
         self._hold_s = float(self.cfg["mode"]["walking_hold_s"])
-        ini = self.cfg["init"]
-        self.init = RestInitializer(ini["samples"], ini["stillness_max_range_deg"],
-                                    ini.get("variance_ddof", 1))
-        self.mode = "standing" if mode == "auto" else mode
         wc = self.cfg["walking_cycle"]
         if float(wc["period_s"]) < 0.0:
             raise ValueError("walking_cycle.period_s must be >= 0 (0: the walk's period)")
         period = float(wc["period_s"]) or (float(walk.period_s) if walk is not None else 0.0)
+        self.S = kernel.empty_state()
+        ini = self.cfg["init"]
+        self.init = RestInitializer(ini["samples"], ini["stillness_max_range_deg"],
+                                    ini.get("variance_ddof", 1), state=self.S, index=kernel.E_INIT_N)
+        self._walking_limit = float(ini["walking_max_range_deg"])
         # no walk and no period (a stand-in measurement, a test): no gait cycle to average over,
         # so the thesis' per-sample walking filter
-        self.cycle = CycleMean(period) if wc["enabled"] and period > 0.0 else None
-        self.kf = SlopeKalman(**self._noise(self.mode))
-        self.bad_counts = {r: 0 for r in BAD_REASONS}
-        self._last_pose_index = None
-        self._last_pose_change_t = None
-        self._last_t = -math.inf
-        self._last_good_t = None
+        self.cycle = (CycleMean(period, state=self.S, offset=kernel.E_CY)
+                      if wc["enabled"] and period > 0.0 else None)
+        self._ring = self.cycle.ring if self.cycle is not None else np.zeros((1, 3))
+        self.S[kernel.E_MODE] = 1.0 if mode == "walking" else 0.0
+        # both modes' noise checked here (the mode switch inside the kernel cannot raise)
+        noise = {m: check_noise(**self._noise(m)) for m in (MODES if mode == "auto" else (mode,))}
+        self.kf = SlopeKalman(*noise[self.mode], state=self.S, offset=kernel.E_KF)
+        q_st, r_st = noise.get("standing", (1.0, 1.0))
+        q_wk, r_wk = noise.get("walking", (1.0, 1.0))
+        self._joint_tables(walk, standing_pose_deg)
+        self.EP = np.array([float(kernel.MODE_CFG.index(mode)), self._max_age_s, self._ready_timeout_s,
+                            self._hold_s, q_st, r_st, q_wk, r_wk, 1.0 if self.cycle is not None else 0.0,
+                            float(self.init.samples), float(self._npose), self._period,
+                            1.0 if walk is not None else 0.0, 1.0 if standing_pose_deg is not None else 0.0,
+                            float(len(self._walk_names))])
+        self._CH = np.zeros((5, 12))
+        self._J = np.zeros(len(self.joint_names))
+        self._LEG = np.zeros(10)
+        self._OFF = np.zeros(len(self.joint_names))
+        self._zero_off = np.zeros(len(self.joint_names))
+        self._OUT = np.zeros(kernel.OUT_SIZE)
         self.last = None
+
+    def _joint_tables(self, walk, standing) -> None:
+        """The joints' order for the kernel (``joint_names``: the walk's, then any other of the
+        standing pose's), the walk's spline and the standing pose in it, the legs' columns."""
+        self._walk_names = tuple(walk.joint_names) if walk is not None else ()
+        names = list(self._walk_names)
+        for k in (standing or {}):
+            if k not in names:
+                names.append(k)
+        self.joint_names = tuple(names)
+        col = {n: i for i, n in enumerate(names)}
+        if walk is not None:
+            spl = walk.spline
+            self._starts = np.array(spl._starts, dtype=float)
+            self._coef = np.ascontiguousarray(spl._coef, dtype=float)
+            self._npose, self._period = len(spl._starts), float(spl.period_s)
+        else:
+            self._starts, self._coef = np.zeros(1), np.zeros((1, 4, 1))
+            self._npose, self._period = 0, 1.0
+        self._stand = np.zeros(len(names))
+        self._smask = np.zeros(len(names))
+        self._stand_names = tuple(standing or ())
+        self._stand_ok = True
+        try:
+            for k, v in (standing or {}).items():
+                self._stand[col[k]] = float(v)
+                self._smask[col[k]] = 1.0
+        except (TypeError, ValueError):
+            self._stand_ok = False      # a standing pose that is not numbers: bad_pose, as before
+        legc = np.full((2, 10), -1, dtype=np.int64)
+        if self.model is not None:
+            for k, side in enumerate(("left", "right")):
+                if self._feet not in ("both", side):
+                    continue
+                for j, name in enumerate(self.model.leg_joint_names(side)):
+                    if name in self._walk_names:
+                        legc[0, 5 * k + j] = col[name]
+                    if standing is not None and name in standing:
+                        legc[1, 5 * k + j] = col[name]
+            for k, side in enumerate(("left", "right")):
+                if self._feet not in ("both", side):
+                    legc[:, 5 * k:5 * k + 5] = 0      # the unused leg: not read
+        self._legc = legc
+
+    @property
+    def mode(self) -> str:
+        return MODES[int(self.S[kernel.E_MODE])]
+
+    @property
+    def bad_counts(self) -> dict:
+        return dict(zip(BAD_REASONS, (int(v) for v in self.S[kernel.E_BAD:kernel.E_BAD + 8].tolist())))
 
     def _noise(self, mode):
         c = self.cfg["walking_cycle" if mode == "walking" and self.cycle is not None else mode]
@@ -133,122 +218,214 @@ class SlopeEstimator:
         self.init.reset()
         if self.cycle is not None:
             self.cycle.reset()
-        self.kf = SlopeKalman(**self._noise(self.mode))
-        self._last_good_t = None
+        self.kf = SlopeKalman(**self._noise(self.mode), state=self.S, offset=kernel.E_KF)
+        self.S[kernel.E_HAS_GOOD] = 0.0
+        self.S[kernel.E_GOOD_T] = 0.0
 
-    # -- helpers ---------------------------------------------------------------------------
-    def _update_mode(self, t_s, pose):
-        if pose is not None:
-            idx = pose[0]
-            if self._last_pose_index is not None and idx != self._last_pose_index:
-                self._last_pose_change_t = t_s  # a changing pose index = walking
-            self._last_pose_index = idx
-        if self._mode_cfg != "auto":
-            mode = self._mode_cfg
-        else:
-            ch = self._last_pose_change_t
-            mode = "walking" if ch is not None and 0 <= t_s - ch <= self._hold_s else "standing"
-        if mode != self.mode:
-            self.mode = mode
-            self.kf.set_noise(**self._noise(mode))
+    # -- input preparation (what the kernel cannot take: dicts, odd types) ---------------------
+    def _quat(self, torso_quat):
+        """(q_ok, w, x, y, z): four floats, or q_ok false (nan_orientation)."""
+        if torso_quat is None:
+            return False, 0.0, 0.0, 0.0, 0.0
+        q = np.asarray(torso_quat, dtype=float)
+        if q.shape != (4,):
+            return False, 0.0, 0.0, 0.0, 0.0
+        w, x, y, z = q.tolist()
+        return True, w, x, y, z
 
-    def _joints(self, joints_deg, pose, offsets_deg):
-        """(joints_deg, None) or (None, reason)."""
-        if joints_deg is not None:
-            return (joints_deg, None) if _finite_map(joints_deg) else (None, "nan_joints")
+    def _offsets(self, pose, offsets_deg):
+        """(source, pre_rej, pidx, psince): the offsets in force into OFF over the command's joints."""
         if offsets_deg is None:
-            return None, "missing_offsets"
+            return 1, kernel.R_MISSING_OFFSETS, 0.0, 0.0
+        use_walk = pose is not None and self.walk is not None
+        if not use_walk and (self.standing_pose_deg is None or not self._stand_ok):
+            return 1, kernel.R_BAD_POSE, 0.0, 0.0
+        psince = 0.0
         try:
-            if pose is not None and self.walk is not None:
-                cmd = self.walk.joints_deg_at(self.walk.time_of(pose[0], pose[1]))
+            if use_walk:
+                psince = float(pose[1])
+            names = self._walk_names if use_walk else self._stand_names
+            if not offsets_deg:
+                self._OFF[:] = 0.0
             else:
-                cmd = self.standing_pose_deg
-            if cmd is None:
-                return None, "bad_pose"
-            j = {k: float(v) + float(offsets_deg.get(k, 0.0)) for k, v in cmd.items()}
+                off = self._OFF
+                off[:] = 0.0
+                get = offsets_deg.get
+                if use_walk:
+                    for i, k in enumerate(names):
+                        off[i] = float(get(k, 0.0))
+                else:
+                    col = self.joint_names.index
+                    for k in names:
+                        off[col(k)] = float(get(k, 0.0))
         except (KeyError, IndexError, ValueError, TypeError):
-            return None, "bad_pose"
-        return (j, None) if _finite_map(j) else (None, "nan_joints")
+            return 1, kernel.R_BAD_POSE, 0.0, 0.0
+        return 1, 0, 0.0, psince
 
-    def _check(self, t_s, torso_quat, now_s):
-        if not (math.isfinite(t_s) and math.isfinite(now_s)):
-            return "bad_time"
-        q = np.asarray(torso_quat, dtype=float).tolist() if torso_quat is not None else []
-        if (type(q) is not list or len(q) != 4 or any(type(v) is not float for v in q)
-                or not all(map(math.isfinite, q)) or not max(map(abs, q)) > 0):
-            return "nan_orientation"
-        if now_s - t_s > self._max_age_s or t_s - now_s > self._max_age_s:
-            return "stale"
-        if t_s < self._last_t:
-            return "out_of_order"
-        return None
+    def _explicit(self, joints_deg):
+        """(source 0, pre_rej): the given joints' finite check, the legs into LEG."""
+        if not _finite_map(joints_deg):
+            return 0, kernel.R_NAN_JOINTS
+        if self._measure is not None:
+            return 0, 0
+        try:
+            self._LEG[:] = leg_joints_deg(self.model, joints_deg, self._feet)
+        except (KeyError, TypeError, ValueError):
+            return 0, kernel.R_KINEMATICS
+        return 0, 0
 
     # -- main ------------------------------------------------------------------------------
     def update(self, t_s, torso_quat, joints_deg=None, now_s=None, *, pose=None,
                offsets_deg=None) -> SlopeEstimate:
         t_s = float(t_s)
         now_s = t_s if now_s is None else float(now_s)
-        rejected = self._check(t_s, torso_quat, now_s)
-        if rejected is None:
-            self._update_mode(t_s, pose)
-            joints, rejected = self._joints(joints_deg, pose, offsets_deg)
-        z = None
-        if rejected is None:
+        q_ok, q0, q1, q2, q3 = self._quat(torso_quat)
+        has_pose = pose is not None
+        pidx = float(pose[0]) if has_pose else 0.0
+        if joints_deg is not None:
+            src, pre_rej = self._explicit(joints_deg)
+            psince = 0.0
+        else:
+            src, pre_rej, _, psince = self._offsets(pose, offsets_deg)
+        if self.cycle is not None:
+            self.cycle.make_room()
+            self._ring = self.cycle.ring
+        S, OUT = self.S, self._OUT
+        if self._measure is None:
+            code = kernel.update_k(S, self.EP, self._mp, self._starts, self._coef, self._stand, self._smask,
+                                   self._legc, self.init.buffer, self._ring, self._CH, self._J, self._LEG,
+                                   self._OFF, OUT, t_s, now_s, q_ok, q0, q1, q2, q3, has_pose, pidx, psince,
+                                   pre_rej, src)
+        else:
+            code = self._update_measured(t_s, now_s, q_ok, q0, q1, q2, q3, has_pose, pidx, psince,
+                                         pre_rej, src, joints_deg)
+        if code == kernel.NEED_INIT:
+            self._decide_init(now_s)
+        return self._estimate()
+
+    def _update_measured(self, t_s, now_s, q_ok, q0, q1, q2, q3, has_pose, pidx, psince, pre_rej, src,
+                         joints_deg):
+        """The stand-in measurement's path: the kernel's checks, the Python measure, the kernel's rest."""
+        S, OUT = self.S, self._OUT
+        rej = kernel.pre_k(S, self.EP, self._starts, self._coef, self._stand, self._smask, self._legc,
+                           self._J, self._LEG, self._OFF, OUT, t_s, now_s, q_ok, q0, q1, q2, q3, has_pose,
+                           pidx, psince, pre_rej, src)
+        z0 = z1 = math.nan
+        if rej == 0:
+            if src == 0:
+                joints = joints_deg
+            else:
+                J = self._J.tolist()
+                if has_pose and self.walk is not None:
+                    joints = dict(zip(self._walk_names, J))
+                else:
+                    col = self.joint_names.index
+                    joints = {k: J[col(k)] for k in self._stand_names}
             try:
-                q = np.asarray(torso_quat, dtype=float).tolist()
-                m = max(map(abs, q))
-                q = [v / m for v in q]  # pre-scale: huge values cannot overflow
+                m = max(map(abs, (q0, q1, q2, q3)))
+                q = [v / m for v in (q0, q1, q2, q3)]  # pre-scale: huge values cannot overflow
                 n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
                 pitch_rad, roll_rad = self._measure(np.array([v / n for v in q]), joints)
-                z = (math.degrees(roll_rad), math.degrees(pitch_rad))  # state order: X, Y
-                if not (math.isfinite(z[0]) and math.isfinite(z[1])):
-                    z, rejected = None, "kinematics"
+                z0, z1 = math.degrees(roll_rad), math.degrees(pitch_rad)  # state order: X, Y
+                if not (math.isfinite(z0) and math.isfinite(z1)):
+                    rej = kernel.R_KINEMATICS
             except Exception:  # noqa: BLE001 - unreachable/degenerate FK: not a measurement
-                rejected = "kinematics"
-        if rejected is not None:
-            self.bad_counts[rejected] += 1
-        else:
-            self._last_t = t_s
-            self._last_good_t = t_s
+                rej = kernel.R_KINEMATICS
+        return kernel.post_k(S, self.EP, self.init.buffer, self._ring, OUT, t_s, now_s, rej, z0, z1)
 
-        if not self.kf.initialised:
-            if z is not None:
-                # A restart mid-walk must still converge: walking, the sway is the
-                # measurement noise (§8.3), so the batch may move by the walking limit.
-                limit = self.cfg["init"]["walking_max_range_deg"] if self.mode == "walking" else None
-                done = self.init.add(*z, max_range_deg=limit)
-                if done is not None:
-                    self.kf.initialise(*done)
-        elif z is not None:
-            self.kf.predict()
-            if self.cycle is not None:
-                # the window runs in both modes (a standing sample measures the same plane);
-                # walking, the filter takes its mean (walking_cycle)
-                zc = self.cycle.add(t_s, z)
-                if self.mode == "walking":
-                    z = zc
-            self.kf.update(z)
-        else:
-            self.kf.predict()  # no usable sample: keep the value, let the variance grow
+    def _decide_init(self, now_s) -> None:
+        # A restart mid-walk must still converge: walking, the sway is the
+        # measurement noise (§8.3), so the batch may move by the walking limit.
+        limit = self._walking_limit if self.mode == "walking" else None
+        done = self.init.decide(max_range_deg=limit)
+        if done is not None:
+            self.kf.initialise(*done)
+        kernel.finish_k(self.S, self.EP, self._OUT, now_s, int(self._OUT[kernel.O_REJ]))
 
-        ready = bool(self.kf.initialised and self._last_good_t is not None
-                     and math.isfinite(now_s) and now_s - self._last_good_t <= self._ready_timeout_s)
-        if not self.kf.initialised:
+    def _estimate(self) -> SlopeEstimate:
+        S, OUT = self.S, self._OUT
+        rejected = _REJECTED[int(OUT[kernel.O_REJ])]
+        ready = OUT[kernel.O_READY] != 0.0
+        initialised = S[kernel.E_KF + kernel.KF_INIT] != 0.0
+        if not initialised:
             reason = f"initialising ({self.init.count}/{self.init.samples})"
         elif not ready:
             reason = "no usable sample recently" + (f" ({rejected})" if rejected else "")
         else:
             reason = ""
-        if self.kf.initialised:
-            x, var = self.kf.x, self.kf.var
+        if initialised:
+            x0, x1, p0, p1 = S[kernel.E_KF:kernel.E_KF + 4].tolist()
         else:
-            x, var = (math.nan, math.nan), (math.inf, math.inf)
+            x0 = x1 = math.nan
+            p0 = p1 = math.inf
+        has_z = OUT[kernel.O_HAS_Z] != 0.0
+        z0, z1 = OUT[kernel.O_Z:kernel.O_Z + 2].tolist() if has_z else (math.nan, math.nan)
         self.last = SlopeEstimate(
-            slope_pitch_deg=float(x[1]), slope_roll_deg=float(x[0]),
-            var_pitch_deg2=float(var[1]), var_roll_deg2=float(var[0]),
-            mode=self.mode, ready=ready,
-            t_s=self._last_good_t if self._last_good_t is not None else math.nan,
-            measured_pitch_deg=z[1] if z else math.nan, measured_roll_deg=z[0] if z else math.nan,
-            rejected=rejected or "", reason=reason, init_count=self.init.count,
-            bad_counts=dict(self.bad_counts))
+            slope_pitch_deg=x1, slope_roll_deg=x0, var_pitch_deg2=p1, var_roll_deg2=p0,
+            mode=MODES[int(S[kernel.E_MODE])], ready=bool(ready),
+            t_s=float(S[kernel.E_GOOD_T]) if S[kernel.E_HAS_GOOD] != 0.0 else math.nan,
+            measured_pitch_deg=z1, measured_roll_deg=z0,
+            rejected=rejected, reason=reason, init_count=self.init.count,
+            bad_counts=self.bad_counts)
         return self.last
+
+    # -- batch (offline) -----------------------------------------------------------------------
+    def update_batch(self, t_s, torso_quat, now_s=None, *, pose_index=None, pose_since_s=None,
+                     offsets_deg=None) -> dict:
+        """:meth:`update` over arrays, in one compiled loop (issue 18: offline work).
+
+        ``t_s`` (N), ``torso_quat`` (N × 4), ``now_s`` (N, default ``t_s``); ``pose_index`` (N,
+        ints, < 0 = no pose: the standing pose) with ``pose_since_s`` (N); ``offsets_deg`` the
+        offsets in force per sample, N × len(:attr:`joint_names`) in that order (default: none
+        applied, ``{}``). The joints always come from the command (pose / standing + offsets) and
+        the FK measurement (not a stand-in ``measure``). Returns arrays per sample: ``slope_roll_deg``,
+        ``slope_pitch_deg``, ``var_roll_deg2``, ``var_pitch_deg2``, ``mode`` (0 standing, 1 walking),
+        ``ready``, ``t_s``, ``measured_roll_deg``, ``measured_pitch_deg``, ``rejected`` (0 = used,
+        else 1 + the index in BAD_REASONS), ``init_count``; the same numbers :meth:`update` gives
+        sample by sample, and the state continues from (and into) the live path's."""
+        if self._measure is not None:
+            raise ValueError("update_batch runs the FK measurement, not a stand-in measure")
+        T = np.ascontiguousarray(t_s, dtype=float).reshape(-1)
+        n = T.shape[0]
+        NOW = T.copy() if now_s is None else np.ascontiguousarray(now_s, dtype=float).reshape(n)
+        Q = np.ascontiguousarray(torso_quat, dtype=float).reshape(n, 4)
+        if pose_index is None:
+            HAS = np.zeros(n, dtype=bool)
+            PIDX = np.zeros(n)
+            PS = np.zeros(n)
+        else:
+            pi = np.asarray(pose_index).reshape(n)
+            HAS = np.ascontiguousarray(pi >= 0)
+            PIDX = np.ascontiguousarray(pi, dtype=float)
+            PS = (np.zeros(n) if pose_since_s is None
+                  else np.ascontiguousarray(pose_since_s, dtype=float).reshape(n))
+        if self.walk is None or self.standing_pose_deg is None or not self._stand_ok:
+            raise ValueError("update_batch needs the walk and the standing pose")
+        nj = len(self.joint_names)
+        OFFS = (np.zeros((n, nj)) if offsets_deg is None
+                else np.ascontiguousarray(offsets_deg, dtype=float).reshape(n, nj))
+        B = np.zeros((n, kernel.B_SIZE))
+        i = 0
+        while True:
+            i, code = kernel.update_batch_k(self.S, self.EP, self._mp, self._starts, self._coef, self._stand,
+                                            self._smask, self._legc, self.init.buffer, self._ring, self._CH,
+                                            self._J, self._LEG, self._OFF, self._OUT, T, NOW, Q, HAS, PIDX, PS,
+                                            OFFS, B, i)
+            if code == kernel.DONE:
+                break
+            if code == kernel.NEED_GROW:
+                self.cycle.make_room()
+                self._ring = self.cycle.ring
+                continue
+            self._decide_init(NOW[i])
+            kernel.batch_row(self.S, self._OUT, B, i)
+            i += 1
+        if n:
+            self._estimate()
+        names = ("slope_roll_deg", "slope_pitch_deg", "var_roll_deg2", "var_pitch_deg2", "mode", "ready",
+                 "t_s", "measured_roll_deg", "measured_pitch_deg", "rejected", "init_count")
+        out = {k: B[:, j].copy() for j, k in enumerate(names)}
+        for k in ("mode", "rejected", "init_count"):
+            out[k] = out[k].astype(np.int64)
+        out["ready"] = out["ready"] != 0.0
+        return out
