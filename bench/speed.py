@@ -18,7 +18,8 @@ column. Measured in each child:
 - the orientation filter alone (``make_filter``, shipped ``tilt`` and ``full``) per sample
   on 15 s of BROAD trial 01 (gz dropped), beside imufusion's and VQF's ``update`` on the
   same samples (both C/C++ called from Python, per sample);
-- small helpers (quat_normalize, roll_pitch_from_quat, sole_in_torso, the IMU model) per call;
+- small helpers (quat_normalize, roll_pitch_from_quat, sole_in_torso, the IMU model) per call, and
+  SlopeEstimator.update as the slope stage calls it (and update_batch per sample, where the tree has it);
 - ``replay-pipeline`` (``robovie.recorder.replay_pipeline``, the command's function) on an
   MCAP of the walk's raw IMU samples: recording seconds per wall second;
 - ``sim-run --sim physics`` (``run_lockstep``: 6° uphill, seed 0, corrections on, 10 s of
@@ -232,6 +233,52 @@ def helper_costs() -> dict:
     for k, fn in cases.items():
         n = 2000
         out[k] = min(timeit.repeat(fn, number=n, repeat=3, timer=CLOCK)) / n * 1e6
+    out.update(slope_costs(model))
+    return out
+
+
+def slope_costs(model) -> dict:
+    """SlopeEstimator.update as the slope stage calls it (walk pose + offsets in force, the FK
+    measurement), past its initialisation, µs per call; and update_batch per sample where the
+    tree has it (issue 18 step 4)."""
+    import numpy as np
+    from robovie import frames
+    from robovie.slope import SlopeEstimator
+    from robovie.walk import load_walk
+    walk = load_walk("default", model=model)
+    n = 6000
+    t = np.arange(n) * 0.005
+    poses = [walk.pose_at(v) for v in t]
+    q = frames.quat_from_roll_pitch(0.02, -0.07)
+    names = list(SlopeEstimator(model, walk).joint_names) if hasattr(SlopeEstimator, "update_batch") else []
+    off = {"left_ankle_pitch": 1.5, "right_ankle_pitch": 1.5, "left_ankle_roll": -0.5}
+    out = {}
+    best = None
+    for _ in range(3):
+        est = SlopeEstimator(model, walk)
+        for k in range(300):                       # the rest initialisation (200 samples) first
+            est.update(-2.0 + k * 0.005, q, now_s=-2.0 + k * 0.005, offsets_deg={})
+        c0 = CLOCK()
+        for k in range(n):
+            est.update(t[k], q, now_s=t[k], pose=poses[k], offsets_deg=off)
+        d = (CLOCK() - c0) / n * 1e6
+        best = d if best is None else min(best, d)
+    out["SlopeEstimator.update (walk pose + offsets, FK)"] = best
+    if names:
+        Q = np.tile(q, (n, 1))
+        PI = np.array([p[0] for p in poses])
+        PS = np.array([p[1] for p in poses])
+        OFF = np.array([[off.get(nm, 0.0) for nm in names]] * n)
+        best = None
+        for _ in range(3):
+            est = SlopeEstimator(model, walk)
+            for k in range(300):
+                est.update(-2.0 + k * 0.005, q, now_s=-2.0 + k * 0.005, offsets_deg={})
+            c0 = CLOCK()
+            est.update_batch(t, Q, t, pose_index=PI, pose_since_s=PS, offsets_deg=OFF)
+            d = (CLOCK() - c0) / n * 1e6
+            best = d if best is None else min(best, d)
+        out["SlopeEstimator.update_batch per sample"] = best
     return out
 
 
@@ -434,7 +481,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3
+    L += STEP3 + STEP4
     return "\n".join(L)
 
 
@@ -482,6 +529,8 @@ STEP3 = [
     "fusion stage on `process_batch` would gain at most the ~5 % it costs.",
     "",
 ]
+
+STEP4 = []
 
 
 def main(argv=None) -> int:

@@ -156,6 +156,7 @@ class SlopeEstimator:
         self._OFF = np.zeros(len(self.joint_names))
         self._zero_off = np.zeros(len(self.joint_names))
         self._OUT = np.zeros(kernel.OUT_SIZE)
+        self._bad_seen = None
         self.last = None
 
     def _joint_tables(self, walk, standing) -> None:
@@ -168,6 +169,8 @@ class SlopeEstimator:
                 names.append(k)
         self.joint_names = tuple(names)
         col = {n: i for i, n in enumerate(names)}
+        self._walk_col = {n: col[n] for n in self._walk_names}
+        self._stand_col = {n: col[n] for n in (standing or ())}
         if walk is not None:
             spl = walk.spline
             self._starts = np.array(spl._starts, dtype=float)
@@ -207,7 +210,11 @@ class SlopeEstimator:
 
     @property
     def bad_counts(self) -> dict:
-        return dict(zip(BAD_REASONS, (int(v) for v in self.S[kernel.E_BAD:kernel.E_BAD + 8].tolist())))
+        counts = self.S[kernel.E_BAD:kernel.E_BAD + 8].tolist()
+        if counts != self._bad_seen:        # rebuilt only when a count moved
+            self._bad_seen = counts
+            self._bad_dict = dict(zip(BAD_REASONS, (int(v) for v in counts)))
+        return dict(self._bad_dict)
 
     def _noise(self, mode):
         c = self.cfg["walking_cycle" if mode == "walking" and self.cycle is not None else mode]
@@ -244,20 +251,15 @@ class SlopeEstimator:
         try:
             if use_walk:
                 psince = float(pose[1])
-            names = self._walk_names if use_walk else self._stand_names
-            if not offsets_deg:
-                self._OFF[:] = 0.0
-            else:
-                off = self._OFF
-                off[:] = 0.0
-                get = offsets_deg.get
-                if use_walk:
-                    for i, k in enumerate(names):
-                        off[i] = float(get(k, 0.0))
-                else:
-                    col = self.joint_names.index
-                    for k in names:
-                        off[col(k)] = float(get(k, 0.0))
+            off = self._OFF
+            off.fill(0.0)
+            if offsets_deg:
+                # only the command's joints are read (as the sum over the command's items did)
+                col = self._walk_col if use_walk else self._stand_col
+                for k, v in offsets_deg.items():
+                    i = col.get(k)
+                    if i is not None:
+                        off[i] = float(v)
         except (KeyError, IndexError, ValueError, TypeError):
             return 1, kernel.R_BAD_POSE, 0.0, 0.0
         return 1, 0, 0.0, psince
@@ -343,29 +345,27 @@ class SlopeEstimator:
         kernel.finish_k(self.S, self.EP, self._OUT, now_s, int(self._OUT[kernel.O_REJ]))
 
     def _estimate(self) -> SlopeEstimate:
-        S, OUT = self.S, self._OUT
-        rejected = _REJECTED[int(OUT[kernel.O_REJ])]
-        ready = OUT[kernel.O_READY] != 0.0
-        initialised = S[kernel.E_KF + kernel.KF_INIT] != 0.0
-        if not initialised:
-            reason = f"initialising ({self.init.count}/{self.init.samples})"
+        o_rej, o_ready, o_has_z, z0, z1, _ = self._OUT.tolist()
+        x0, x1, p0, p1, _q, _r, kf_init, mode = self.S[kernel.E_KF:kernel.E_MODE + 1].tolist()
+        rejected = _REJECTED[int(o_rej)]
+        ready = o_ready != 0.0
+        count = int(self.S[kernel.E_INIT_N])
+        if kf_init == 0.0:
+            reason = f"initialising ({count}/{self.init.samples})"
+            x0 = x1 = math.nan
+            p0 = p1 = math.inf
         elif not ready:
             reason = "no usable sample recently" + (f" ({rejected})" if rejected else "")
         else:
             reason = ""
-        if initialised:
-            x0, x1, p0, p1 = S[kernel.E_KF:kernel.E_KF + 4].tolist()
-        else:
-            x0 = x1 = math.nan
-            p0 = p1 = math.inf
-        has_z = OUT[kernel.O_HAS_Z] != 0.0
-        z0, z1 = OUT[kernel.O_Z:kernel.O_Z + 2].tolist() if has_z else (math.nan, math.nan)
+        if o_has_z == 0.0:
+            z0 = z1 = math.nan
         self.last = SlopeEstimate(
             slope_pitch_deg=x1, slope_roll_deg=x0, var_pitch_deg2=p1, var_roll_deg2=p0,
-            mode=MODES[int(S[kernel.E_MODE])], ready=bool(ready),
-            t_s=float(S[kernel.E_GOOD_T]) if S[kernel.E_HAS_GOOD] != 0.0 else math.nan,
+            mode=MODES[int(mode)], ready=ready,
+            t_s=float(self.S[kernel.E_GOOD_T]) if self.S[kernel.E_HAS_GOOD] != 0.0 else math.nan,
             measured_pitch_deg=z1, measured_roll_deg=z0,
-            rejected=rejected, reason=reason, init_count=self.init.count,
+            rejected=rejected, reason=reason, init_count=count,
             bad_counts=self.bad_counts)
         return self.last
 
