@@ -27,10 +27,45 @@ import numpy as np
 
 from robovie import kinematics
 from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
+from robovie.jit import njit, numba
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
 from robovie.sim.body import plane_matrix
 
 SIDES = ("left", "right")
+
+_A1 = numba.float64[::1]
+_F8 = numba.float64
+
+
+@njit(numba.void(_A1, numba.int32[::1], _A1, _A1, _A1, _A1, _A1, _F8, _F8, _A1, numba.int64[::1]))
+def servo_ctrl_k(qpos, qadr, sensed, target, cal_offset, kp, tau_max, deadband, backlash, ctrl, act):
+    """The servos' torques for one physics step, into MuJoCo's ``ctrl`` (issue 18: one compiled
+    call instead of a dozen numpy operations on 17 values): the sensed position (inside the
+    gear play of the output's, ``backlash``), the error command + calibration − sensed, the
+    deadband, and the P law saturated at the stall torque. Each operation rounds as the numpy
+    expression it replaced (np.clip is max-then-min, np.sign 0 at 0)."""
+    half = 0.5 * backlash
+    for i in range(sensed.shape[0]):
+        q = qpos[qadr[i]]
+        if backlash > 0:
+            lo, hi = q - half, q + half
+            v = sensed[i]
+            v = v if v > lo or math.isnan(v) else lo          # np.clip(v, lo, hi)
+            v = v if v < hi or math.isnan(v) else hi
+            sensed[i] = v
+        else:
+            sensed[i] = q
+        e = target[i] + cal_offset[i] - sensed[i]
+        if deadband > 0:
+            sign = 1.0 if e > 0 else (-1.0 if e < 0 else (0.0 if e == 0 else e))
+            m = abs(e) - deadband
+            m = m if m >= 0.0 or math.isnan(m) else 0.0       # np.maximum(m, 0.0)
+            e = sign * m
+        u = kp[i] * e
+        lo, hi = -tau_max[i], tau_max[i]
+        u = u if u > lo or math.isnan(u) else lo
+        u = u if u < hi or math.isnan(u) else hi
+        ctrl[act[i]] = u
 
 
 class PhysicsBody:
@@ -64,6 +99,9 @@ class PhysicsBody:
         self._qadr = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
         self._vadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
         self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.names])
+        self._qadr32 = np.ascontiguousarray(self._qadr, dtype=np.int32)
+        self._plane_R = None             # (tilt, plane_matrix(tilt)) last used by imu_height_m
+        self._act64 = np.ascontiguousarray(self._act, dtype=np.int64)
         self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
         self._sole_site = {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{s}_sole") for s in SIDES}
@@ -210,17 +248,17 @@ class PhysicsBody:
         d = self.d
         if self._mocap is not None:
             self._set_mocap(t_s)
-        q = d.qpos[self._qadr]
-        if self.backlash > 0:
-            half = 0.5 * self.backlash
-            self.sensed = np.clip(self.sensed, q - half, q + half)
-        else:
-            self.sensed = q
-        e = self.target + self.cal_offset - self.sensed
-        if self.deadband > 0:
-            e = np.sign(e) * np.maximum(np.abs(e) - self.deadband, 0.0)
-        d.ctrl[self._act] = np.clip(self.kp * e, -self.tau_max, self.tau_max)
+        if self.sensed.base is not None or not self.sensed.flags.c_contiguous:
+            self.sensed = np.ascontiguousarray(self.sensed, dtype=float).copy()   # the kernel writes it in place
+        servo_ctrl_k(d.qpos, self._qadr32, self.sensed, self._c(self.target), self._c(self.cal_offset),
+                     self._c(self.kp), self._c(self.tau_max), self.deadband, self.backlash, d.ctrl, self._act64)
         mujoco.mj_step(self.m, d)
+
+    @staticmethod
+    def _c(a):
+        """A float64 C array (what the kernel takes) of a per-servo array someone may have set."""
+        return a if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous \
+            else np.ascontiguousarray(a, dtype=float)
 
     # --- the Body interface ---------------------------------------------------------------
     def step(self, t_s: float, commanded_joints_deg: dict) -> None:
@@ -296,7 +334,9 @@ class PhysicsBody:
 
     def imu_height_m(self) -> float:
         pitch, roll = self.plane_tilt()
-        R = plane_matrix(pitch, roll)
+        if self._plane_R is None or self._plane_R[0] != (pitch, roll):
+            self._plane_R = ((pitch, roll), plane_matrix(pitch, roll))   # a fixed floor's, once
+        R = self._plane_R[1]
         if self.floor.kind == "moving":
             origin = self.pivot
         elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
