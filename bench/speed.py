@@ -464,7 +464,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
     L += ["## What each step did, and where the time goes now", "",
           "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
           "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
-          "- Step 2 (`f6349bf`, the prev column): every schema validates through per-field functions built once (an "
+          "- Step 2 (`f6349bf`): every schema validates through per-field functions built once (an "
           "accepting path that only takes what is plainly valid; anything else goes to the full check, "
           "which gives the verdict and its message: same refusals, tests/unit/test_bus_fast_validate.py), "
           "the publisher name and derived id cached; the tilt EKF and the Madgwick thesis/full steps "
@@ -530,7 +530,71 @@ STEP3 = [
     "",
 ]
 
-STEP4 = []
+STEP4 = [
+    "## Step 4: the slope estimator's whole update as one compiled kernel; the physics body's servo model compiled",
+    "",
+    "In the tables above the prev column is step 3 (`97d461a`, main before this step) and now is step 4; "
+    "the figures quoted in the paragraphs of steps 1–3 are from their own runs.",
+    "",
+    "- `robovie.slope.kernel.update_k` is SlopeEstimator.update without the objects: the input checks (time, "
+    "orientation, age, order), the auto mode with its noise switch, the command (the walk's periodic spline at "
+    "the pose's time, or the standing pose, plus the offsets in force), the §7.1.4 measurement with the legs' "
+    "forward kinematics (`slope.measure.measure_k` over `kinematics.leg_chain_k` and the quaternion kernels "
+    "`frames.*_k`), the bad-input counts, the rest initialisation's collection, the two scalar Kalman filters "
+    "(`slope.kalman.kf_predict` / `kf_update`), the gait-cycle mean (`kernel.cycle_add`, its window a ring "
+    "buffer with the same math.fsum resync every 1024 adds) and the readiness, in one numba call. The classes "
+    "(SlopeKalman, RestInitializer, CycleMean, SlopeEstimator) are views over its state arrays; the Python "
+    "helpers measure_slope, sole_in_torso, matrix_to_quat, roll_pitch_from_quat, quat_multiply call the same "
+    "kernels, so each formula has one source. Left in Python: turning the message's dicts into arrays, the "
+    "SlopeEstimate it returns, a stand-in `measure=` (tests; the kernel is split around it: `pre_k`, "
+    "`post_k`), and the verdict on a full rest batch (numpy's percentile, mean and variance, once per 200 "
+    "samples: the kernel returns NEED_INIT and the class finishes the sample), so those round as before.",
+    "- `SlopeEstimator.update_batch(t, quat, now, pose_index=, pose_since_s=, offsets_deg=)` loops the same "
+    "kernel over arrays (offsets per sample as an N × joints array) and continues from / into the live "
+    "state; tests/unit/test_slope_kernel.py shows batch == per-sample bit for bit, bad inputs, window growth "
+    "and the rest batch included.",
+    "- Physics body (`PhysicsBody._physics_step`): the servo model (sensed position in the backlash, error, "
+    "deadband, saturated P law) was ~25 µs of numpy on 17 values around each ~30 µs `mj_step`; "
+    "`physics.body.servo_ctrl_k` reads `qpos` and writes `ctrl` (numpy views into MjData) in one call "
+    "(~3 µs). The fixed floor's plane matrix in the fall check is built once. MuJoCo is still the physics "
+    "and the bridge still talks to the simulated board through pyusb's own code path.",
+    "- Equal results: the golden traces (tests/golden) pass unregenerated. The new estimator against the "
+    "Python it replaced (kept only as the test's reference, tests/unit/slope_reference.py), every field of "
+    "every SlopeEstimate compared by repr: 7 workloads (walk with changing offsets, no cycle / left foot, "
+    "fixed walking mode / right foot / 3 s window, every bad input, explicit joints, small rest batches, "
+    "rejected rest batches, a reset) × (FK, stand-in measure): bit for bit. The body: 4 bodies (nominal, "
+    "deadband + backlash, moving floor, perturbed robot) × 1200 board steps, imu inputs and truth: bit for "
+    "bit. `robovie sim-run --json` before and after on 8 runs (physics: uphill 6° seed 0, hand tilt 8° seed 3, "
+    "flat seed 5, flat seed 1 randomised, uphill 4° seed 2 randomised, sideways 5° seed 4 nominal, downhill 6° "
+    "corrections off, and kinematic flat_then_incline): every number identical but wall_s, rt_factor, cpu_s. "
+    "No new rounding had to be matched: the FK and the quaternion helpers were already plain float math in a "
+    "fixed order, numba keeps it (no fastmath, no FMA contraction); numba has no math.fmod, np.fmod is exact "
+    "as well, and math.fmod(±inf) raising (→ bad_pose) is written out; np.clip is max then min, np.sign 0 at 0.",
+    "- Per call: SlopeEstimator.update as the stage calls it 100 → 11 µs (9×; the kernel itself ~3 µs, the "
+    "rest is the dicts in and the frozen SlopeEstimate out), update_batch 0.8 µs per sample; "
+    "`slope-estimator.on` p90 (the orientation samples) 137 → 40 µs in the pipeline. sim-run 1.23× and "
+    "replay-pipeline 1.24× faster than step 3 in this run.",
+    "- Start: the new kernels load from the cache (start row: +0.03 s CPU over step 3 here). Compiling every "
+    "kernel with no cache (`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline, robovie.slope, "
+    "robovie.physics.body`) took 41 s CPU against 33 s for fusion's alone: +8 s once, at install "
+    "(scripts/setup and the Dockerfile now import the slope and physics modules too).",
+    "- Load during this run: 2 cores; a `robovie tune` study at nice 19 the whole time (idle CPU only) and "
+    "another session's physics grid at nice 5 on both cores (load average 3.7–4.0): wall factors are "
+    "pessimistic, the CPU-time figures are the ones to compare.",
+    "- Not done in this step: the corrector's tick as one kernel — after the slope kernel its tick is ~5 % of a "
+    "sim-run's CPU (725 ticks × ~145 µs of ~1.9 s; 9 % of the profiled loop), less than the bridge cycle (MuJoCo, "
+    "the board, pyusb's path: ~45 %) or the bus contract per message (~15 %), so it was left; "
+    "replay-pipeline on batch paths — slope and corrector form a closed loop there (the slope's FK needs the "
+    "offsets the corrector published a bus hop earlier), so a batch slope path alone cannot replace the loop; "
+    "it needs the corrector compiled too and the loop's bus delays inside the batch.",
+    "- Where the time goes now (cProfile, sim-run uphill 6° seed 0, 3.7 s of event loop profiled): the "
+    "bridge's cycle ~47 % (pyusb's own code path ~0.3 s; the simulated board's handling 1.0 s, of it the "
+    "body's step 0.65 s with `mj_step` 0.31 s, and the IMU model 0.15 s), the bus contract per message "
+    "(publish, encode, validate) ~14 %, the corrector ~9 %, the slope estimator ~7 % (before this step 1.13 "
+    "s of 5.5 s, ~20 %), fusion ~6 %. The 20× target needs the bridge's cycle (the board, the body's "
+    "bookkeeping, pyusb's path: ~1 s) and the per-message bus contract cut, beyond the cores.",
+    "",
+]
 
 
 def main(argv=None) -> int:
