@@ -578,6 +578,10 @@ STEP4 = [
     "kernel with no cache (`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline, robovie.slope, "
     "robovie.physics.body`) took 41 s CPU against 33 s for fusion's alone: +8 s once, at install "
     "(scripts/setup and the Dockerfile now import the slope and physics modules too).",
+    "- `pytest -q tests/unit` (wall, back to back on the same loaded machine, load average 6–7): before this "
+    "step (`97d461a`, 819 tests) 2 min 8 s (122 s CPU), after (839 tests: the 20 new ones of "
+    "tests/unit/test_slope_kernel.py take ~8 s) 2 min 14 s (129 s CPU): the same suite runs as fast as before; "
+    "the unit tests' time is not in the slope or body paths.",
     "- Load during this run: 2 cores; a `robovie tune` study at nice 19 the whole time (idle CPU only) and "
     "another session's physics grid at nice 5 on both cores (load average 3.7–4.0): wall factors are "
     "pessimistic, the CPU-time figures are the ones to compare.",
