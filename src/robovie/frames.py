@@ -26,62 +26,7 @@ import math
 
 import numpy as np
 
-from robovie.jit import njit, numba
-
 GRAVITY_M_S2 = 9.80665
-
-_F8 = numba.float64
-_Q = numba.types.UniTuple(_F8, 4)
-
-
-# -- compiled forms (issue 18): the one source of these formulas; the kernels of the cores
-# call them, and the Python helpers below unpack their argument and call them too.
-@njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(_F8, _F8, _F8, _F8))
-def normalized4_k(w, x, y, z):
-    """(ok, q / |q|); ok false for a zero or non-finite norm."""
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not math.isfinite(n) or n == 0.0:
-        return False, w, x, y, z
-    return True, w / n, x / n, y / n, z / n
-
-
-@njit(_Q(_F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
-def quat_multiply_k(aw, ax, ay, az, bw, bx, by, bz):
-    """Hamilton product a ⊗ b."""
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-@njit(numba.types.UniTuple(_F8, 2)(_F8, _F8, _F8, _F8))
-def roll_pitch_k(w, x, y, z):
-    """(roll_rad, pitch_rad) of a *unit* sensor → earth quaternion (ZYX, yaw discarded)."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    sinp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    return roll, math.asin(sinp)
-
-
-@njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(_F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8))
-def matrix_to_quat_k(r00, r01, r02, r10, r11, r12, r20, r21, r22):
-    """(ok, q) of a rotation matrix (Shepperd's method), normalised, with w ≥ 0."""
-    tr = r00 + r11 + r22
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif r00 > r11 and r00 > r22:
-        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
-        w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif r11 > r22:
-        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
-        w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
-        w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    ok, w, x, y, z = normalized4_k(w, x, y, z)
-    if ok and not w >= 0:
-        w, x, y, z = -w, -x, -y, -z
-    return ok, w, x, y, z
 
 
 # The helpers below run on every sample of every core (issue 18): they unpack to Python
@@ -126,8 +71,12 @@ def quat_multiply(a, b):
     """Hamilton product a ⊗ b of [w, x, y, z] quaternions."""
     aw, ax, ay, az = a.tolist() if type(a) is np.ndarray else a
     bw, bx, by, bz = b.tolist() if type(b) is np.ndarray else b
-    return np.array(quat_multiply_k(float(aw), float(ax), float(ay), float(az),
-                                    float(bw), float(bx), float(by), float(bz)))
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
 
 
 def quat_conjugate(q):
@@ -150,16 +99,30 @@ def matrix_to_quat(R):
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"a rotation matrix is 3x3, not {R.shape}")
-    ok, w, x, y, z = matrix_to_quat_k(*R.ravel().tolist())
-    if not ok:
-        raise ValueError(f"cannot normalise quaternion {np.array([w, x, y, z])!r}")
-    return np.array([w, x, y, z])
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s]
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        q = [(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s]
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        q = [(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s]
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        q = [(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s]
+    q = _normalized4(q)
+    return np.array(q) if q[0] >= 0 else -np.array(q)
 
 
 def roll_pitch_from_quat(q):
     """(roll_rad, pitch_rad) of a sensor → earth quaternion, yaw discarded (ZYX)."""
     w, x, y, z = _normalized4(q)
-    return roll_pitch_k(w, x, y, z)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    sinp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    return roll, math.asin(sinp)
 
 
 def quat_from_roll_pitch(roll_rad, pitch_rad, yaw_rad=0.0):

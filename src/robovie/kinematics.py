@@ -50,7 +50,6 @@ from typing import Mapping
 import numpy as np
 
 from robovie.frames import rot_x, rot_y
-from robovie.jit import njit, numba
 
 
 @dataclass(frozen=True)
@@ -211,69 +210,26 @@ def leg_fk(geom: "LegGeometry", side: str, joints_rad: Mapping[str, float]) -> F
                     _wrap_rad(q1 + g["ankle_roll"]), _wrap_rad(beta))
 
 
-# geometric sign of each leg motor, LEG_JOINTS order (MOTOR_SIGN as arrays, for the kernels)
-SIGN_ROWS = {side: tuple(float(MOTOR_SIGN[side][j]) for j in LEG_JOINTS) for side in SIDES}
-
-_F8 = numba.float64
-
-
-@njit(numba.void(numba.float64[:, ::1], numba.int64, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8,
-                 _F8, _F8, _F8))
-def _chain_row(CH, i, r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2):
-    CH[i, 0], CH[i, 1], CH[i, 2] = r00, r01, r02
-    CH[i, 3], CH[i, 4], CH[i, 5] = r10, r11, r12
-    CH[i, 6], CH[i, 7], CH[i, 8] = r20, r21, r22
-    CH[i, 9], CH[i, 10], CH[i, 11] = p0, p1, p2
-
-
-@njit(numba.void(numba.float64[::1], _F8, _F8, _F8, _F8, _F8, numba.float64[:, ::1]))
-def leg_chain_k(G, hip_roll, hip_pitch, knee, ankle_pitch, ankle_roll, CH):
-    """The leg's chain from the torso down (issue 18: compiled, the one source of the FK):
-    ``G`` = [hip-roll joint x, y, z (m, torso frame), hip roll → pitch, thigh, shank, ankle →
-    sole (m)]; the five *geometric* angles (rad); ``CH`` (5 × 12) receives per point (the
-    hip-roll joint, the hip-pitch joint, the knee, the ankle, the sole point G) the rotation
-    of the link below it (row-major 3×3) and the point (m). The sums are in the order of the
-    plain-float chain it replaced (R @ rot_y(a) column by column), so it rounds alike."""
-    c, s = math.cos(hip_roll), math.sin(hip_roll)
-    r00, r01, r02 = 1.0, 0.0, 0.0
-    r10, r11, r12 = 0.0, c, -s
-    r20, r21, r22 = 0.0, s, c
-    p0, p1, p2 = G[0], G[1], G[2]
-    _chain_row(CH, 0, r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2)
-    h = -G[3]                                 # R @ (link · down) = −link · R[:, 2]
-    p0, p1, p2 = p0 + r02 * h, p1 + r12 * h, p2 + r22 * h
-    for k in range(3):
-        a = hip_pitch if k == 0 else (knee if k == 1 else ankle_pitch)
-        c, s = math.cos(a), math.sin(a)       # R @ rot_y(a)
-        r00, r02 = r00 * c - r02 * s, r00 * s + r02 * c
-        r10, r12 = r10 * c - r12 * s, r10 * s + r12 * c
-        r20, r22 = r20 * c - r22 * s, r20 * s + r22 * c
-        _chain_row(CH, k + 1, r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2)
-        d = -G[4 + k]
-        p0, p1, p2 = p0 + r02 * d, p1 + r12 * d, p2 + r22 * d
-    c, s = math.cos(ankle_roll), math.sin(ankle_roll)   # R @ rot_x(a)
-    r01, r02 = r01 * c + r02 * s, -r01 * s + r02 * c
-    r11, r12 = r11 * c + r12 * s, -r11 * s + r12 * c
-    r21, r22 = r21 * c + r22 * s, -r21 * s + r22 * c
-    _chain_row(CH, 4, r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2)
-
-
-def leg_geometry_row(model, side: str) -> np.ndarray:
-    """``G`` of :func:`leg_chain_k` for one leg of ``model``."""
-    geom = model.leg
-    p = np.asarray(model.hip_roll_position_m(side), dtype=float).tolist()
-    return np.array(p + [geom.hip_roll_to_pitch_m, geom.thigh_m, geom.shank_m, geom.ankle_to_sole_m])
-
-
 def _leg_chain(model, side: str, joints_rad: Mapping[str, float]) -> list[tuple[tuple, list]]:
     """The leg's points from the torso down as plain floats ``[(R, p), ...]``: the hip-roll
     joint, the hip-pitch joint, the knee, the ankle and the sole point G, each with the
-    rotation of the link below it (the last: sole -> torso). :func:`leg_chain_k` computes it."""
+    rotation of the link below it (the last: sole -> torso)."""
+    # plain float math on 3x3 tuples (issue 18: numpy dispatch on 3x3 costs µs per product)
     g = _geometric(side, joints_rad)
-    CH = np.empty((5, 12))
-    leg_chain_k(leg_geometry_row(model, side), g["hip_roll"], g["hip_pitch"], g["knee"],
-                g["ankle_pitch"], g["ankle_roll"], CH)
-    return [((tuple(r[0:3]), tuple(r[3:6]), tuple(r[6:9])), r[9:12]) for r in CH.tolist()]
+    geom = model.leg
+    R = _rx(g["hip_roll"])
+    p = np.asarray(model.hip_roll_position_m(side), dtype=float).tolist()
+    chain = [(R, p)]
+    h = -geom.hip_roll_to_pitch_m           # R @ (link · down) = −link · R[:, 2]
+    p = [p[0] + R[0][2] * h, p[1] + R[1][2] * h, p[2] + R[2][2] * h]
+    for joint, link_m in (("hip_pitch", geom.thigh_m), ("knee", geom.shank_m),
+                          ("ankle_pitch", geom.ankle_to_sole_m)):
+        R = _ry_after(R, g[joint])
+        chain.append((R, p))
+        d = -link_m
+        p = [p[0] + R[0][2] * d, p[1] + R[1][2] * d, p[2] + R[2][2] * d]
+    chain.append((_rx_after(R, g["ankle_roll"]), p))
+    return chain
 
 
 def leg_chain_in_torso(model, side: str, joints_rad: Mapping[str, float]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -294,6 +250,23 @@ def sole_in_torso(model, side: str, joints_rad: Mapping[str, float]):
     """
     R, p = _leg_chain(model, side, joints_rad)[-1]
     return np.array(R), np.array(p)
+
+
+def _rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return ((1.0, 0.0, 0.0), (0.0, c, -s), (0.0, s, c))
+
+
+def _ry_after(R, a):
+    """R @ rot_y(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0] * c - r[2] * s, r[1], r[0] * s + r[2] * c) for r in R)
+
+
+def _rx_after(R, a):
+    """R @ rot_x(a)."""
+    c, s = math.cos(a), math.sin(a)
+    return tuple((r[0], r[1] * c + r[2] * s, -r[1] * s + r[2] * c) for r in R)
 
 
 def leg_joints_rad(model, side: str, joints_deg: Mapping[str, float]) -> dict[str, float]:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from robovie import frames, kinematics
+from robovie import kinematics_kernel as kk
 from robovie.robot_model import load_robot_model
 from robovie.slope import SlopeEstimator, load_slope_config, measure_slope
 from robovie.slope.estimator import CycleMean
@@ -135,6 +136,38 @@ def test_measurement_and_fk_equal_the_python_they_replaced():
             assert frames.matrix_to_quat(R).tolist() == ref.matrix_to_quat(R).tolist()
         assert frames.roll_pitch_from_quat(q) == ref.roll_pitch_from_quat(q)
         assert frames.quat_multiply(q, q[::-1]).tolist() == ref.quat_multiply(q, q[::-1]).tolist()
+
+
+def test_compiled_twins_equal_frames_and_kinematics_bit_for_bit():
+    """robovie.kinematics_kernel against the Python helpers it mirrors (its docstring says why twins)."""
+    rng = np.random.default_rng(7)
+    branches = set()
+    for k in range(3000):
+        q = rng.normal(size=4) * (1e-3 if k % 7 == 0 else 1.0)
+        v = q.tolist()
+        ok, *n = kk.normalized4_k(*v)
+        assert ok and n == frames._normalized4(q)
+        assert kk.roll_pitch_k(*n) == frames.roll_pitch_from_quat(q)
+        b = rng.normal(size=4)
+        assert list(kk.quat_multiply_k(*v, *b.tolist())) == frames.quat_multiply(q, b).tolist()
+        R = frames.quat_to_matrix(q)
+        ok, *m = kk.matrix_to_quat_k(*R.ravel().tolist())
+        assert ok and m == frames.matrix_to_quat(R).tolist()
+        r = R.ravel()
+        branches.add(0 if r[0] + r[4] + r[8] > 0 else (1 if r[0] > r[4] and r[0] > r[8] else (2 if r[4] > r[8] else 3)))
+    assert branches == {0, 1, 2, 3}                  # every case of Shepperd's method seen
+    assert kk.normalized4_k(0.0, 0.0, 0.0, 0.0)[0] is False
+    CH = np.zeros((5, 12))
+    for _ in range(500):
+        j = {a: b + rng.normal(0, 20) for a, b in WALK.joints_deg_at(rng.uniform(0, 2)).items()}
+        for side in ("left", "right"):
+            jr = kinematics.leg_joints_rad(MODEL, side, j)
+            sign = kinematics.MOTOR_SIGN[side]
+            G = np.array(MODEL.hip_roll_position_m(side).tolist() + [MODEL.leg.hip_roll_to_pitch_m, MODEL.leg.thigh_m,
+                                                                     MODEL.leg.shank_m, MODEL.leg.ankle_to_sole_m])
+            kk.leg_chain_k(G, *(sign[n] * jr[n] for n in kinematics.LEG_JOINTS), CH)
+            chain = kinematics._leg_chain(MODEL, side, jr)
+            assert [list(R[0]) + list(R[1]) + list(R[2]) + list(p) for R, p in chain] == CH.tolist()
 
 
 def test_cycle_mean_view_equals_the_deque_over_fsum_resyncs_and_growth():

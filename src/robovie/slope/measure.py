@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from robovie import frames, kinematics
+from robovie import kinematics_kernel as kk
 from robovie.jit import njit, numba
 
 SIDES = ("left", "right")
@@ -32,7 +33,7 @@ def sole_quats_in_torso(model, joints_deg, feet: str = "both"):
 
 
 # MP, the measurement's parameters: per leg (left, right) the chain's geometry G
-# (robovie.kinematics.leg_chain_k) and the five motor signs, then which feet
+# (robovie.kinematics_kernel.leg_chain_k) and the five motor signs, then which feet
 MP_G, MP_SIGN, MP_FEET = 0, 14, 24
 MP_SIZE = 25
 FEET = ("both", "left", "right")
@@ -45,8 +46,12 @@ def measure_params(model, feet: str = "both") -> np.ndarray:
     """MP of :func:`measure_k` for ``model`` and ``feet``."""
     if feet not in FEET:
         raise ValueError(f"feet must be both, left or right, got {feet!r}")
-    rows = [kinematics.leg_geometry_row(model, side).tolist() for side in SIDES]
-    signs = [list(kinematics.SIGN_ROWS[side]) for side in SIDES]
+    rows = []
+    for side in SIDES:       # kinematics_kernel.leg_chain_k's G: the hip-roll joint, then the links
+        g = model.leg
+        rows.append(np.asarray(model.hip_roll_position_m(side), dtype=float).tolist()
+                    + [g.hip_roll_to_pitch_m, g.thigh_m, g.shank_m, g.ankle_to_sole_m])
+    signs = [[float(kinematics.MOTOR_SIGN[side][j]) for j in kinematics.LEG_JOINTS] for side in SIDES]
     return np.array(rows[0] + rows[1] + signs[0] + signs[1] + [float(FEET.index(feet))])
 
 
@@ -55,7 +60,9 @@ def measure_k(MP, LEG, qw, qx, qy, qz, CH):
     """(ok, slope_pitch_rad, slope_roll_rad): :func:`measure_slope` on ``LEG`` = the commanded
     motor angles (deg) of the left leg's five joints then the right's (kinematics.LEG_JOINTS
     order; the unused leg's are not read). ``CH`` is scratch (5 × 12). ok false where the
-    Python path raised (a zero norm, a non-finite slope)."""
+    Python path raised (a zero norm, a non-finite slope). The compiled twin of
+    :func:`sole_quats_in_torso`, the soles' average in one hemisphere and frames' product and
+    angles (robovie.kinematics_kernel says why a twin; tests/unit/test_slope_kernel.py pins it)."""
     feet = int(MP[MP_FEET])
     rw = rx = ry = rz = 0.0
     aw = ax = ay = az = 0.0
@@ -66,10 +73,10 @@ def measure_k(MP, LEG, qw, qx, qy, qz, CH):
         g = MP[MP_G + 7 * side:MP_G + 7 * side + 7]
         sg = MP[MP_SIGN + 5 * side:MP_SIGN + 5 * side + 5]
         b = 5 * side      # kinematics.leg_joints_rad, then the motor → geometric signs
-        kinematics.leg_chain_k(g, sg[0] * math.radians(LEG[b]), sg[1] * math.radians(LEG[b + 1]),
+        kk.leg_chain_k(g, sg[0] * math.radians(LEG[b]), sg[1] * math.radians(LEG[b + 1]),
                                sg[2] * math.radians(LEG[b + 2]), sg[3] * math.radians(LEG[b + 3]),
                                sg[4] * math.radians(LEG[b + 4]), CH)
-        ok, w, x, y, z = frames.matrix_to_quat_k(CH[4, 0], CH[4, 1], CH[4, 2], CH[4, 3], CH[4, 4],
+        ok, w, x, y, z = kk.matrix_to_quat_k(CH[4, 0], CH[4, 1], CH[4, 2], CH[4, 3], CH[4, 4],
                                                  CH[4, 5], CH[4, 6], CH[4, 7], CH[4, 8])
         if not ok:
             return False, math.nan, math.nan
@@ -78,15 +85,15 @@ def measure_k(MP, LEG, qw, qx, qy, qz, CH):
             first = False
         sign = 1.0 if w * rw + x * rx + y * ry + z * rz >= 0 else -1.0
         aw, ax, ay, az = aw + sign * w, ax + sign * x, ay + sign * y, az + sign * z
-    ok, aw, ax, ay, az = frames.normalized4_k(aw, ax, ay, az)
-    ok2, qw, qx, qy, qz = frames.normalized4_k(qw, qx, qy, qz)
+    ok, aw, ax, ay, az = kk.normalized4_k(aw, ax, ay, az)
+    ok2, qw, qx, qy, qz = kk.normalized4_k(qw, qx, qy, qz)
     if not (ok and ok2):
         return False, math.nan, math.nan
-    ew, ex, ey, ez = frames.quat_multiply_k(qw, qx, qy, qz, aw, ax, ay, az)
-    ok, ew, ex, ey, ez = frames.normalized4_k(ew, ex, ey, ez)
+    ew, ex, ey, ez = kk.quat_multiply_k(qw, qx, qy, qz, aw, ax, ay, az)
+    ok, ew, ex, ey, ez = kk.normalized4_k(ew, ex, ey, ez)
     if not ok:
         return False, math.nan, math.nan
-    roll, pitch = frames.roll_pitch_k(ew, ex, ey, ez)
+    roll, pitch = kk.roll_pitch_k(ew, ex, ey, ez)
     if not (math.isfinite(roll) and math.isfinite(pitch)):
         return False, math.nan, math.nan
     return True, pitch, roll
