@@ -579,21 +579,21 @@ STEP4 = [
     "No new rounding had to be matched: the FK and the quaternion helpers were already plain float math in a "
     "fixed order, numba keeps it (no fastmath, no FMA contraction); numba has no math.fmod, np.fmod is exact "
     "as well, and math.fmod(±inf) raising (→ bad_pose) is written out; np.clip is max then min, np.sign 0 at 0.",
-    "- Per call: SlopeEstimator.update as the stage calls it 100 → 11 µs (9×; the kernel itself ~3 µs, the "
-    "rest is the dicts in and the frozen SlopeEstimate out), update_batch 0.8 µs per sample; "
-    "`slope-estimator.on` p90 (the orientation samples) 137 → 40 µs in the pipeline. sim-run 1.23× and "
-    "replay-pipeline 1.24× faster than step 3 in this run.",
-    "- Start: the new kernels load from the cache (start row: +0.03 s CPU over step 3 here). Compiling every "
+    "- Per call: SlopeEstimator.update as the stage calls it 96 → 11.5 µs (8.4×; the kernel itself ~3 µs, the "
+    "rest is the dicts in and the frozen SlopeEstimate out), update_batch 0.75 µs per sample; "
+    "`slope-estimator.on` p90 (the orientation samples) 134 → 40 µs in the pipeline. sim-run 1.17× (6.7× → "
+    "7.9× real time by CPU) and replay-pipeline 1.26× (10.6× → 13.4×) faster than step 3 in this run.",
+    "- Start: the new kernels load from the cache (start row: the same as step 3 within 0.01 s here). Compiling every "
     "kernel with no cache (`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline, robovie.slope, "
     "robovie.physics.body`) took 41 s CPU against 33 s for fusion's alone: +8 s once, at install "
     "(scripts/setup and the Dockerfile now import the slope and physics modules too).",
-    "- `pytest -q tests/unit` (wall, back to back on the same loaded machine, load average 6–7): before this "
-    "step (`97d461a`, 819 tests) 2 min 8 s (122 s CPU), after (839 tests: the 20 new ones of "
-    "tests/unit/test_slope_kernel.py take ~8 s) 2 min 14 s (129 s CPU): the same suite runs as fast as before; "
-    "the unit tests' time is not in the slope or body paths.",
+    "- `pytest -q tests/unit` (wall, on the same loaded machine): before this step (`97d461a`, 819 tests) "
+    "2 min 8 s (122 s CPU, load average 6–7), after (845 tests; the 26 new ones, tests/unit/test_slope_kernel.py "
+    "and test_physics_servo_kernel.py, take ~11 s) 2 min 7 s (118 s CPU, load average 4): the suite's time is "
+    "not in the slope or body paths, and the new tests cost about what the cheaper estimator saves.",
     "- Load during this run: 2 cores; a `robovie tune` study at nice 19 the whole time (idle CPU only) and "
-    "another session's physics grid at nice 5 on both cores (load average 3.7–4.0): wall factors are "
-    "pessimistic, the CPU-time figures are the ones to compare.",
+    "another session's slope table (bench/slopes/run.py, nice 0, both cores; load average 3.9–4.8): wall "
+    "factors are pessimistic, the CPU-time figures are the ones to compare.",
     "- Not done in this step: the corrector's tick as one kernel — after the slope kernel its tick is ~5 % of a "
     "sim-run's CPU (725 ticks × ~145 µs of ~1.9 s; 9 % of the profiled loop), less than the bridge cycle (MuJoCo, "
     "the board, pyusb's path: ~45 %) or the bus contract per message (~15 %), so it was left; "
