@@ -18,7 +18,8 @@ column. Measured in each child:
 - the orientation filter alone (``make_filter``, shipped ``tilt`` and ``full``) per sample
   on 15 s of BROAD trial 01 (gz dropped), beside imufusion's and VQF's ``update`` on the
   same samples (both C/C++ called from Python, per sample);
-- small helpers (quat_normalize, roll_pitch_from_quat, sole_in_torso, the IMU model) per call;
+- small helpers (quat_normalize, roll_pitch_from_quat, sole_in_torso, the IMU model) per call, and
+  SlopeEstimator.update as the slope stage calls it (and update_batch per sample, where the tree has it);
 - ``replay-pipeline`` (``robovie.recorder.replay_pipeline``, the command's function) on an
   MCAP of the walk's raw IMU samples: recording seconds per wall second;
 - ``sim-run --sim physics`` (``run_lockstep``: 6° uphill, seed 0, corrections on, 10 s of
@@ -232,6 +233,52 @@ def helper_costs() -> dict:
     for k, fn in cases.items():
         n = 2000
         out[k] = min(timeit.repeat(fn, number=n, repeat=3, timer=CLOCK)) / n * 1e6
+    out.update(slope_costs(model))
+    return out
+
+
+def slope_costs(model) -> dict:
+    """SlopeEstimator.update as the slope stage calls it (walk pose + offsets in force, the FK
+    measurement), past its initialisation, µs per call; and update_batch per sample where the
+    tree has it (issue 18 step 4)."""
+    import numpy as np
+    from robovie import frames
+    from robovie.slope import SlopeEstimator
+    from robovie.walk import load_walk
+    walk = load_walk("default", model=model)
+    n = 6000
+    t = np.arange(n) * 0.005
+    poses = [walk.pose_at(v) for v in t]
+    q = frames.quat_from_roll_pitch(0.02, -0.07)
+    names = list(SlopeEstimator(model, walk).joint_names) if hasattr(SlopeEstimator, "update_batch") else []
+    off = {"left_ankle_pitch": 1.5, "right_ankle_pitch": 1.5, "left_ankle_roll": -0.5}
+    out = {}
+    best = None
+    for _ in range(3):
+        est = SlopeEstimator(model, walk)
+        for k in range(300):                       # the rest initialisation (200 samples) first
+            est.update(-2.0 + k * 0.005, q, now_s=-2.0 + k * 0.005, offsets_deg={})
+        c0 = CLOCK()
+        for k in range(n):
+            est.update(t[k], q, now_s=t[k], pose=poses[k], offsets_deg=off)
+        d = (CLOCK() - c0) / n * 1e6
+        best = d if best is None else min(best, d)
+    out["SlopeEstimator.update (walk pose + offsets, FK)"] = best
+    if names:
+        Q = np.tile(q, (n, 1))
+        PI = np.array([p[0] for p in poses])
+        PS = np.array([p[1] for p in poses])
+        OFF = np.array([[off.get(nm, 0.0) for nm in names]] * n)
+        best = None
+        for _ in range(3):
+            est = SlopeEstimator(model, walk)
+            for k in range(300):
+                est.update(-2.0 + k * 0.005, q, now_s=-2.0 + k * 0.005, offsets_deg={})
+            c0 = CLOCK()
+            est.update_batch(t, Q, t, pose_index=PI, pose_since_s=PS, offsets_deg=OFF)
+            d = (CLOCK() - c0) / n * 1e6
+            best = d if best is None else min(best, d)
+        out["SlopeEstimator.update_batch per sample"] = best
     return out
 
 
@@ -417,7 +464,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
     L += ["## What each step did, and where the time goes now", "",
           "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
           "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
-          "- Step 2 (`f6349bf`, the prev column): every schema validates through per-field functions built once (an "
+          "- Step 2 (`f6349bf`): every schema validates through per-field functions built once (an "
           "accepting path that only takes what is plainly valid; anything else goes to the full check, "
           "which gives the verdict and its message: same refusals, tests/unit/test_bus_fast_validate.py), "
           "the publisher name and derived id cached; the tilt EKF and the Madgwick thesis/full steps "
@@ -434,7 +481,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3
+    L += STEP3 + STEP4
     return "\n".join(L)
 
 
@@ -480,6 +527,85 @@ STEP3 = [
     "sim-run's 20× need those compiled or batched (the slope measurement with its FK as one kernel, a "
     "batch path for slope / corrector, MCAP written in bulk), not more fusion work: putting replay-pipeline's "
     "fusion stage on `process_batch` would gain at most the ~5 % it costs.",
+    "",
+]
+
+STEP4 = [
+    "## Step 4: the slope estimator's whole update as one compiled kernel; the physics body's servo model compiled",
+    "",
+    "In the tables above the prev column is step 3 (`97d461a`, main before this step) and now is step 4; "
+    "the figures quoted in the paragraphs of steps 1–3 are from their own runs.",
+    "",
+    "- `robovie.slope.kernel.update_k` is SlopeEstimator.update without the objects: the input checks (time, "
+    "orientation, age, order), the auto mode with its noise switch, the command (the walk's periodic spline at "
+    "the pose's time, or the standing pose, plus the offsets in force), the §7.1.4 measurement with the legs' "
+    "forward kinematics (`slope.measure.measure_k` over `kinematics_kernel.leg_chain_k` and its quaternion "
+    "kernels), the bad-input counts, the rest initialisation's collection, the two scalar Kalman filters "
+    "(`slope.kalman.kf_predict` / `kf_update`), the gait-cycle mean (`kernel.cycle_add`, its window a ring "
+    "buffer with the same math.fsum resync every 1024 adds) and the readiness, in one numba call. The classes "
+    "(SlopeKalman, RestInitializer, CycleMean, SlopeEstimator) are views over its state arrays and the same "
+    "kernels. One exception to one source per algorithm, on purpose: the leg chain and the four quaternion "
+    "helpers the measurement needs (`robovie/kinematics_kernel.py`) are compiled twins of "
+    "`kinematics._leg_chain` and of frames' helpers, which stay plain Python: frames and kinematics are "
+    "imported by the bus contract (bus → robot_model → kinematics → frames), so compiling them there loaded "
+    "numba in every process and tool (`import robovie.robot_model` 0.2 → 1.1 s wall, measured); tests/unit/test_slope_kernel.py "
+    "pins each twin to its Python bit for bit (every branch of Shepperd's method seen). Left in Python: the "
+    "message's dicts into arrays, the SlopeEstimate it returns, a stand-in `measure=` (tests; the kernel is "
+    "split around it: `pre_k`, `post_k`), and the verdict on a full rest batch (numpy's percentile, mean and "
+    "variance, once per 200 samples: the kernel returns NEED_INIT and the class finishes the sample), so those "
+    "round as before.",
+    "- `SlopeEstimator.update_batch(t, quat, now, pose_index=, pose_since_s=, offsets_deg=)` loops the same "
+    "kernel over arrays (offsets per sample as an N × joints array) and continues from / into the live "
+    "state; tests/unit/test_slope_kernel.py shows batch == per-sample bit for bit, bad inputs, window growth "
+    "and the rest batch included.",
+    "- Physics body (`PhysicsBody._physics_step`): the servo model (sensed position in the backlash, error, "
+    "deadband, saturated P law) was ~25 µs of numpy on 17 values around each ~30 µs `mj_step`; "
+    "`physics.body.servo_ctrl_k` reads `qpos` and writes `ctrl` (numpy views into MjData) in one call "
+    "(~3 µs; robovie.physics is imported only where MuJoCo runs, so this kernel loads nowhere else). The "
+    "fixed floor's plane matrix in the fall check is built once. MuJoCo is still the physics "
+    "and the bridge still talks to the simulated board through pyusb's own code path.",
+    "- Equal results: the golden traces (tests/golden) pass unregenerated. The new estimator against the "
+    "Python it replaced (kept only as the test's reference, tests/unit/slope_reference.py), every field of "
+    "every SlopeEstimate compared by repr: 7 workloads (walk with changing offsets, no cycle / left foot, "
+    "fixed walking mode / right foot / 3 s window, every bad input, explicit joints, small rest batches, "
+    "rejected rest batches, a reset) × (FK, stand-in measure): bit for bit. The body: 4 bodies (nominal, "
+    "deadband + backlash, moving floor, perturbed robot) × 1200 board steps, imu inputs and truth: bit for "
+    "bit (tests/unit/test_physics_servo_kernel.py: the kernel against the numpy model it replaced, zeros' "
+    "signs included, and a body stepped with each). `robovie sim-run --json` before and after on 8 runs (physics: uphill 6° seed 0, hand tilt 8° seed 3, "
+    "flat seed 5, flat seed 1 randomised, uphill 4° seed 2 randomised, sideways 5° seed 4 nominal, downhill 6° "
+    "corrections off, and kinematic flat_then_incline) and against main's tree on 4 more (hand tilt 10° seed 7, "
+    "downhill 8° seed 11 and sideways 6° seed 9 with `--set corrector:gains.c_walking=0.02`, all randomised, "
+    "flat_then_incline seed 2): every number identical but wall_s, rt_factor, cpu_s. "
+    "No new rounding had to be matched: the FK and the quaternion helpers were already plain float math in a "
+    "fixed order, numba keeps it (no fastmath, no FMA contraction); numba has no math.fmod, np.fmod is exact "
+    "as well, and math.fmod(±inf) raising (→ bad_pose) is written out; np.clip is max then min, np.sign 0 at 0.",
+    "- Per call: SlopeEstimator.update as the stage calls it 96 → 11.5 µs (8.4×; the kernel itself ~3 µs, the "
+    "rest is the dicts in and the frozen SlopeEstimate out), update_batch 0.75 µs per sample; "
+    "`slope-estimator.on` p90 (the orientation samples) 134 → 40 µs in the pipeline. sim-run 1.17× (6.7× → "
+    "7.9× real time by CPU) and replay-pipeline 1.26× (10.6× → 13.4×) faster than step 3 in this run.",
+    "- Start: the new kernels load from the cache (start row: the same as step 3 within 0.01 s here). Compiling every "
+    "kernel with no cache (`NUMBA_CACHE_DIR` empty, `import robovie.fusion.pipeline, robovie.slope, "
+    "robovie.physics.body`) took 41 s CPU against 33 s for fusion's alone: +8 s once, at install "
+    "(scripts/setup and the Dockerfile now import the slope and physics modules too).",
+    "- `pytest -q tests/unit` (wall, on the same loaded machine): before this step (`97d461a`, 819 tests) "
+    "2 min 8 s (122 s CPU, load average 6–7), after (845 tests; the 26 new ones, tests/unit/test_slope_kernel.py "
+    "and test_physics_servo_kernel.py, take ~11 s) 2 min 7 s (118 s CPU, load average 4): the suite's time is "
+    "not in the slope or body paths, and the new tests cost about what the cheaper estimator saves.",
+    "- Load during this run: 2 cores; a `robovie tune` study at nice 19 the whole time (idle CPU only) and "
+    "another session's slope table (bench/slopes/run.py, nice 0, both cores; load average 3.9–4.8): wall "
+    "factors are pessimistic, the CPU-time figures are the ones to compare.",
+    "- Not done in this step: the corrector's tick as one kernel — after the slope kernel its tick is ~5 % of a "
+    "sim-run's CPU (725 ticks × ~145 µs of ~1.9 s; 9 % of the profiled loop), less than the bridge cycle (MuJoCo, "
+    "the board, pyusb's path: ~45 %) or the bus contract per message (~15 %), so it was left; "
+    "replay-pipeline on batch paths — slope and corrector form a closed loop there (the slope's FK needs the "
+    "offsets the corrector published a bus hop earlier), so a batch slope path alone cannot replace the loop; "
+    "it needs the corrector compiled too and the loop's bus delays inside the batch.",
+    "- Where the time goes now (cProfile, sim-run uphill 6° seed 0, 3.7 s of event loop profiled): the "
+    "bridge's cycle ~47 % (pyusb's own code path ~0.3 s; the simulated board's handling 1.0 s, of it the "
+    "body's step 0.65 s with `mj_step` 0.31 s, and the IMU model 0.15 s), the bus contract per message "
+    "(publish, encode, validate) ~14 %, the corrector ~9 %, the slope estimator ~7 % (before this step 1.13 "
+    "s of 5.5 s, ~20 %), fusion ~6 %. The 20× target needs the bridge's cycle (the board, the body's "
+    "bookkeeping, pyusb's path: ~1 s) and the per-message bus contract cut, beyond the cores.",
     "",
 ]
 
