@@ -23,7 +23,7 @@ UP = frames.quat_from_roll_pitch(0.0, 0.0)
 SHIPPED_ON = ("gyro_ankle_roll_rad_per_rad_s",)   # the terms shipped on (bench/results/terms.md)
 GAINS = ("gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
          "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
-         "torso_pitch_integral_deg_per_deg_s")
+         "torso_pitch_integral_deg_per_deg_s", "sagittal_ankle_pitch_deg_per_deg")
 
 
 def est(pitch=0.0, roll=0.0, ready=True):
@@ -174,6 +174,29 @@ def test_lateral_term_answers_the_torso_roll_beyond_the_dead_band():
     o, _ = run(corrector(**{**base, "lateral_ankle_roll_deg_per_deg": 0.5, "lateral_deadband_deg": 1.0}), 60,
                q=q_of(0.8, 0.0))
     assert o.offsets_deg == o0.offsets_deg                    # inside the dead-band: nothing
+
+
+def test_sagittal_term_answers_the_torso_pitch_beyond_the_dead_band():
+    """Leaning forward 4° (frames pitch +) walking: both ankle pitches turn by (4 − 1.5)·0.5 the
+    way the slope term turns them for a plane falling away ahead (which pitches the feet-flat
+    torso forward too); inside the dead-band nothing; leaning back the other way."""
+    base = dict.fromkeys(GAINS, 0.0)
+    on = {**base, "sagittal_ankle_pitch_deg_per_deg": 0.5, "sagittal_deadband_deg": 1.5}
+    c0, c = corrector(**base), corrector(**on)
+    o0, _ = run(c0, 60, q=q_of(0.0, 4.0))
+    o, _ = run(c, 60, q=q_of(0.0, 4.0))
+    for s in ("left", "right"):
+        d = _geometric(c, o, "ankle_pitch")[s] - _geometric(c0, o0, "ankle_pitch")[s]
+        assert d == pytest.approx(0.5 * 2.5, abs=1e-6)
+    s_ref, _ = run(corrector(walking=False, **base), 300, slope=est(pitch=5.0), pose=None)
+    assert all(v > 1.0 for v in _geometric(c0, s_ref, "ankle_pitch").values())   # the slope term's sense
+    o0, _ = run(corrector(**base), 60, q=q_of(0.0, -4.0))
+    o, _ = run(corrector(**on), 60, q=q_of(0.0, -4.0))
+    assert _geometric(c, o, "ankle_pitch")["left"] - _geometric(c0, o0, "ankle_pitch")["left"] == \
+        pytest.approx(-0.5 * 2.5, abs=1e-6)
+    o0, _ = run(corrector(**base), 60, q=q_of(0.0, 1.2))
+    o, _ = run(corrector(**on), 60, q=q_of(0.0, 1.2))
+    assert o.offsets_deg == o0.offsets_deg
 
 
 def test_terms_are_capped_by_balance_max_deg():

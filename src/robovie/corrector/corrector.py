@@ -59,14 +59,16 @@ _NUMERIC = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_befor
             "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
             "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
             "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
-            "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg")
+            "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg",
+            "sagittal_ankle_pitch_deg_per_deg", "sagittal_deadband_deg")
 # the balance terms' gains: each drives one joint kind of both legs from one input
 _BALANCE_GAINS = {"gyro_ankle_pitch_rad_per_rad_s": ("ankle_pitch", "rate_y"),
                   "gyro_hip_pitch_rad_per_rad_s": ("hip_pitch", "rate_y"),
                   "gyro_ankle_roll_rad_per_rad_s": ("ankle_roll", "rate_x"),
                   "gyro_hip_roll_rad_per_rad_s": ("hip_roll", "rate_x"),
                   "lateral_ankle_roll_deg_per_deg": ("ankle_roll", "roll"),
-                  "lateral_hip_roll_deg_per_deg": ("hip_roll", "roll")}
+                  "lateral_hip_roll_deg_per_deg": ("hip_roll", "roll"),
+                  "sagittal_ankle_pitch_deg_per_deg": ("ankle_pitch", "pitch")}
 
 
 @dataclass(frozen=True, slots=True)
@@ -350,7 +352,7 @@ class Corrector:
         p = self.params
         geo = dict.fromkeys(("ankle_pitch", "hip_pitch", "ankle_roll", "hip_roll"), 0.0)
         rates = self._rates(orient)
-        src = {"roll": roll_deg, "rate_x": rates and rates[0], "rate_y": rates and rates[1]}
+        src = {"roll": roll_deg, "pitch": pitch_deg, "rate_x": rates and rates[0], "rate_y": rates and rates[1]}
         note = ""
         for key, (joint, inp) in _BALANCE_GAINS.items():
             g = p[key]
@@ -360,8 +362,12 @@ class Corrector:
             if x is None:
                 note = "no valid rate: gyro damping off"
                 continue
-            geo[joint] += (lateral_balance_deg(x, g, p["lateral_deadband_deg"]) if inp == "roll"
-                           else rate_damping_deg(x, g))
+            if inp == "roll":
+                geo[joint] += lateral_balance_deg(x, g, p["lateral_deadband_deg"])
+            elif inp == "pitch":     # the same law in pitch: frames pitch + = leaning forward
+                geo[joint] += lateral_balance_deg(x, g, p["sagittal_deadband_deg"])
+            else:
+                geo[joint] += rate_damping_deg(x, g)
         per_side = {s: dict(geo) for s in SIDES}
         ki = p["torso_pitch_integral_deg_per_deg_s"]
         if ki > 0.0 and cmd is not None:

@@ -19,7 +19,8 @@ LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_be
                "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
                "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
                "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
-               "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg")
+               "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg",
+               "sagittal_ankle_pitch_deg_per_deg", "sagittal_deadband_deg")
 
 
 class CorrectorStage:
