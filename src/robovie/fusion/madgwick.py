@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from robovie.jit import njit, numba
+from robovie.kinematics_kernel import normalized4_k
 from robovie.fusion.settings import FilterSettings
 from robovie.fusion.tilt_ekf import _advance_kernel, _project_into
 
@@ -73,13 +74,8 @@ def _gyro_rate_k(w, x, y, z, gx, gy, gz):
             0.5 * (w * gz + x * gy - y * gx))
 
 
-@njit(numba.types.Tuple((numba.boolean, _F8, _F8, _F8, _F8))(_F8, _F8, _F8, _F8))
-def _normalise4_k(a, b, c, d):
-    """(ok, the unit quaternion); not ok: zero or non-finite norm."""
-    n = math.sqrt(a * a + b * b + c * c + d * d)
-    if not math.isfinite(n) or n == 0.0:
-        return False, a, b, c, d
-    return True, a / n, b / n, c / n, d / n
+# (ok, the unit quaternion); not ok: zero or non-finite norm. The compiled quaternion helpers' one copy.
+_normalise4_k = normalized4_k
 
 
 def _normalise4(a, b, c, d):
