@@ -176,8 +176,11 @@ def main(argv=None) -> int:
             ap.error("--duration must be > 0")
         run_cfg["duration_s"] = float(args.duration)
     if args.hold is not None:
-        if not args.hold >= 0:
-            ap.error("--hold must be >= 0 s")
+        from robovie.sim.factory import sim_config
+        try:
+            sim_config([f"sim.hold_s={args.hold}"])        # config/sim.toml's own check of hold_s
+        except ConfigError as e:
+            ap.error(f"--hold: {e}")
         run_cfg["hold_s"] = float(args.hold)
     try:
         seeds = parse_seeds(args.seeds if args.seeds is not None else run_cfg["seeds"], seed_sets())

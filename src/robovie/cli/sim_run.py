@@ -51,6 +51,7 @@ def _fmt(x, unit="", nd=2):
 def run(args) -> int:
     from robovie.config import ConfigError
     from robovie.physics.lockstep import run_lockstep
+    from robovie.sim.factory import sim_config
     from robovie.stages.config import PIPELINE, pipeline_configs
 
     if not (args.duration > 0 and math.isfinite(args.duration)):
@@ -69,10 +70,12 @@ def run(args) -> int:
     except ConfigError as e:
         print(f"robovie sim-run: --set: {e}", file=sys.stderr)
         return 2
-    if args.hold is not None and not (args.hold >= 0 and math.isfinite(args.hold)):
-        print(f"robovie sim-run: --hold must be a time >= 0 s, not {args.hold}", file=sys.stderr)
-        return 2
     sim_overrides = [] if args.hold is None else [f"sim.hold_s={args.hold}"]
+    try:
+        sim_config(sim_overrides)                       # config/sim.toml's own check of hold_s
+    except ConfigError as e:
+        print(f"robovie sim-run: --hold: {e}", file=sys.stderr)
+        return 2
     s = run_lockstep(args.scenario, args.seed, slope_deg=args.slope, corrections=args.corrections == "on",
                      duration_s=args.duration, overrides=overrides, body=args.sim, robot=args.robot,
                      sim_overrides=sim_overrides)

@@ -13,6 +13,7 @@ service's own config), so a board built in process is the board ``robovie up`` r
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 
@@ -91,7 +92,7 @@ def validate_sim_config(cfg: dict) -> None:
     require(cfg, "sim.truth_hz", 0 < s["truth_hz"] <= 1000, "must be in (0, 1000]")
     require(cfg, "sim.stand_s", s["stand_s"] >= 0, "must be >= 0")
     require(cfg, "sim.blend_s", s["blend_s"] >= 0, "must be >= 0")
-    require(cfg, "sim.hold_s", s["hold_s"] >= 0, "must be >= 0 (0: no hand)")
+    require(cfg, "sim.hold_s", 0 <= s["hold_s"] < math.inf, "must be a time >= 0 s (0: no hand)")
     require(cfg, "sim.servo_units_per_deg", s["servo_units_per_deg"] >= 0, "must be >= 0 (0: the robot model's)")
     from robovie.sim.server import FAULTS
     require(cfg, "sim.usb_fault", s["usb_fault"] in FAULTS, f"must be one of {', '.join(FAULTS)}")
