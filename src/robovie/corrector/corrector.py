@@ -52,7 +52,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-_NUMERIC = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
+NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
             "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s",
             # balance terms beyond the thesis (issue 19); 0 = the thesis
@@ -175,7 +175,7 @@ class Corrector:
         self._smooth.c = float(new["c"])
 
     def _validate(self, p: dict) -> None:
-        for k in _NUMERIC:
+        for k in NUMERIC_PARAMS:
             if k not in p:
                 raise ValueError(f"{k}: missing")
             try:

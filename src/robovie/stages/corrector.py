@@ -6,21 +6,14 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 from robovie import bus
-from robovie.corrector.corrector import Corrector
+from robovie.corrector.corrector import NUMERIC_PARAMS, Corrector
 from robovie.robot_model import load_robot_model
 from robovie.stages.pose import PoseTracker
 from robovie.walk import load_walk
 
-# run-time parameters a lab may change (corrector set KEY=VALUE); bounds live in the core
-LIVE_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
-               "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s",
-               "ramp_in_s", "fall_tilt_deg", "fall_clear_deg", "arm_input", "before_slope_ready",
-               # balance terms beyond the thesis (issue 19)
-               "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
-               "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
-               "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
-               "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg",
-               "sagittal_ankle_pitch_deg_per_deg", "sagittal_deadband_deg")
+# run-time parameters a lab may change (corrector set KEY=VALUE): the core's numeric parameters
+# but its tick (the motor loop's clock, fixed at start), and its two modes; bounds live in the core
+LIVE_PARAMS = tuple(k for k in NUMERIC_PARAMS if k != "tick_s") + ("arm_input", "before_slope_ready")
 
 
 class CorrectorStage:
