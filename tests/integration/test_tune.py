@@ -118,3 +118,18 @@ def test_a_cut_off_trial_runs_again_with_its_values(tmp_path, sig, rc):
     (t,) = _complete(tmp_path)
     assert t.user_attrs["origin"] == "trial 0 again (cut off)"
     assert t.params == pytest.approx(shipped_values(load_space(load_tune_config())))
+
+
+def test_a_result_file_that_is_the_config_file_is_refused(tmp_path):
+    """s.journal + s.toml: the default result path is the config itself; refused, config kept."""
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(TINY)
+    argv = _argv(tmp_path, 1)
+    argv[argv.index("--config") + 1] = str(cfg)
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "is the --config file" in r.stderr
+    assert cfg.read_text() == TINY                       # the search is not overwritten
+    assert not (tmp_path / "s.journal").exists()          # nothing ran
+    r = subprocess.run(argv + ["--out", str(tmp_path / "s.journal")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "is the --study file" in r.stderr

@@ -75,6 +75,14 @@ def run(args) -> int:
         print("robovie tune: --trials must be >= 1", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.study).with_suffix(".toml")
+    # The default result path is the study's name with .toml, which is also the natural name
+    # for its search config (s2.journal + s2.toml): the first result would overwrite the search
+    # and the next resume would refuse it. Refused before anything runs.
+    for what, other in (("--config", args.config), ("--study", args.study)):
+        if other is not None and out.resolve() == Path(other).resolve():
+            print(f"robovie tune: the result file {out} is the {what} file: the result would overwrite it; "
+                  f"give another --out", file=sys.stderr)
+            return 2
     # Ctrl-C and a stop (kill, systemd, docker stop) both cut the trial cleanly: it is queued to
     # run again. Set here explicitly: a shell's background job starts with SIGINT ignored.
     import signal
