@@ -47,7 +47,7 @@ from robovie import frames
 from robovie.corrector import load_corrector_config
 from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
                                     arm_roll_right_deg, clamp_abs, lateral_balance_deg,
-                                    raise_height_m, rate_damping_deg, stance_sides,
+                                    gait_lag_step, raise_height_m, rate_damping_deg, stance_sides,
                                     torso_pitch_integral_step)
 
 SIDES = ("left", "right")
@@ -60,7 +60,10 @@ NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c
             "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
             "lateral_deadband_deg", "balance_max_deg", "max_rate_rad_s", "torso_pitch_integral_deg_per_deg_s",
             "torso_pitch_deadband_deg", "stance_tolerance_m", "wide_stance_deg_per_deg", "wide_stance_max_deg",
-            "sagittal_ankle_pitch_deg_per_deg", "sagittal_deadband_deg")
+            "sagittal_ankle_pitch_deg_per_deg", "sagittal_deadband_deg",
+            # phase modulation through the offsets (issue 19); 0 = the thesis
+            "gait_slow_s_per_deg_s", "gait_slow_deadband_deg", "gait_double_support_s", "gait_steep_deg",
+            "gait_catch_up", "gait_lag_max_s")
 # the balance terms' gains: each drives one joint kind of both legs from one input
 _BALANCE_GAINS = {"gyro_ankle_pitch_rad_per_rad_s": ("ankle_pitch", "rate_y"),
                   "gyro_hip_pitch_rad_per_rad_s": ("hip_pitch", "rate_y"),
@@ -158,6 +161,9 @@ class Corrector:
         self._fallen = False
         self._last_cmd = dict(self.erect_deg)
         self._pitch_integral_deg = 0.0   # the stance hip's torso-pitch integral (walking, fresh inputs only)
+        self._lag_s = 0.0                # phase modulation: the legs play the walk this far behind the board's
+        self._ds_held_s = 0.0            # how long the current double support has been held
+        self._walk_t = None              # the board's walk time this tick (None standing)
 
     def set_enabled(self, enabled: bool) -> None:
         """Switch corrections on/off; off ramps the offsets to zero over ramp_s."""
@@ -272,6 +278,7 @@ class Corrector:
 
     def _commanded(self, pose):
         """(commanded joints deg for all joints, reason) — the walk at this instant (§8.5)."""
+        self._walk_t = None
         if pose is None:
             return self.erect_deg, ""
         if self.walk is None:
@@ -288,7 +295,41 @@ class Corrector:
             return self._last_cmd, "pose invalid"
         if not all(math.isfinite(v) for v in cmd.values()):
             return self._last_cmd, "pose invalid"
+        self._walk_t = t
         return cmd, ""
+
+    def _walk_pose(self, t_s):
+        raw = self.walk.joints_deg_at(t_s)
+        return {n: float(raw.get(n, self.erect_deg[n])) for n in self.names}
+
+    def _warp(self, cmd, pitch_deg, slope_pitch_deg, dt):
+        """Phase modulation (issue 19): the pose the legs should play, the walk ``lag`` s behind
+        the board's (laws.gait_lag_step), and its new lag. ``cmd`` itself when there is no lag
+        (every gain 0 = the thesis: nothing computed)."""
+        p = self.params
+        k, ds = p["gait_slow_s_per_deg_s"], p["gait_double_support_s"]
+        if k == 0.0 and ds == 0.0 and self._lag_s == 0.0:
+            return cmd
+        dt = min(dt, 2.0 * p["tick_s"])                     # a long pause does not jump the phase
+        warped = cmd if self._lag_s == 0.0 else self._walk_pose(self._walk_t - self._lag_s)
+        hold = False
+        if ds > 0.0 and abs(slope_pitch_deg) >= p["gait_steep_deg"]:
+            # steep ground: each double support (both commanded soles down) lasts ds longer;
+            # the swing after it plays faster to repay it (the board's cycle time is fixed)
+            dz = {s: self._kin.leg_fk(self.model.leg, s, self._kin.leg_joints_rad(self.model, s, warped)).dz_m
+                  for s in SIDES}
+            if len(stance_sides(dz, p["stance_tolerance_m"])) == len(SIDES):
+                hold = self._ds_held_s < ds
+                self._ds_held_s += dt if hold else 0.0
+            else:
+                self._ds_held_s = 0.0
+        else:
+            self._ds_held_s = 0.0
+        self._lag_s = gait_lag_step(self._lag_s, -pitch_deg, k, p["gait_slow_deadband_deg"], hold,
+                                    p["gait_catch_up"], dt, p["gait_lag_max_s"])
+        if self._lag_s == 0.0:
+            return cmd
+        return self._walk_pose(self._walk_t - self._lag_s)
 
     # -- corrections ----------------------------------------------------------------------
     def _corrections(self, cmd, sp, sr, theta, phi, walking=False):
@@ -464,7 +505,15 @@ class Corrector:
             else:
                 sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
             try:
-                raw, side, dh, note = self._corrections(cmd, sp, sr, theta, phi, walking=gait)
+                # phase modulation: the legs play the walk lag s late (frames pitch + = forward,
+                # so −pitch is the backward tip); standing, the lag is repaid at once
+                played = self._warp(cmd, math.degrees(pitch_t), sp, dt) if gait else cmd
+                if not gait:
+                    self._lag_s, self._ds_held_s = 0.0, 0.0
+                raw, side, dh, note = self._corrections(played, sp, sr, theta, phi, walking=gait)
+                if played is not cmd:
+                    for n in self.names:
+                        raw[n] += played[n] - cmd[n]
                 if not all(math.isfinite(v) for v in raw.values()):
                     raise ValueError("non-finite offsets")
             except Exception as e:  # noqa: BLE001 - kinematics failure: stop correcting
@@ -476,7 +525,7 @@ class Corrector:
                     # no bias removal, and it ran away (−5 rad/s against a true ±1) once the terms moved the
                     # robot in the stand-to-walk blend (randomised seed 6, flat: fell standing); OP3 and
                     # B-Human also balance their walk, not the stand
-                    bal, bal_note = self._balance(orient, math.degrees(roll_t), math.degrees(pitch_t), cmd, dt)
+                    bal, bal_note = self._balance(orient, math.degrees(roll_t), math.degrees(pitch_t), played, dt)
                     balanced = True
         if not balanced:
             self._pitch_integral_deg = 0.0   # standing, or a bad tick: the integral starts again from zero

@@ -115,3 +115,30 @@ def stance_sides(foot_dz_m: dict, tolerance_m: float) -> tuple:
 def clamp_abs(x: float, cap: float) -> float:
     """x limited to ±cap."""
     return max(-cap, min(cap, x))
+
+
+def gait_lag_step(lag_s: float, back_deg: float, slow_s_per_deg_s: float, deadband_deg: float, hold: bool,
+                  catch_up: float, dt_s: float, max_lag_s: float) -> float:
+    """Phase modulation through the offsets (issue 19; B-Human slows its gait when the torso
+    tips back). The board's walk cannot be slowed (§2: a pose cannot be interrupted or
+    parameterised), but the legs can play the walk ``lag_s`` behind it: offset = walk(t − lag)
+    − walk(t). Here the lag's next value:
+
+    * ``hold`` (a double support lengthened on steep ground): the legs' walk time stops, the
+      lag grows by dt;
+    * else the torso pitched back ``back_deg`` beyond ±deadband_deg: the legs' walk plays
+      slower, the lag grows by slow_s_per_deg_s × (back − deadband) per second, at most 1 (the
+      walk never plays backward);
+    * else the lag is repaid: the legs' walk plays ``1 + catch_up`` times as fast.
+
+    Held to [0, max_lag_s]: the legs never run more than that behind the board's walk, so
+    the warp's offsets stay bounded and a stuck input cannot drift the phase."""
+    if hold:
+        rate = 1.0
+    else:
+        rate = min(1.0, slow_s_per_deg_s * max(0.0, back_deg - deadband_deg))
+    if rate > 0.0:
+        lag_s += rate * dt_s
+    else:
+        lag_s -= catch_up * dt_s
+    return max(0.0, min(max_lag_s, lag_s))
