@@ -46,13 +46,13 @@ import numpy as np
 from robovie import frames
 from robovie.corrector import load_corrector_config
 from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
-                                    arm_roll_right_deg, clamp_abs, lateral_balance_deg,
+                                    arm_roll_right_deg, clamp_abs, dead_band, lateral_balance_deg,
                                     gait_lag_step, raise_height_m, rate_damping_deg, stance_sides,
                                     torso_pitch_integral_step)
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
+NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_fast", "c_walking_band_deg", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
             "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s",
             # balance terms beyond the thesis (issue 19); 0 = the thesis
@@ -202,6 +202,9 @@ class Corrector:
         if p.get("before_slope_ready") not in BEFORE_SLOPE_READY:
             raise ValueError(f"before_slope_ready: must be one of {', '.join(BEFORE_SLOPE_READY)}, "
                              f"got {p.get('before_slope_ready')!r}")
+        if p["c_walking"] + p["c_walking_fast"] > 1.0:
+            raise ValueError(f"c_walking_fast: {p['c_walking_fast']} + c_walking ({p['c_walking']}) must be ≤ 1 "
+                             f"(the slope drivers would overshoot the estimate)")
         if p["c_r"] < p["c_b"]:
             raise ValueError(f"c_r: {p['c_r']} must be ≥ c_b ({p['c_b']}) (§7.1.4: one arm does the roll)")
         if p["fall_clear_deg"] >= p["fall_tilt_deg"]:
@@ -503,7 +506,19 @@ class Corrector:
                 _, _, theta, phi = self._smooth.step((y_sp, y_sr, theta, phi))
                 self._smooth.y[0], self._smooth.y[1] = sp, sr
             else:
+                y_sp, y_sr = self._smooth.y[0], self._smooth.y[1]
+                x_sp, x_sr = sp, sr
                 sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
+                fast = p["c_walking_fast"]
+                if gait and fast > 0.0:
+                    # issue 19, a faster answer to a tilting plane: eq. 7.6 keeps filtering the
+                    # small differences (the sway, the estimate's noise) at c_walking, and the part
+                    # of the slope driver's difference beyond ±c_walking_band_deg is followed at
+                    # c_walking + c_walking_fast (≤ 1: no overshoot)
+                    band = p["c_walking_band_deg"]
+                    sp += fast * dead_band(x_sp - y_sp, band)
+                    sr += fast * dead_band(x_sr - y_sr, band)
+                    self._smooth.y[0], self._smooth.y[1] = sp, sr
             try:
                 # phase modulation: the legs play the walk lag s late (frames pitch + = forward,
                 # so −pitch is the backward tip); standing, the lag is repaid at once
