@@ -33,13 +33,16 @@ import numpy as np
 from robovie import kinematics
 from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
 from robovie.jit import njit, numba
+from robovie.kinematics_kernel import matrix_to_quat_k, normalized4_k
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
 from robovie.sim.body import plane_matrix
 
 SIDES = ("left", "right")
 
 _A1 = numba.float64[::1]
+_A2 = numba.float64[:, ::1]
 _F8 = numba.float64
+_I8 = numba.int64
 
 
 @njit(numba.void(_A1, numba.int32[::1], _A1, _A1, _A1, _A1, _A1, _F8, _F8, _A1, numba.int64[::1]))
@@ -71,6 +74,35 @@ def servo_ctrl_k(qpos, qadr, sensed, target, cal_offset, kp, tau_max, deadband, 
         u = u if u > lo or math.isnan(u) else lo
         u = u if u < hi or math.isnan(u) else hi
         ctrl[act[i]] = u
+
+
+@njit(_F8(_A2, _I8, _A1, _A1))
+def height_k(xpos, body, normal, origin):
+    """Height of ``body``'s origin (MuJoCo's ``xpos`` row) above the plane through ``origin``
+    with unit ``normal``: ``normal @ (p - origin)``, summed in numpy's order for 3 terms
+    (((n0·d0) + n1·d1) + n2·d2: tests/unit/test_physics_body_kernels.py)."""
+    d0, d1, d2 = xpos[body, 0] - origin[0], xpos[body, 1] - origin[1], xpos[body, 2] - origin[2]
+    return (normal[0] * d0 + normal[1] * d1) + normal[2] * d2
+
+
+@njit(_I8(_A2, _A2, _I8, _A1, _A1, _F8, _F8))
+def fall_k(xmat, xpos, body, normal, origin, tilt_max_rad, min_height_m):
+    """The fall check of one board step (issue 18 step 5: one compiled call instead of the
+    frames helpers on a fresh quaternion): 1 when the torso (``xmat``/``xpos`` row ``body``)
+    tilts more than ``tilt_max_rad`` from vertical (frames.inclination_rad of
+    frames.matrix_to_quat: the quaternion, normalised again as inclination_rad does) or is
+    lower than ``min_height_m`` above the plane (:func:`height_k`), 0 when not, -1 when the
+    matrix has no quaternion (the caller lets the Python helpers raise their error)."""
+    r = xmat[body]
+    ok, w, x, y, z = matrix_to_quat_k(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8])
+    if not ok:
+        return -1
+    ok, w, x, y, z = normalized4_k(w, x, y, z)
+    if not ok:
+        return -1
+    if math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))) > tilt_max_rad:
+        return 1
+    return 1 if height_k(xpos, body, normal, origin) < min_height_m else 0
 
 
 class PhysicsBody:
@@ -106,7 +138,7 @@ class PhysicsBody:
         self._vadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
         self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.names])
         self._qadr32 = np.ascontiguousarray(self._qadr, dtype=np.int32)
-        self._plane_R = None             # (tilt, plane_matrix(tilt)) last used by imu_height_m
+        self._plane = None               # (tilt, plane normal, origin) last used by imu_height_m
         self._act64 = np.ascontiguousarray(self._act, dtype=np.int64)
         self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
@@ -372,18 +404,24 @@ class PhysicsBody:
     def progress_m(self) -> float:
         return 0.0 if self._progress0 is None else self._progress_coord() - self._progress0
 
-    def imu_height_m(self) -> float:
+    def _plane_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(unit normal, a point) of the surface under the robot now, as float64 arrays (a
+        fixed floor's built once)."""
         pitch, roll = self.plane_tilt()
-        if self._plane_R is None or self._plane_R[0] != (pitch, roll):
-            self._plane_R = ((pitch, roll), plane_matrix(pitch, roll))   # a fixed floor's, once
-        R = self._plane_R[1]
-        if self.floor.kind == "moving":
-            origin = self.pivot
-        elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
-            origin = np.array([self.floor.edge_x_m, 0.0, 0.0])
-        else:
-            origin = np.zeros(3)
-        return float(R[:, 2] @ (self.torso_pos() - origin))
+        if self._plane is None or self._plane[0] != (pitch, roll):
+            if self.floor.kind == "moving":
+                origin = self.pivot
+            elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
+                origin = np.array([self.floor.edge_x_m, 0.0, 0.0])
+            else:
+                origin = np.zeros(3)
+            normal = np.ascontiguousarray(plane_matrix(pitch, roll)[:, 2])
+            self._plane = ((pitch, roll), normal, np.ascontiguousarray(origin, dtype=float))
+        return self._plane[1], self._plane[2]
+
+    def imu_height_m(self) -> float:
+        normal, origin = self._plane_frame()
+        return height_k(self.d.xpos, self._torso, normal, origin)
 
     def feet_in_contact(self) -> dict:
         out = {s: False for s in SIDES}
@@ -399,8 +437,13 @@ class PhysicsBody:
     def _check_fall(self) -> None:
         if self.fallen:
             return
-        q = matrix_to_quat(self.torso_matrix())
-        if inclination_rad(q) > self.fall_tilt_rad or self.imu_height_m() < self.fall_min_height_m:
+        normal, origin = self._plane_frame()
+        fell = fall_k(self.d.xmat, self.d.xpos, self._torso, normal, origin, self.fall_tilt_rad,
+                      self.fall_min_height_m)
+        if fell < 0:                   # no quaternion of the torso's matrix: the helpers give their error
+            fell = (inclination_rad(matrix_to_quat(self.torso_matrix())) > self.fall_tilt_rad
+                    or self.imu_height_m() < self.fall_min_height_m)
+        if fell:
             self.fallen = True
             self.fall_t_s = self.t_s
 

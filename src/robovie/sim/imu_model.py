@@ -22,6 +22,18 @@ import numpy as np
 
 from robovie.frames import GRAVITY_M_S2, rotvec_to_matrix
 
+_NO_DRAWS = np.zeros(10)         # the dropout draws' place when dropouts are off
+_K = None                        # robovie.sim.imu_kernel, loaded when the first model is built
+
+
+def _load_kernel():
+    """numba and the compiled conversion, loaded at a model's construction (the simulated
+    board's start), not at this module's import (the CLI imports it)."""
+    global _K
+    if _K is None:
+        from robovie.sim import imu_kernel
+        _K = imu_kernel
+
 
 @dataclass(frozen=True)
 class ImuQuirks:
@@ -95,50 +107,47 @@ class Vsix001Model:
         self.gyro_noise_counts = _vec(gyr, "noise_counts", 2) if q.noise else np.zeros(2)
         self.upright_f_imu_g = axes @ np.array([0.0, 0.0, 1.0])  # specific force at rest, upright
 
+        _load_kernel()
+        self._out = (np.empty(5), np.empty(5, dtype=np.int64))   # the kernel's outputs, reused
         self.zero_prob = float(drop.get("zero_prob", 0.0)) if q.dropouts else 0.0
         self.full_prob = float(drop.get("full_scale_prob", 0.0)) if q.dropouts else 0.0
         if not (0 <= self.zero_prob and 0 <= self.full_prob and self.zero_prob + self.full_prob <= 1):
             raise ValueError("dropout probabilities must be in [0, 1] and sum to at most 1")
 
-    def _plain(self):
-        """The true parameters as Python floats for :meth:`convert` (built once: numpy on
-        3-vectors costs µs per call in dispatch alone, issue 18)."""
-        c = self.__dict__.get("_plain_params")
+    def _kernel_params(self) -> np.ndarray:
+        """The true parameters as the kernel's one vector (built at the first conversion,
+        as the Python before it cached them: later changes to the attributes are not seen)."""
+        c = self.__dict__.get("_params")
         if c is None:
-            c = self._plain_params = (
-                self.imu_from_torso.tolist(), self.accel_zero_counts.tolist(), self.accel_one_g_counts.tolist(),
-                self.accel_noise_counts.tolist(), self.gyro_offset_counts.tolist(),
-                self.gyro_g_sensitivity.tolist(), self.upright_f_imu_g.tolist(),
-                self.gyro_scale_deg_per_count_s2.tolist(), self.gyro_noise_counts.tolist())
+            c = self._params = _K.params_vector(
+                self.imu_from_torso, self.accel_zero_counts, self.accel_one_g_counts, self.accel_noise_counts,
+                self.gyro_offset_counts, self.gyro_g_sensitivity, self.upright_f_imu_g,
+                self.gyro_scale_deg_per_count_s2, self.gyro_noise_counts, self.adc_min_counts,
+                self.adc_max_counts, self.zero_prob, self.full_prob, self.full_scale_counts)
         return c
 
     def convert(self, specific_force_torso_m_s2, angular_accel_torso_rad_s2) -> tuple[int, ...]:
-        """One conversion: (acc_x, acc_y, acc_z, gyro_x, gyro_y) signed counts, IMU axes."""
-        f = np.asarray(specific_force_torso_m_s2, dtype=float)
-        a = np.asarray(angular_accel_torso_rad_s2, dtype=float)
-        if f.shape != (3,) or a.shape != (3,):
+        """One conversion: (acc_x, acc_y, acc_z, gyro_x, gyro_y) signed counts, IMU axes.
+
+        The arithmetic is one compiled call (:func:`robovie.sim.imu_kernel.convert_k`); the
+        noise and dropout draws are this Generator's, in the same order as always: 3 then 2
+        standard normals, then (dropouts on) 5 uniforms for which value and 5 for the sign."""
+        f = np.ascontiguousarray(specific_force_torso_m_s2, dtype=np.float64)
+        a = np.ascontiguousarray(angular_accel_torso_rad_s2, dtype=np.float64)
+        k = _K
+        if f.shape != (3,) or a.shape != (3,) or not k.finite6_k(f, a):
             raise ValueError("specific force and angular acceleration must be finite 3-vectors")
-        f, a = f.tolist(), a.tolist()
-        if not all(map(math.isfinite, f + a)):
-            raise ValueError("specific force and angular acceleration must be finite 3-vectors")
-        M, zero, one_g, acc_noise, g_off, g_sens, up, g_scale, g_noise = self._plain()
-        f_imu_g = [(r[0] * f[0] + r[1] * f[1] + r[2] * f[2]) / GRAVITY_M_S2 for r in M]
-        alpha_deg_s2 = [math.degrees(r[0] * a[0] + r[1] * a[1] + r[2] * a[2]) for r in M[:2]]  # no Z gyro (§2.1)
-        n3 = self.rng.standard_normal(3).tolist()
-        acc = [zero[i] + one_g[i] * f_imu_g[i] + acc_noise[i] * n3[i] for i in range(3)]
-        df = [f_imu_g[i] - up[i] for i in range(3)]
-        n2 = self.rng.standard_normal(2).tolist()
-        gyro = [g_off[i] + (g_sens[i][0] * df[0] + g_sens[i][1] * df[1] + g_sens[i][2] * df[2])
-                + alpha_deg_s2[i] / g_scale[i] + g_noise[i] * n2[i] for i in range(2)]
-        lo, hi = self.adc_min_counts, self.adc_max_counts
-        out = [int(min(max(float(round(v)), lo), hi)) for v in acc + gyro]    # round: half to even, as np.rint
-        if self.zero_prob or self.full_prob:
-            u = self.rng.random(5).tolist()
-            neg = self.rng.random(5).tolist()
-            zp, fp, fs = self.zero_prob, self.full_prob, self.full_scale_counts
-            out = [0 if u[i] < zp else ((-fs if neg[i] < 0.5 else fs) if u[i] < zp + fp else out[i])
-                   for i in range(5)]
-        return tuple(out)
+        P = self._kernel_params()
+        # standard_normal(5) is standard_normal(3) then (2), random(10) random(5) twice: the
+        # Generator fills arrays draw by draw (tests/unit/test_sim_imu_kernel.py checks the state)
+        n = self.rng.standard_normal(5)
+        dropouts = bool(self.zero_prob or self.full_prob)
+        u = self.rng.random(10) if dropouts else _NO_DRAWS
+        vals, out = self._out
+        if not k.convert_k(f, a, n[:3], n[3:], u[:5], u[5:], dropouts, P, vals, out):
+            for v in vals.tolist():
+                round(v)               # a non-finite count: Python's own error, as before
+        return tuple(out.tolist())
 
     def nominal_calibration(self) -> dict:
         """What a perfect §6.1.3 calibration of this board finds, in the calibration-file

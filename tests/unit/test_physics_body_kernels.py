@@ -1,0 +1,120 @@
+"""The physics body's fall check and height (robovie.physics.body.fall_k / height_k, issue 18
+step 5) against the frames helpers and numpy expression they replaced, bit for bit, and bodies
+stepped to a fall with each."""
+import math
+
+import numpy as np
+import pytest
+
+from robovie.frames import inclination_rad, matrix_to_quat, quat_from_roll_pitch, quat_to_matrix
+from robovie.physics.body import PhysicsBody, fall_k, height_k
+from robovie.physics.mjcf import Floor, load_physics_config
+from robovie.robot_model import load_robot_model
+from robovie.sim.body import plane_matrix
+from robovie.walk import load_walk
+
+
+def reference_height(R_plane, p, origin):
+    """PhysicsBody.imu_height_m before the kernel: numpy's dot of the plane's normal."""
+    return float(R_plane[:, 2] @ (p - origin))
+
+
+def reference_fallen(xmat_row, R_plane, p, origin, tilt_max, h_min):
+    q = matrix_to_quat(xmat_row.reshape(3, 3))
+    return inclination_rad(q) > tilt_max or reference_height(R_plane, p, origin) < h_min
+
+
+def _rotations(rng, n):
+    """Random rotations, every Shepperd branch (trace > 0, and each diagonal the largest)."""
+    for k in range(n):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        ang = (rng.uniform(0, 0.6), rng.uniform(2.8, math.pi))[k % 2]
+        if k % 5 == 4:
+            axis = np.eye(3)[k % 3]           # a rotation by ~π about one axis: that diagonal leads
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        yield np.eye(3) + math.sin(ang) * K + (1 - math.cos(ang)) * K @ K
+
+
+def test_height_equals_numpy_dot():
+    rng = np.random.default_rng(0)
+    for _ in range(20000):
+        R = quat_to_matrix(quat_from_roll_pitch(*rng.uniform(-0.5, 0.5, 2)))
+        xpos = rng.normal(0, 1, (4, 3)) * rng.uniform(0, 5)
+        origin = (np.zeros(3), rng.normal(size=3))[int(rng.integers(2))]
+        h = height_k(xpos, 2, np.ascontiguousarray(R[:, 2]), origin)
+        assert h == reference_height(R, xpos[2], origin)
+
+
+def test_fall_check_equals_the_helpers():
+    rng = np.random.default_rng(1)
+    branches = set()
+    for R in _rotations(rng, 6000):
+        xmat = rng.normal(size=(3, 9))
+        xmat[1] = R.reshape(9)
+        xpos = rng.normal(0, 0.2, (3, 3))
+        Rp = plane_matrix(*rng.uniform(-0.2, 0.2, 2))
+        origin = rng.normal(0, 0.1, 3)
+        tilt = inclination_rad(matrix_to_quat(R))
+        h = reference_height(Rp, xpos[1], origin)
+        tr = R[0, 0] + R[1, 1] + R[2, 2]
+        branches.add(-1 if tr > 0 else int(np.argmax(np.diag(R))))
+        # thresholds at, just below and above the actual values
+        for tmax, hmin in ((tilt, h), (np.nextafter(tilt, 0), h), (tilt, np.nextafter(h, 9)), (1.0, 0.0), (3.5, -9.0)):
+            got = fall_k(xmat, xpos, 1, np.ascontiguousarray(Rp[:, 2]), origin, tmax, hmin)
+            assert got == int(reference_fallen(xmat[1], Rp, xpos[1], origin, tmax, hmin))
+    assert branches == {-1, 0, 1, 2}
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_fall_check_on_a_matrix_without_quaternion(bad):
+    xmat = np.zeros((2, 9))
+    xmat[1, 0] = bad
+    assert fall_k(xmat, np.zeros((2, 3)), 1, np.array([0.0, 0.0, 1.0]), np.zeros(3), 1.0, 0.1) == -1
+    with pytest.raises(ValueError, match="cannot normalise"):
+        matrix_to_quat(xmat[1].reshape(3, 3))
+    # a zero matrix has one (Shepperd's last branch): no error, the same verdict as the helpers
+    z = np.zeros((2, 9))
+    assert fall_k(z, np.zeros((2, 3)), 1, np.array([0.0, 0.0, 1.0]), np.zeros(3), 1.0, 0.1) == int(
+        reference_fallen(z[1], np.eye(3), np.zeros(3), np.zeros(3), 1.0, 0.1))
+
+
+MODEL = load_robot_model()
+WALK = load_walk("default", model=MODEL)
+
+
+def _reference_check_fall(body):
+    """PhysicsBody._check_fall before the kernel."""
+    if body.fallen:
+        return
+    pitch, roll = body.plane_tilt()
+    R = plane_matrix(pitch, roll)
+    if body.floor.kind == "moving":
+        origin = body.pivot
+    elif body.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
+        origin = np.array([body.floor.edge_x_m, 0.0, 0.0])
+    else:
+        origin = np.zeros(3)
+    q = matrix_to_quat(body.torso_matrix())
+    if inclination_rad(q) > body.fall_tilt_rad or float(R[:, 2] @ (body.torso_pos() - origin)) < body.fall_min_height_m:
+        body.fallen = True
+        body.fall_t_s = body.t_s
+
+
+@pytest.mark.parametrize("floor,tilt", [(Floor.fixed(math.radians(-14.0), 0.0), None),
+                                        (Floor.moving(), lambda t: (math.radians(-20.0) * min(1.0, t), 0.0)),
+                                        (Floor.flat_then_incline(math.radians(-12.0), 0.0, 0.02), None)])
+def test_bodies_fall_at_the_same_step_with_either_check(floor, tilt):
+    cfg = load_physics_config()
+    a = PhysicsBody(MODEL, cfg, floor, tilt_fn=tilt)
+    b = PhysicsBody(MODEL, cfg, floor, tilt_fn=tilt)
+    b._check_fall = lambda: _reference_check_fall(b)
+    for k in range(1, 801):
+        t = k * 0.005
+        a.step(t, WALK.joints_deg_at(t))
+        b.step(t, WALK.joints_deg_at(t))
+        assert (a.fallen, a.fall_t_s) == (b.fallen, b.fall_t_s)
+        assert a.imu_height_m() == float(plane_matrix(*b.plane_tilt())[:, 2] @ (b.torso_pos() - (
+            b.pivot if b.floor.kind == "moving" else np.array([b.floor.edge_x_m, 0.0, 0.0])
+            if b.floor.kind == "flat_then_incline" and b.plane_tilt() != (0.0, 0.0) else np.zeros(3))))
+    assert a.d.qpos.tolist() == b.d.qpos.tolist()
