@@ -81,3 +81,23 @@ def test_refusals_keep_their_reason(msg):
     s = bus.schema_for(bus.ORIENT)
     assert _verdict(s.validate, msg)[0] == "ValueError"
     assert _same(_verdict(s.validate, msg), _verdict(s._validate_full, msg))
+
+
+def test_the_accepting_path_is_one_function_per_schema_and_its_name_memo_stays_bounded():
+    """Step 5 of issue 18 writes each schema's accepting path out as one function; a pub name or
+    id that matched its pattern once is remembered (at most 256 per field), what did not
+    match never is, and the verdicts stay the full check's."""
+    s = bus.schema_for(bus.IMU_RAW)
+    assert "def _validate_plain(msg):" in s._validate_plain.source
+    for i in range(300):
+        msg = {**VALID[bus.IMU_RAW], "pub": f"stage-{i}", "pub_id": f"{i:016x}"}
+        assert _same(s._validate_plain(msg), s._validate_full(msg))
+        assert s._validate_plain(msg) == s._validate_full(msg)      # a second time: from the memo
+    for bad in ("Stage", "-x", "a" * 42, "stage 1"):
+        msg = {**VALID[bus.IMU_RAW], "pub": bad}
+        with pytest.raises(bus._NotPlain):
+            s._validate_plain(msg)
+        assert _same(_verdict(s.validate, msg), _verdict(s._validate_full, msg))
+        assert _verdict(s.validate, msg)[0] == "ValueError"
+    seen = [v for k, v in s._validate_plain.__globals__.items() if k.startswith("seen_")]
+    assert seen and all(len(x) <= 256 for x in seen)

@@ -195,46 +195,43 @@ class Field:
         self._range(value, label)
         return value
 
-    def fast_check(self):
-        """This field's check as one small function for the accepting path (see
-        :meth:`Schema.validate`): it returns the same normalised value as :meth:`check` for
-        a plainly valid value and raises :class:`_NotPlain` for anything else, which the
-        schema then hands to :meth:`check` for the verdict and its message."""
-        k, lo, hi = self.kind, self.lo, self.hi
+    def plain_source(self, x: str, ns: dict) -> list[str]:
+        """This field's check on the accepting path (see :meth:`Schema.validate`), as lines of
+        Python that leave the normalised value in ``x`` for a plainly valid value (what
+        :meth:`check` returns) and raise :class:`_NotPlain` for anything else, which the
+        schema then hands to :meth:`check` for the verdict and its message. The constants go
+        into ``ns`` (the generated function's globals): each schema's accepting path is one
+        function, built once, with every field's test written out (issue 18 step 5: no call
+        per field)."""
+        k, lo, hi, tag = self.kind, self.lo, self.hi, f"_{self.name}"
         if k == "int":
-            ilo = -math.inf if lo is None else lo
-            ihi = math.inf if hi is None else hi
-
-            def f(x):
-                if type(x) is int and ilo <= x <= ihi:
-                    return x
-                raise _NotPlain
-            return f
-        if k in ("float", "vec", "fmap"):
+            ns["ilo" + tag] = -math.inf if lo is None else lo
+            ns["ihi" + tag] = math.inf if hi is None else hi
+            return [f"if type({x}) is not int or not ilo{tag} <= {x} <= ihi{tag}: raise _NotPlain"]
+        if k in ("float", "vec"):
             flo = -math.inf if lo is None else lo
             fhi = math.inf if hi is None else hi
+            ns["flo" + tag], ns["fhi" + tag] = flo, fhi
             # finite bounds: the range test rejects nan and ±inf as check's isfinite does
-            bounded = math.isfinite(flo) and math.isfinite(fhi)
+            finite = "" if math.isfinite(flo) and math.isfinite(fhi) else f" or not _isfinite({x})"
 
             def num(x):
-                t = type(x)
-                if t is not float:
-                    if t is not int:
-                        raise _NotPlain
-                    x = float(x)
-                if flo <= x <= fhi and (bounded or math.isfinite(x)):
-                    return x
-                raise _NotPlain
+                return [f"if type({x}) is not float:",
+                        f"    if type({x}) is not int: raise _NotPlain",
+                        f"    {x} = float({x})",
+                        f"if not flo{tag} <= {x} <= fhi{tag}{finite}: raise _NotPlain"]
             if k == "float":
-                return num
-            if k == "vec":
-                n = self.length
-
-                def vec(x):
-                    if (type(x) is list or type(x) is tuple) and len(x) == n:
-                        return [num(e) for e in x]
-                    raise _NotPlain
-                return vec
+                return num(x)
+            n = self.length
+            lines = [f"if (type({x}) is not list and type({x}) is not tuple) or len({x}) != {n}: raise _NotPlain",
+                     f"{', '.join(f'{x}{i}' for i in range(n))}, = {x}"]
+            for i in range(n):
+                lines += num(f"{x}{i}")
+            return lines + [f"{x} = [{', '.join(f'{x}{i}' for i in range(n))}]"]
+        if k == "fmap":
+            flo = -math.inf if lo is None else lo
+            fhi = math.inf if hi is None else hi
+            bounded = math.isfinite(flo) and math.isfinite(fhi)
             max_len, names = self.max_len, None if self.key_names is None else frozenset(self.key_names)
             match = _MAP_KEY_RE.match
 
@@ -245,25 +242,32 @@ class Field:
                 for key, e in x.items():
                     if type(key) is not str or not match(key) or (names is not None and key not in names):
                         raise _NotPlain
-                    out[key] = num(e)
+                    t = type(e)
+                    if t is not float:
+                        if t is not int:
+                            raise _NotPlain
+                        e = float(e)
+                    if not (flo <= e <= fhi and (bounded or math.isfinite(e))):
+                        raise _NotPlain
+                    out[key] = e
                 return out
-            return fmap
+            ns["fmap" + tag] = fmap
+            return [f"{x} = fmap{tag}({x})"]
         if k == "bool":
-            def b(x):
-                if type(x) is bool:
-                    return x
-                raise _NotPlain
-            return b
+            return [f"if type({x}) is not bool: raise _NotPlain"]
         if k == "str":
-            max_len, choices = self.max_len, self.choices
-            full = None if self.pattern is None else re.compile(self.pattern).fullmatch
-
-            def st(x):
-                if (type(x) is str and len(x) <= max_len and (choices is None or x in choices)
-                        and (full is None or full(x))):
-                    return x
-                raise _NotPlain
-            return st
+            ns["choices" + tag] = self.choices
+            lines = [f"if type({x}) is not str or len({x}) > {self.max_len}: raise _NotPlain"]
+            if self.choices is not None:
+                lines.append(f"if {x} not in choices{tag}: raise _NotPlain")
+            if self.pattern is not None:
+                # the strings already matched (a publisher's name and id, on every message): a
+                # set lookup instead of the regular expression, bounded
+                ns["full" + tag], ns["seen" + tag] = re.compile(self.pattern).fullmatch, set()
+                lines += [f"if {x} not in seen{tag}:",
+                          f"    if not full{tag}({x}): raise _NotPlain",
+                          f"    if len(seen{tag}) < 256: seen{tag}.add({x})"]
+            return lines
         raise AssertionError(f"unknown field kind {k}")
 
     def _range(self, value: float, label: str | None = None) -> None:
@@ -383,11 +387,45 @@ class Schema:
     read_versions: tuple[int, ...] = READ_VERSIONS
     _by_name: dict = field(default_factory=dict, compare=False, repr=False)
 
-    _plain: list = field(default_factory=list, compare=False, repr=False)
-
     def __post_init__(self):
         self._by_name.update({f.name: f for f in _HEADER + self.fields})
-        self._plain.extend((f.name, f.fast_check(), f.optional, f.name in _PUB_FIELDS) for f in self.all_fields)
+        # the accepting path, one generated function (instance attribute over the method below)
+        object.__setattr__(self, "_validate_plain", self._build_plain())
+
+    def _build_plain(self):
+        """The accepting path as one function written out for this schema: the unknown-key
+        and version tests, then each field's :meth:`Field.plain_source` in field order (the
+        output's key order, so the packed bytes are as before), the version-1 rule and the
+        unit-quaternion norms."""
+        ns = {"_NotPlain": _NotPlain, "_isfinite": math.isfinite, "_sqrt": math.sqrt,
+              "by_name": self._by_name, "read_versions": self.read_versions}
+        body = ["if type(msg) is not dict: raise _NotPlain",
+                "for k in msg:",
+                "    if k not in by_name: raise _NotPlain",
+                "v = msg.get('v')",
+                "if type(v) is not int or v not in read_versions: raise _NotPlain",
+                "out = {}"]
+        for i, f in enumerate(self.all_fields):
+            x = f"x{i}"
+            body.append(f"if {f.name!r} in msg:")
+            body.append(f"    {x} = msg[{f.name!r}]")
+            body += ["    " + line for line in f.plain_source(x, ns)]
+            body.append(f"    out[{f.name!r}] = {x}")
+            if not f.optional:
+                body.append("else: raise _NotPlain")
+            elif f.name in _PUB_FIELDS:
+                body.append("elif v >= 2: raise _NotPlain")
+        body.append("if v < 2 and ('pub' in out or 'pub_id' in out): raise _NotPlain")
+        for q in self.unit_quat:
+            body += [f"if {q!r} in out:",
+                     f"    a, b, c, d = out[{q!r}]",
+                     "    if abs(_sqrt(a * a + b * b + c * c + d * d) - 1.0) > 1e-3: raise _NotPlain"]
+        body.append("return out")
+        src = "def _validate_plain(msg):\n" + "".join(f"    {line}\n" for line in body)
+        exec(compile(src, f"<robovie.bus accepting path of {self.key}>", "exec"), ns)
+        fn = ns["_validate_plain"]
+        fn.source = src
+        return fn
 
     @property
     def all_fields(self) -> tuple[Field, ...]:
@@ -398,7 +436,7 @@ class Schema:
         ValueError naming the first problem.
 
         Every message takes the accepting path first: per field one small function built
-        once per schema (:meth:`Field.fast_check`) that only accepts what is plainly valid
+        once per schema (:meth:`Field.plain_source`, written out as one function) that only accepts what is plainly valid
         and returns what the full check would. Anything else — a wrong type, a value out of
         range, a non-finite number, an unknown key — goes to the full check, which gives
         the verdict and its message. So every message (a live subscriber's input, each
@@ -414,29 +452,8 @@ class Schema:
         return self._validate_full(msg)
 
     def _validate_plain(self, msg: Any) -> dict:
-        if type(msg) is not dict:
-            raise _NotPlain
-        by_name = self._by_name
-        for k in msg:
-            if k not in by_name:
-                raise _NotPlain
-        v = msg.get("v")
-        if type(v) is not int or v not in self.read_versions:
-            raise _NotPlain
-        out = {}
-        for name, check, optional, is_pub in self._plain:
-            if name in msg:
-                out[name] = check(msg[name])
-            elif not optional or (is_pub and v >= 2):
-                raise _NotPlain
-        if v < 2 and ("pub" in out or "pub_id" in out):
-            raise _NotPlain
-        for q in self.unit_quat:
-            if q in out:
-                a, b, c, d = out[q]
-                if abs(math.sqrt(a * a + b * b + c * c + d * d) - 1.0) > 1e-3:
-                    raise _NotPlain
-        return out
+        """The accepting path (replaced per schema by the function :meth:`_build_plain` writes)."""
+        raise _NotPlain
 
     def _validate_full(self, msg: Any) -> dict:
         if not isinstance(msg, dict):
@@ -571,7 +588,7 @@ def encode(key: str, msg: dict) -> bytes:
     schema = schema_for(key)
     msg = dict(msg)
     msg.setdefault("v", schema.version)
-    if msg["v"] >= 2:
+    if msg["v"] >= 2 and ("pub" not in msg or "pub_id" not in msg):
         name, pid = identity()
         msg.setdefault("pub", name)
         msg.setdefault("pub_id", pid)

@@ -139,6 +139,7 @@ class PhysicsBody:
         self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.names])
         self._qadr32 = np.ascontiguousarray(self._qadr, dtype=np.int32)
         self._plane = None               # (tilt, plane normal, origin) last used by imu_height_m
+        self._servo_arrays = None        # the servo kernel's arrays (_servo_prepare)
         self._act64 = np.ascontiguousarray(self._act, dtype=np.int64)
         self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
@@ -320,18 +321,31 @@ class PhysicsBody:
             self._hand(t_s)
         if self._mocap is not None:
             self._set_mocap(t_s)
+        a = self._servo_arrays
+        if (a is None or a[0] is not self.sensed or a[1] is not self.target or a[2] is not self.cal_offset
+                or a[3] is not self.kp or a[4] is not self.tau_max):
+            a = self._servo_prepare()
+        servo_ctrl_k(d.qpos, self._qadr32, a[5], a[6], a[7], a[8], a[9], self.deadband, self.backlash, d.ctrl,
+                     self._act64)
+        mujoco.mj_step(self.m, d)
+
+    def _servo_prepare(self) -> tuple:
+        """The kernel's per-servo arrays: float64 C arrays of what is set now (someone may have
+        set any of them). Kept for the next steps, keyed on the arrays themselves, only when
+        they are used as they are (a converted copy would not see a change made in place)."""
         if self.sensed.base is not None or not self.sensed.flags.c_contiguous:
             self.sensed = np.ascontiguousarray(self.sensed, dtype=float).copy()   # the kernel writes it in place
-        servo_ctrl_k(d.qpos, self._qadr32, self.sensed, self._c(self.target), self._c(self.cal_offset),
-                     self._c(self.kp), self._c(self.tau_max), self.deadband, self.backlash, d.ctrl, self._act64)
-        mujoco.mj_step(self.m, d)
+        own = (self.sensed, self.target, self.cal_offset, self.kp, self.tau_max)
+        used = tuple(self._c(x) for x in own)
+        a = own + used
+        self._servo_arrays = a if all(u is o for u, o in zip(used, own)) else None
+        return a
 
     @staticmethod
     def _c(a):
         """A float64 C array (what the kernel takes) of a per-servo array someone may have set."""
         return a if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous \
             else np.ascontiguousarray(a, dtype=float)
-
     # --- the Body interface ---------------------------------------------------------------
     def step(self, t_s: float, commanded_joints_deg: dict) -> None:
         t_s = float(t_s)
