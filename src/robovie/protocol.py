@@ -222,6 +222,8 @@ def imu_reply_packet(acc_x: int, acc_y: int, acc_z: int, gyro_x: int, gyro_y: in
 
 
 def _check_single(packet: bytes) -> None:
+    if packet[1] == SINGLE_PACKET:     # packet 0 of 1: every reply the board sends
+        return
     i, n = parse_packet_count_byte(packet[1])
     if (i, n) != (0, 1):
         raise ForeignPacket(f"packet {i} of {n} of a multi-packet transfer, not a single reply")

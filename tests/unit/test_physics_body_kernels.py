@@ -118,3 +118,65 @@ def test_bodies_fall_at_the_same_step_with_either_check(floor, tilt):
             b.pivot if b.floor.kind == "moving" else np.array([b.floor.edge_x_m, 0.0, 0.0])
             if b.floor.kind == "flat_then_incline" and b.plane_tilt() != (0.0, 0.0) else np.zeros(3))))
     assert a.d.qpos.tolist() == b.d.qpos.tolist()
+
+
+def reference_hand(xmat, cvel, xfrc, b, limit, k, c, torque_max):
+    """PhysicsBody._hand while held, before the kernel; returns the new torque maximum."""
+    z = xmat[b].reshape(3, 3)[:, 2]
+    tilt = math.acos(max(-1.0, min(1.0, float(z[2]))))
+    excess = tilt - limit
+    if excess <= 0.0:
+        xfrc[b, 3:6] = 0.0
+        return torque_max
+    axis = np.array([z[1], -z[0], 0.0])
+    axis /= max(np.linalg.norm(axis), 1e-12)
+    w = cvel[b, 0:3]
+    tau = (k * excess - c * float(w @ axis)) * axis
+    xfrc[b, 3:6] = tau
+    return max(torque_max, float(np.linalg.norm(tau)))
+
+
+def test_hand_equals_the_numpy_it_replaced():
+    from robovie.physics.body import hand_k
+    rng = np.random.default_rng(4)
+    pushed = 0
+    for i, R in enumerate(_rotations(rng, 8000)):
+        xmat = rng.normal(size=(3, 9))
+        xmat[2] = R.reshape(9)
+        if i % 50 == 0:
+            xmat[2, 2] = xmat[2, 5] = 0.0          # upright: the axis' norm is 0 (the 1e-12 floor)
+            xmat[2, 8] = (1.0, -1.0, 1.0 + 1e-15, math.nan)[i // 50 % 4]
+        cvel = rng.normal(0, 2, (3, 6))
+        limit, k, c = rng.uniform(0, 0.5), rng.uniform(0, 5), rng.uniform(0, 0.5)
+        prev = rng.uniform(0, 1)
+        xa, xb = np.full((3, 6), 9.0), np.full((3, 6), 9.0)
+        want = reference_hand(xmat, cvel, xa, 2, limit, k, c, prev)
+        tau = hand_k(xmat, cvel, xb, 2, limit, k, c)
+        got = max(prev, tau) if tau >= 0.0 else prev
+        assert repr(xb.tolist()) == repr(xa.tolist()) and repr(got) == repr(want), i
+        pushed += tau >= 0.0
+    assert 1000 < pushed < 7000
+
+
+def test_held_bodies_step_the_same_with_the_numpy_hand():
+    """Bodies held on a steep floor, the kernel's hand and the numpy one: the same state."""
+    import types
+    cfg = load_physics_config()
+    a = PhysicsBody(MODEL, cfg, Floor.fixed(math.radians(-10.0), 0.0), hold_s=2.0)
+    b = PhysicsBody(MODEL, cfg, Floor.fixed(math.radians(-10.0), 0.0), hold_s=2.0)
+
+    def numpy_hand(self, t_s):
+        d, bb = self.d, self._torso
+        if t_s >= self.hold_s:
+            d.xfrc_applied[bb, 3:6] = 0.0
+            self.held = False
+            return
+        self.hand_torque_max_nm = reference_hand(d.xmat, d.cvel, d.xfrc_applied, bb, self._hand_limit_rad,
+                                                 self._hand_k, self._hand_c, self.hand_torque_max_nm)
+    b._hand = types.MethodType(numpy_hand, b)
+    for k in range(1, 601):
+        t = k * 0.005
+        a.step(t, WALK.joints_deg_at(t))
+        b.step(t, WALK.joints_deg_at(t))
+    assert a.hand_torque_max_nm == b.hand_torque_max_nm > 0 and a.held == b.held is False
+    assert a.d.qpos.tolist() == b.d.qpos.tolist() and a.d.qvel.tolist() == b.d.qvel.tolist()

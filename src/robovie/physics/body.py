@@ -105,6 +105,32 @@ def fall_k(xmat, xpos, body, normal, origin, tilt_max_rad, min_height_m):
     return 1 if height_k(xpos, body, normal, origin) < min_height_m else 0
 
 
+@njit(_F8(_A2, _A2, _A2, _I8, _F8, _F8, _F8))
+def hand_k(xmat, cvel, xfrc, body, limit_rad, k_nm_per_rad, c_nm_s_per_rad):
+    """The experimenter's backstop for one physics step (PhysicsBody._hand while held; issue 18
+    step 5: one compiled call instead of numpy on 3-vectors): a spring-damper torque on
+    ``body`` toward vertical only beyond ``limit_rad``, into ``xfrc`` (MuJoCo's xfrc_applied);
+    returns its norm, or -1 when it does not push (the torque zeroed). Rounds as the numpy it
+    replaced: Python's min/max, np.linalg.norm and ``@`` on 3-vectors summed in order
+    (tests/unit/test_physics_body_kernels.py)."""
+    z0, z1, z2 = xmat[body, 2], xmat[body, 5], xmat[body, 8]       # the torso's up axis in the world
+    c = z2 if z2 < 1.0 else 1.0                                     # max(-1.0, min(1.0, z2))
+    c = c if c > -1.0 else -1.0
+    excess = math.acos(c) - limit_rad
+    if excess <= 0.0:
+        xfrc[body, 3], xfrc[body, 4], xfrc[body, 5] = 0.0, 0.0, 0.0
+        return -1.0
+    a0, a1, a2 = z1, -z0, 0.0                                       # z × world up: turns z back toward vertical
+    n = math.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+    n = 1e-12 if 1e-12 > n else n                                   # max(norm, 1e-12)
+    a0, a1, a2 = a0 / n, a1 / n, a2 / n
+    w_along = (cvel[body, 0] * a0 + cvel[body, 1] * a1) + cvel[body, 2] * a2   # the torso's angular velocity
+    s = k_nm_per_rad * excess - c_nm_s_per_rad * w_along
+    t0, t1, t2 = s * a0, s * a1, s * a2
+    xfrc[body, 3], xfrc[body, 4], xfrc[body, 5] = t0, t1, t2
+    return math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+
+
 class PhysicsBody:
     """The robot in MuJoCo on a floor.
 
@@ -296,24 +322,16 @@ class PhysicsBody:
     # --- physics --------------------------------------------------------------------------
     def _hand(self, t_s: float) -> None:
         """The experimenter's backstop (see the module docstring): a spring-damper torque on
-        the torso toward vertical, only beyond the placed tilt, until ``hold_s``."""
+        the torso toward vertical, only beyond the placed tilt, until ``hold_s``
+        (:func:`hand_k`)."""
         d, b = self.d, self._torso
         if t_s >= self.hold_s:
             d.xfrc_applied[b, 3:6] = 0.0
             self.held = False
             return
-        z = d.xmat[b].reshape(3, 3)[:, 2]                        # the torso's up axis in the world
-        tilt = math.acos(max(-1.0, min(1.0, float(z[2]))))
-        excess = tilt - self._hand_limit_rad
-        if excess <= 0.0:
-            d.xfrc_applied[b, 3:6] = 0.0
-            return
-        axis = np.array([z[1], -z[0], 0.0])                     # z × world up: turns z back toward vertical
-        axis /= max(np.linalg.norm(axis), 1e-12)
-        w = d.cvel[b, 0:3]                                      # the torso's angular velocity (world frame)
-        tau = (self._hand_k * excess - self._hand_c * float(w @ axis)) * axis
-        d.xfrc_applied[b, 3:6] = tau
-        self.hand_torque_max_nm = max(self.hand_torque_max_nm, float(np.linalg.norm(tau)))
+        tau_nm = hand_k(d.xmat, d.cvel, d.xfrc_applied, b, self._hand_limit_rad, self._hand_k, self._hand_c)
+        if tau_nm >= 0.0:
+            self.hand_torque_max_nm = max(self.hand_torque_max_nm, tau_nm)
 
     def _physics_step(self, t_s: float) -> None:
         d = self.d
@@ -356,7 +374,8 @@ class PhysicsBody:
             self._next_servo_t = t_s
         if t_s >= self._next_servo_t - 1e-9:                    # 50 Hz servo update (ZOH)
             self.commanded_deg = {k: float(v) for k, v in commanded_joints_deg.items()}
-            self.target = np.radians([self.commanded_deg.get(n, math.degrees(self.target[i]))
+            held = self.target.tolist() if type(self.target) is np.ndarray else self.target
+            self.target = np.radians([self.commanded_deg.get(n, math.degrees(held[i]))
                                       for i, n in enumerate(self.names)])
             while self._next_servo_t <= t_s + 1e-9:
                 self._next_servo_t += self.servo_period_s

@@ -92,6 +92,7 @@ class SimBoard:
         self.counters = {"writes": 0, "reads": 0, "imu_reads": 0, "imu_conversions": 0,
                          "dropped_packets": 0, "refused_writes": 0, "motor_ticks": 0}
         self._t0_s = self.clock.now_s()
+        self._settled_s = None           # the time update() last brought everything up to
         self.update()
 
     # --- memory -----------------------------------------------------------------------
@@ -115,6 +116,8 @@ class SimBoard:
     def update(self) -> None:
         """Advance status, motor ticks and the body up to now."""
         now = self.sim_time_s()
+        if now == self._settled_s:       # nothing is due at a time already brought up to date
+            return
         pose, _ = self.motion.pose_at(now)
         if pose != self._pose:
             self._pose = pose
@@ -131,6 +134,11 @@ class SimBoard:
             self._step_body(now)
         while self._t_body_s + self.body_dt_s <= now + 1e-12:
             self._step_body(self._t_body_s + self.body_dt_s)
+        # a second update at this same time would find every test above false (the motion is a
+        # function of time; a packet changes memory, not the clocks): the packets of one bridge
+        # cycle skip it (issue 18 step 5). Not when the motor test would fire again (a rounding
+        # of its remainder can leave it true: it latches again, as it always did).
+        self._settled_s = now if now - self._t_motor_s < self.motor_period_s else None
 
     def _latch(self) -> None:
         for name, var in self.offsets.var_of.items():
@@ -183,6 +191,7 @@ class SimBoard:
             self._last_imu = self.imu.convert(f, alpha)
             self._last_imu_slot = slot
             self.counters["imu_conversions"] += 1
-            for i, v in enumerate(self._last_imu):   # §4.2: variables 129..133 mirror the IMU
-                self._mem[proto.IMU_VAR_FIRST + i] = max(proto.VALUE_MIN, min(proto.VALUE_MAX, v))
+            lo, hi = proto.VALUE_MIN, proto.VALUE_MAX       # §4.2: variables 129..133 mirror the IMU
+            self._mem[proto.IMU_VAR_FIRST:proto.IMU_VAR_FIRST + len(self._last_imu)] = [
+                max(lo, min(hi, v)) for v in self._last_imu]
         return self._last_imu
