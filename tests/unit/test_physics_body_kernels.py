@@ -180,3 +180,20 @@ def test_held_bodies_step_the_same_with_the_numpy_hand():
         b.step(t, WALK.joints_deg_at(t))
     assert a.hand_torque_max_nm == b.hand_torque_max_nm > 0 and a.held == b.held is False
     assert a.d.qpos.tolist() == b.d.qpos.tolist() and a.d.qvel.tolist() == b.d.qvel.tolist()
+
+
+def test_imu_sense_equals_the_numpy_it_replaced():
+    from robovie.physics.body import imu_sense_k
+    rng = np.random.default_rng(5)
+    for i in range(5000):
+        sd = rng.normal(0, 10, 12)
+        n = int(rng.integers(1, 4))
+        acc = np.zeros(3)
+        for _ in range(n):
+            acc += rng.normal(0, 10, 3)
+        w_prev = rng.normal(0, 3, 3)
+        dt = (0.005, 0.0025, rng.uniform(1e-4, 0.02), math.nan)[i % 4]
+        f, w, alpha = imu_sense_k(sd, 3, 7, acc, n, w_prev, dt)
+        w_ref = sd[7:10].copy()
+        assert repr((acc / n).tolist()) == repr(f.tolist()) and repr(w_ref.tolist()) == repr(w.tolist())
+        assert repr(((w_ref - w_prev) / dt).tolist()) == repr(alpha.tolist())

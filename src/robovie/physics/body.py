@@ -131,6 +131,22 @@ def hand_k(xmat, cvel, xfrc, body, limit_rad, k_nm_per_rad, c_nm_s_per_rad):
     return math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
 
 
+@njit(numba.types.UniTuple(_A1, 3)(_A1, _I8, _I8, _A1, _I8, _A1, _F8))
+def imu_sense_k(sensordata, acc_adr, gyr_adr, acc_sum, n, w_prev, dt_s):
+    """The IMU inputs after a board step's ``n`` physics steps (issue 18 step 5: one compiled
+    call for the numpy on 3-vectors it replaced): the specific force averaged over them
+    (``acc_sum / n``), the site's angular velocity now, and the angular acceleration by
+    differencing it with ``w_prev`` over ``dt_s`` (elementwise, as numpy rounds)."""
+    f = np.empty(3)
+    w = np.empty(3)
+    alpha = np.empty(3)
+    for i in range(3):
+        f[i] = acc_sum[i] / n
+        w[i] = sensordata[gyr_adr + i]
+        alpha[i] = (w[i] - w_prev[i]) / dt_s
+    return f, w, alpha
+
+
 class PhysicsBody:
     """The robot in MuJoCo on a floor.
 
@@ -381,17 +397,17 @@ class PhysicsBody:
                 self._next_servo_t += self.servo_period_s
         n_target = int(round((t_s - self.t0_s) / self.dt))
         n = n_target - self._steps
-        w_prev = self._omega
-        acc = np.zeros(3)
-        for k in range(n):
-            self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
-            acc += self.d.sensordata[self._acc_adr:self._acc_adr + 3]
         if n > 0:
+            acc = np.zeros(3)
+            sd, a = self.d.sensordata, self._acc_adr
+            for k in range(n):
+                self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
+                acc += sd[a:a + 3]
             self._steps = n_target
-            self._f = acc / n
-            w = self.d.sensordata[self._gyr_adr:self._gyr_adr + 3].copy()
+            self._f, w, alpha = imu_sense_k(sd, a, self._gyr_adr, acc, n, self._c(self._omega),
+                                            math.nan if self.t_s is None else t_s - self.t_s)
             if self.t_s is not None:
-                self._alpha = (w - w_prev) / (t_s - self.t_s)
+                self._alpha = alpha
             self._omega = w
         self.t_s = t_s
         self._check_fall()
