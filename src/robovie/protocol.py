@@ -178,17 +178,30 @@ def write_var_packet(index: int, value: int) -> bytes:
     return bytes(pkt)
 
 
+# the requests without a value are the same bytes every time (the bridge sends two per cycle):
+# built once per index / id, after the same checks (an int, not a bool: ``type(x) is int``)
+_READ_VAR_PACKETS: dict[int, bytes] = {}
+_READ_IMU_PACKETS: dict[int, bytes] = {}
+
+
 def read_var_packet(index: int) -> bytes:
     """§4.2.2 read request of variable 1–127 (index·2 at byte 06, byte 04 left 0)."""
+    pkt = _READ_VAR_PACKETS.get(index) if type(index) is int else None
+    if pkt is not None:
+        return pkt
     _check_encodable(index)
     pkt = _blank()
     _set_var_code(pkt)
     pkt[VAR_READ_INDEX_BYTE] = index * 2
-    return bytes(pkt)
+    pkt = _READ_VAR_PACKETS[index] = bytes(pkt)
+    return pkt
 
 
 def read_imu_packet(packet_id: int = IMU_PACKET_ID) -> bytes:
     """§4.2.3 request for accel X,Y,Z and gyro X,Y in one packet."""
+    pkt = _READ_IMU_PACKETS.get(packet_id) if type(packet_id) is int else None
+    if pkt is not None:
+        return pkt
     _check_int("packet_id", packet_id)
     if not 0 <= packet_id <= 0xFF:
         raise ProtocolError(f"packet id {packet_id} is not a byte")
@@ -196,7 +209,8 @@ def read_imu_packet(packet_id: int = IMU_PACKET_ID) -> bytes:
     pkt[2:2 + len(IMU_REQUEST_BODY)] = IMU_REQUEST_BODY
     pkt[IMU_PACKET_ID_BYTE] = packet_id
     pkt[IMU_PACKET_ID_BYTE + 1:IMU_PACKET_ID_BYTE + 1 + len(IMU_REQUEST_TAIL)] = IMU_REQUEST_TAIL
-    return bytes(pkt)
+    pkt = _READ_IMU_PACKETS[packet_id] = bytes(pkt)
+    return pkt
 
 
 # --- replies (built by the simulated board, parsed by the bridge) -----------------------

@@ -197,3 +197,22 @@ def test_imu_sense_equals_the_numpy_it_replaced():
         w_ref = sd[7:10].copy()
         assert repr((acc / n).tolist()) == repr(f.tolist()) and repr(w_ref.tolist()) == repr(w.tolist())
         assert repr(((w_ref - w_prev) / dt).tolist()) == repr(alpha.tolist())
+
+
+def test_feet_in_contact_as_the_loop_over_contact_objects():
+    body = PhysicsBody(MODEL, load_physics_config(), Floor.fixed(math.radians(-4.0), 0.0))
+    seen = set()
+    for k in range(1, 401):
+        t = k * 0.005
+        body.step(t, WALK.joints_deg_at(t))
+        d, want = body.d, {s: False for s in ("left", "right")}
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for s in want:
+                fg = body._foot_geom[s]
+                if (c.geom1 == fg and c.geom2 in body._floor_geoms) or (c.geom2 == fg and c.geom1 in body._floor_geoms):
+                    want[s] = True
+        got = body.feet_in_contact()
+        assert got == want
+        seen.add(tuple(got.values()))
+    assert len(seen) >= 2

@@ -166,3 +166,22 @@ def test_arbitrary_bytes_raise_only_protocol_error(data):
             parse(data)
         except p.ProtocolError:
             pass
+
+
+def test_requests_built_once_are_the_same_bytes_and_the_checks_still_refuse():
+    """The value-less requests (issue 18 step 5) come from a table after the first build: the
+    same bytes as a fresh build, and a bool or a bad index is still refused."""
+    import robovie.protocol as p
+    p._READ_VAR_PACKETS.clear()
+    p._READ_IMU_PACKETS.clear()
+    first, again = p.read_var_packet(1), p.read_var_packet(1)
+    assert first == again and p.parse_request(again) == ("read", 1)
+    assert p.read_imu_packet() == p.read_imu_packet() and p.parse_request(p.read_imu_packet())[0] == "imu"
+    with pytest.raises(TypeError):
+        p.read_var_packet(True)
+    with pytest.raises(TypeError):
+        p.read_imu_packet(True)
+    with pytest.raises(p.IndexOutOfRange):
+        p.read_var_packet(0)
+    with pytest.raises(p.ProtocolError):
+        p.read_imu_packet(256)

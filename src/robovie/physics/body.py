@@ -182,6 +182,7 @@ class PhysicsBody:
         self._qadr32 = np.ascontiguousarray(self._qadr, dtype=np.int32)
         self._plane = None               # (tilt, plane normal, origin) last used by imu_height_m
         self._servo_arrays = None        # the servo kernel's arrays (_servo_prepare)
+        self._fixed_R = None             # a fixed floor's plane matrix (_progress_coord)
         self._act64 = np.ascontiguousarray(self._act, dtype=np.int64)
         self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
@@ -440,7 +441,9 @@ class PhysicsBody:
             R, _ = self._surface(self.physics_time_s())
             return float((R.T @ (p - self.pivot))[0])
         if self.floor.kind == "fixed":
-            return float(plane_matrix(self.floor.pitch_rad, self.floor.roll_rad)[:, 0] @ p)
+            if self._fixed_R is None:
+                self._fixed_R = plane_matrix(self.floor.pitch_rad, self.floor.roll_rad)   # a fixed floor's, once
+            return float(self._fixed_R[:, 0] @ p)
         e = self.floor.edge_x_m
         if p[0] <= e:
             return float(p[0])
@@ -474,12 +477,12 @@ class PhysicsBody:
 
     def feet_in_contact(self) -> dict:
         out = {s: False for s in SIDES}
-        d = self.d
-        for i in range(d.ncon):
-            c = d.contact[i]
+        c = self.d.contact                       # the contacts' geom pairs as arrays (one read, not ncon objects)
+        floor = self._floor_geoms
+        for g1, g2 in zip(c.geom1.tolist(), c.geom2.tolist()):
             for s in SIDES:
                 fg = self._foot_geom[s]
-                if (c.geom1 == fg and c.geom2 in self._floor_geoms) or (c.geom2 == fg and c.geom1 in self._floor_geoms):
+                if (g1 == fg and g2 in floor) or (g2 == fg and g1 in floor):
                     out[s] = True
         return out
 
