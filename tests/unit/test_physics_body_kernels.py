@@ -192,11 +192,14 @@ def test_imu_sense_equals_the_numpy_it_replaced():
         for _ in range(n):
             acc += rng.normal(0, 10, 3)
         w_prev = rng.normal(0, 3, 3)
+        alpha_prev = rng.normal(0, 3, 3)
         dt = (0.005, 0.0025, rng.uniform(1e-4, 0.02), math.nan)[i % 4]
-        f, w, alpha = imu_sense_k(sd, 3, 7, acc, n, w_prev, dt)
+        f, omega, alpha = np.full(3, 7.0), w_prev.copy(), alpha_prev.copy()
+        imu_sense_k(sd, 7, acc, n, f, omega, alpha, dt)
         w_ref = sd[7:10].copy()
-        assert repr((acc / n).tolist()) == repr(f.tolist()) and repr(w_ref.tolist()) == repr(w.tolist())
-        assert repr(((w_ref - w_prev) / dt).tolist()) == repr(alpha.tolist())
+        alpha_ref = alpha_prev if math.isnan(dt) else (w_ref - w_prev) / dt    # the first step keeps alpha
+        assert repr((acc / n).tolist()) == repr(f.tolist()) and repr(w_ref.tolist()) == repr(omega.tolist())
+        assert repr(alpha_ref.tolist()) == repr(alpha.tolist())
 
 
 def test_feet_in_contact_as_the_loop_over_contact_objects():

@@ -131,20 +131,19 @@ def hand_k(xmat, cvel, xfrc, body, limit_rad, k_nm_per_rad, c_nm_s_per_rad):
     return math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
 
 
-@njit(numba.types.UniTuple(_A1, 3)(_A1, _I8, _I8, _A1, _I8, _A1, _F8))
-def imu_sense_k(sensordata, acc_adr, gyr_adr, acc_sum, n, w_prev, dt_s):
-    """The IMU inputs after a board step's ``n`` physics steps (issue 18 step 5: one compiled
-    call for the numpy on 3-vectors it replaced): the specific force averaged over them
-    (``acc_sum / n``), the site's angular velocity now, and the angular acceleration by
-    differencing it with ``w_prev`` over ``dt_s`` (elementwise, as numpy rounds)."""
-    f = np.empty(3)
-    w = np.empty(3)
-    alpha = np.empty(3)
+@njit(numba.void(_A1, _I8, _A1, _I8, _A1, _A1, _A1, _F8))
+def imu_sense_k(sensordata, gyr_adr, acc_sum, n, f, omega, alpha, dt_s):
+    """The IMU inputs after a board step's ``n`` physics steps, in place (issue 18 step 5: one
+    compiled call for the numpy on 3-vectors it replaced): ``f`` the specific force averaged
+    over them (``acc_sum / n``), ``alpha`` the angular acceleration by differencing the site's
+    angular velocity now with ``omega`` over ``dt_s`` (not when ``dt_s`` is NaN: the first
+    step), then ``omega`` the angular velocity now; elementwise, as numpy rounds."""
     for i in range(3):
         f[i] = acc_sum[i] / n
-        w[i] = sensordata[gyr_adr + i]
-        alpha[i] = (w[i] - w_prev[i]) / dt_s
-    return f, w, alpha
+        w = sensordata[gyr_adr + i]
+        if not math.isnan(dt_s):
+            alpha[i] = (w - omega[i]) / dt_s
+        omega[i] = w
 
 
 class PhysicsBody:
@@ -190,8 +189,8 @@ class PhysicsBody:
         self._foot_geom = {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}_foot_geom") for s in SIDES}
         self._floor_geoms = {i for i in range(m.ngeom)
                              if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith("floor")}
-        self._acc_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")]
-        self._gyr_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")]
+        self._acc_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")])
+        self._gyr_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")])
         self._mocap = (m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "floor_body")]
                        if self.floor.kind == "moving" else None)
         self.pivot = np.asarray(cfg["floor"]["pivot_m"], dtype=float)
@@ -405,11 +404,8 @@ class PhysicsBody:
                 self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
                 acc += sd[a:a + 3]
             self._steps = n_target
-            self._f, w, alpha = imu_sense_k(sd, a, self._gyr_adr, acc, n, self._c(self._omega),
-                                            math.nan if self.t_s is None else t_s - self.t_s)
-            if self.t_s is not None:
-                self._alpha = alpha
-            self._omega = w
+            imu_sense_k(sd, self._gyr_adr, acc, n, self._f, self._omega, self._alpha,
+                        math.nan if self.t_s is None else t_s - self.t_s)
         self.t_s = t_s
         self._check_fall()
         if self._p0 is None:
