@@ -219,3 +219,24 @@ def test_feet_in_contact_as_the_loop_over_contact_objects():
         assert got == want
         seen.add(tuple(got.values()))
     assert len(seen) >= 2
+
+
+def test_the_body_kernels_have_their_one_signature_after_a_run():
+    """Nothing compiled on the real-time path: each kernel keeps the one signature it was
+    compiled with at import, after a held walk on a moving floor (robovie/jit.py)."""
+    import numba
+
+    from robovie.physics import body as B
+    from robovie.sim import imu_kernel
+    if numba.config.DISABLE_JIT:
+        pytest.skip("NUMBA_DISABLE_JIT=1: the kernels run as Python")
+    b = PhysicsBody(MODEL, load_physics_config(), Floor.moving(), tilt_fn=lambda t: (-0.05 * t, 0.02), hold_s=0.5)
+    from robovie.sim.config import load_board_config
+    from robovie.sim.imu_model import Vsix001Model
+    imu = Vsix001Model(load_board_config()["imu"], np.random.default_rng(0))
+    for k in range(1, 201):
+        b.step(k * 0.005, WALK.joints_deg_at(k * 0.005))
+        imu.convert(*b.imu_inputs())
+    kernels = (B.fall_k, B.height_k, B.hand_k, B.imu_sense_k, B.servo_ctrl_k, imu_kernel.convert_k,
+               imu_kernel.finite6_k)
+    assert [len(k.signatures) for k in kernels] == [1] * len(kernels)
