@@ -481,7 +481,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3 + STEP4
+    L += STEP3 + STEP4 + STEP5
     return "\n".join(L)
 
 
@@ -533,8 +533,8 @@ STEP3 = [
 STEP4 = [
     "## Step 4: the slope estimator's whole update as one compiled kernel; the physics body's servo model compiled",
     "",
-    "In the tables above the prev column is step 3 (`97d461a`, main before this step) and now is step 4; "
-    "the figures quoted in the paragraphs of steps 1–3 are from their own runs.",
+    "In step 4's own run the prev column was step 3 (`97d461a`, main before that step) and now was step 4; "
+    "the figures quoted in the paragraphs of steps 1–4 are from their own runs.",
     "",
     "- `robovie.slope.kernel.update_k` is SlopeEstimator.update without the objects: the input checks (time, "
     "orientation, age, order), the auto mode with its noise switch, the command (the walk's periodic spline at "
@@ -606,6 +606,101 @@ STEP4 = [
     "(publish, encode, validate) ~14 %, the corrector ~9 %, the slope estimator ~7 % (before this step 1.13 "
     "s of 5.5 s, ~20 %), fusion ~6 %. The 20× target needs the bridge's cycle (the board, the body's "
     "bookkeeping, pyusb's path: ~1 s) and the per-message bus contract cut, beyond the cores.",
+    "",
+]
+
+STEP5 = [
+    "## Step 5: the bridge cycle's board side compiled, the bus contract's accepting path written out",
+    "",
+    "In the tables above the prev column is step 4 (`09e1cef`, main before this step) and now is step 5.",
+    "",
+    "- Compiled (numba with robovie/jit.py's settings: one explicit signature, cache, loaded at start, prewarmed "
+    "by scripts/setup and the Dockerfile): `robovie.sim.imu_kernel.convert_k`, the VS-IX001 model's "
+    "conversion (mounting and misalignment, g units, zero, scale, the gyro offset and its shift with the "
+    "specific force, α over its scale, noise, rounding half to even, the ADC clip, dropouts) in one call, "
+    "with `finite6_k` the input check. The noise and dropout draws stay the numpy Generator's, in the same "
+    "order (`standard_normal(5)` is `(3)` then `(2)`, `random(10)` is `random(5)` twice: the Generator fills "
+    "arrays draw by draw). The module is kept apart from imu_model.py, which the CLI imports, and is "
+    "loaded when a model is built, so numba loads only where a simulated board starts. In "
+    "`robovie.physics.body`: `fall_k` (the fall check: frames' matrix_to_quat and inclination_rad through the "
+    "kinematics_kernel twins, then the IMU's height over the plane, `height_k`), `hand_k` (the "
+    "experimenter's backstop while held) and `imu_sense_k` (the mean specific force, the angular velocity "
+    "and its difference, written in place).",
+    "- Python removed around the same operations: a board update at a time already brought up to date is "
+    "skipped (the three packets of one bridge cycle; not when the motor test would fire again), the IMU "
+    "mirror variables are set in one write, the value-less requests (IMU read, status read) are built once "
+    "per id or index after the same checks, a single packet's count byte is checked first, the servo "
+    "kernel's checked arrays are kept between physics steps, the feet's contacts come from MuJoCo's "
+    "contact arrays, and a fixed floor's plane matrix for the progress is built once. The bridge still talks "
+    "to the simulated board through pyusb's own code path (`Device.write`/`read` → the in-process backend "
+    "→ the board). Nothing there was bypassed.",
+    "- Bus contract: each schema's accepting path is now one generated function (`Field.plain_source` → "
+    "`Schema._build_plain`, built once per schema at import), with every field's test written out in field "
+    "order and no function call per field. A pub name or id that has matched its pattern once is "
+    "remembered (at most 256 per field) instead of running the regular expression on every message, and "
+    "`encode` asks for the identity only when pub/pub_id are missing. The full check still gives every "
+    "verdict and message. Micro-benchmark, best of 5: validate 3.5 / 5.0 / 4.9 → 2.0 / 2.5 / 3.5 µs and "
+    "encode 6.3 / 7.7 / 7.7 → 3.8 / 4.8 / 5.3 µs (imu/raw, orient, offsets). In the loop, `encode` went "
+    "from 17 → 12 µs.",
+    "- Equal results: the golden traces (tests/golden) pass unregenerated. `robovie sim-run --json` before "
+    "(`09e1cef`) and after, on 13 runs: physics uphill 6° seed 0, hand tilt 8° seed 3, flat seed 5, flat "
+    "seed 1 randomised, uphill 4° seed 2 randomised, sideways 5° seed 4 nominal, downhill 6° corrections off, "
+    "downhill 8° seed 11 randomised `--hold 0`, sideways 6° seed 9 randomised with "
+    "`--set corrector:gains.c_walking=0.02`, uphill 7° seed 6 `--hold 0`; kinematic flat_then_incline seed "
+    "2, uphill 6° seed 1 corrections off, hand tilt 10° seed 7. Every field is identical except wall_s, "
+    "rt_factor and cpu_s (a fall, with its time and cause, included). These were checked after each commit of "
+    "the step. Unit tests, each kernel against what it replaced (~12 s in all):",
+    "  - tests/unit/test_sim_imu_kernel.py: the Python conversion is kept there as the reference. It is run "
+    "on 5 quirk sets × 3 dropout settings × 600 inputs (scales 1e-300 to 1e3, −0.0), with the Generator's "
+    "state compared after every conversion. It also covers rounding ties (±0.5, 1.5, 2.5), the clip, list "
+    "and int inputs, bad inputs refused with the same message and no draw, and an overflow raising "
+    "Python's own OverflowError with the same text.",
+    "  - tests/unit/test_physics_body_kernels.py:",
+    "    - `height_k` against numpy's dot. numpy sums a 3-term dot in order, ((n0·d0 + n1·d1) + n2·d2): "
+    "every one of 200 000 random cases, and pinned here.",
+    "    - `fall_k` against the frames helpers on 6000 rotations, every branch of Shepperd's method, with "
+    "thresholds at and just off the values; non-finite matrices let the helpers raise their error.",
+    "    - `hand_k` against the numpy on 8000 states (an upright torso, where the 1e-12 floor applies, and "
+    "NaN included), and `imu_sense_k` against its numpy.",
+    "    - Bodies stepped to a fall with the old and the new check on fixed, moving and two-floor scenes, and "
+    "held bodies with the numpy hand: the same MuJoCo state.",
+    "    - feet_in_contact against the loop over contact objects, and every kernel with its one signature "
+    "after a run.",
+    "  - tests/unit/test_bus_fast_validate.py (the generated function and its bounded memo) and "
+    "test_protocol_codec.py (the request table) each gained one test. The existing hypothesis tests hold "
+    "the accepting path to the full check's verdicts and messages.",
+    "- Per call and real time, by CPU (this run): sim IMU model convert 14.4 → 5.0 µs (2.9×), "
+    "`usb-bridge.tick` p50 in the kinematic pipeline 351 → 323 µs. `sim-run --sim physics` went from 7.9× "
+    "→ 9.1× real time (1.15× vs step 4, 2.13× vs base). Repeated in-process runs of the same sim-run "
+    "(`simrun_rt`, 3 each, on the same loaded machine) gave 1.73 s → 1.51–1.53 s CPU for 14.5 s simulated "
+    "(8.4× → 9.5×). Per component in that run (CPU, each top-level method wrapped): the fall check "
+    "28 → 7 µs and the IMU conversion 30 → 17 µs per board step, the body's step 183 → 142 µs (with "
+    "`mj_step` 2 × ~48 µs in it), publish 31 → 25 µs per message. replay-pipeline 13.5× → 14.0× (it runs no "
+    "board: only the bus contract's share).",
+    "- Start: physics.body loads from the cache in ~0.1 s CPU and sim.imu_kernel in 0.01 s (start row: "
+    "within the noise of step 4). Compiling every kernel with no cache (`NUMBA_CACHE_DIR` empty, "
+    "`import robovie.fusion.pipeline, robovie.slope, robovie.physics.body, robovie.sim.imu_kernel`) took "
+    "31.0 s CPU, against 30.5 s for step 4's set on the same machine: +0.5 s, once, at install.",
+    "- Where the time goes now (cProfile, sim-run uphill 6° seed 0, 2.87 s of event loop profiled):",
+    "  - the bridge's cycle 42 %: pyusb's own code path ~0.27 s; the board's handling 0.67 s, of which the "
+    "body's step is 0.47 s (`mj_step` 0.29 s of it) and the IMU model 0.06 s;",
+    "  - the bus contract per message ~17 %: publish with encode and validate 0.38 s, the subscribers' "
+    "admission 0.11 s;",
+    "  - the corrector ~9 %, the slope estimator ~8 %, fusion ~6 %.",
+    "  - Unprofiled (the 1.8 s wrapped run): `mj_step` is 0.28 s, ~16 %. No other function's own time "
+    "is above ~5 %.",
+    "- What 20× needs: 20× is ~0.73 s CPU for the 14.5 s run against ~1.5 s now, and MuJoCo alone takes "
+    "0.28 s of it. What is left is flat per-message and per-packet Python: pyusb's path (~0.2 s, which "
+    "stays unless it is bypassed), the bus contract (a dict in and a dict out per message, ~0.35 s with "
+    "admission), the three cores' adapters and the corrector's IK. Compiling more small pieces gains a few "
+    "per cent each.",
+    "- Not done in this step:",
+    "  - the corrector's tick as one kernel. Its IK, FK, laws and smoothing are Python, 0.12–0.14 s "
+    "(~8 %), the largest core left; it was not started for lack of time.",
+    "  - the walk's spline for the board's command. Walk.joints_deg_at is numpy on 17 values, ~18 µs per "
+    "board step in the loop. Compiling it in walk.py would load numba wherever a walk is loaded.",
+    "- Load during this run: 2 cores, a `robovie tune` study the whole time (load average 3–7): the "
+    "CPU-time figures and ratios are the ones to read.",
     "",
 ]
 
