@@ -666,9 +666,14 @@ STEP5 = [
     "held bodies with the numpy hand: the same MuJoCo state.",
     "    - feet_in_contact against the loop over contact objects, and every kernel with its one signature "
     "after a run.",
-    "  - tests/unit/test_bus_fast_validate.py (the generated function and its bounded memo) and "
-    "test_protocol_codec.py (the request table) each gained one test. The existing hypothesis tests hold "
-    "the accepting path to the full check's verdicts and messages.",
+    "  - tests/unit/test_bus_fast_validate.py (the generated function and its bounded memo), "
+    "test_protocol_codec.py (the request table) and test_sim_body_board.py (a board with the update skip "
+    "and one without, through the same packets with writes between them: the same replies, memory, "
+    "latches, counters and body) each gained one test. The existing hypothesis tests hold the accepting "
+    "path to the full check's verdicts and messages.",
+    "  - On top of main (`211bbd9`, three commits after this step's base, the corrector's phase term "
+    "shipped 0): the branch merges without conflict, and the same 13 runs give the same numbers as main's "
+    "tree.",
     "- Per call and real time, by CPU (this run): sim IMU model convert 14.4 → 5.0 µs (2.9×), "
     "`usb-bridge.tick` p50 in the kinematic pipeline 351 → 323 µs. `sim-run --sim physics` went from 7.9× "
     "→ 9.1× real time (1.15× vs step 4, 2.13× vs base). Repeated in-process runs of the same sim-run "

@@ -219,3 +219,31 @@ def test_walk_torso_position_is_continuous_and_does_not_sink():
     per_cycle = int(round(1.0 / dt))
     dz = p[per_cycle:, 2] - p[:-per_cycle, 2]
     assert np.abs(dz).max() < 5e-5, f"torso height drifts {np.abs(dz).max() * 1e3:.3f} mm per cycle"
+
+
+def test_update_at_a_time_already_brought_up_to_date_changes_nothing():
+    """SimBoard.update skips a time it already brought up to date (issue 18 step 5: the packets
+    of one bridge cycle): a board whose skip is disabled goes through the same packets, writes
+    between them included, to the same replies, memory, latched offsets, counters and body."""
+    a, ca = make_board({"kind": "hand_tilt"}, seed=5)
+    b, cb = make_board({"kind": "hand_tilt"}, seed=5)
+    b_update = SimBoard.update
+
+    def no_skip():
+        b._settled_s = None
+        b_update(b)
+    b.update = no_skip
+    rng = np.random.default_rng(1)
+    for k in range(600):
+        dt = (0.005, 0.0, 0.0125, 1 / 60)[k % 4]      # repeated times, motor-tick multiples
+        ca.advance(dt)
+        cb.advance(dt)
+        packets = [p.read_imu_packet(), p.write_var_packet(70 + k % 2, int(rng.integers(-300, 300))),
+                   p.read_var_packet(100), p.read_var_packet(70)]
+        for pkt in packets:
+            assert a.handle(pkt) == b.handle(pkt)
+        a.update()
+        b.update()
+        assert a._latched_deg == b._latched_deg and a.counters == b.counters
+    assert a._mem.tolist() == b._mem.tolist() and a.truth() == b.truth()
+    assert a.counters["motor_ticks"] > 100 and a.counters["imu_conversions"] > 100
