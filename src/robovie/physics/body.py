@@ -33,13 +33,16 @@ import numpy as np
 from robovie import kinematics
 from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
 from robovie.jit import njit, numba
+from robovie.kinematics_kernel import matrix_to_quat_k, normalized4_k
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
 from robovie.sim.body import plane_matrix
 
 SIDES = ("left", "right")
 
 _A1 = numba.float64[::1]
+_A2 = numba.float64[:, ::1]
 _F8 = numba.float64
+_I8 = numba.int64
 
 
 @njit(numba.void(_A1, numba.int32[::1], _A1, _A1, _A1, _A1, _A1, _F8, _F8, _A1, numba.int64[::1]))
@@ -71,6 +74,76 @@ def servo_ctrl_k(qpos, qadr, sensed, target, cal_offset, kp, tau_max, deadband, 
         u = u if u > lo or math.isnan(u) else lo
         u = u if u < hi or math.isnan(u) else hi
         ctrl[act[i]] = u
+
+
+@njit(_F8(_A2, _I8, _A1, _A1))
+def height_k(xpos, body, normal, origin):
+    """Height of ``body``'s origin (MuJoCo's ``xpos`` row) above the plane through ``origin``
+    with unit ``normal``: ``normal @ (p - origin)``, summed in numpy's order for 3 terms
+    (((n0·d0) + n1·d1) + n2·d2: tests/unit/test_physics_body_kernels.py)."""
+    d0, d1, d2 = xpos[body, 0] - origin[0], xpos[body, 1] - origin[1], xpos[body, 2] - origin[2]
+    return (normal[0] * d0 + normal[1] * d1) + normal[2] * d2
+
+
+@njit(_I8(_A2, _A2, _I8, _A1, _A1, _F8, _F8))
+def fall_k(xmat, xpos, body, normal, origin, tilt_max_rad, min_height_m):
+    """The fall check of one board step (issue 18 step 5: one compiled call instead of the
+    frames helpers on a fresh quaternion): 1 when the torso (``xmat``/``xpos`` row ``body``)
+    tilts more than ``tilt_max_rad`` from vertical (frames.inclination_rad of
+    frames.matrix_to_quat: the quaternion, normalised again as inclination_rad does) or is
+    lower than ``min_height_m`` above the plane (:func:`height_k`), 0 when not, -1 when the
+    matrix has no quaternion (the caller lets the Python helpers raise their error)."""
+    r = xmat[body]
+    ok, w, x, y, z = matrix_to_quat_k(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8])
+    if not ok:
+        return -1
+    ok, w, x, y, z = normalized4_k(w, x, y, z)
+    if not ok:
+        return -1
+    if math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y)))) > tilt_max_rad:
+        return 1
+    return 1 if height_k(xpos, body, normal, origin) < min_height_m else 0
+
+
+@njit(_F8(_A2, _A2, _A2, _I8, _F8, _F8, _F8))
+def hand_k(xmat, cvel, xfrc, body, limit_rad, k_nm_per_rad, c_nm_s_per_rad):
+    """The experimenter's backstop for one physics step (PhysicsBody._hand while held; issue 18
+    step 5: one compiled call instead of numpy on 3-vectors): a spring-damper torque on
+    ``body`` toward vertical only beyond ``limit_rad``, into ``xfrc`` (MuJoCo's xfrc_applied);
+    returns its norm, or -1 when it does not push (the torque zeroed). Rounds as the numpy it
+    replaced: Python's min/max, np.linalg.norm and ``@`` on 3-vectors summed in order
+    (tests/unit/test_physics_body_kernels.py)."""
+    z0, z1, z2 = xmat[body, 2], xmat[body, 5], xmat[body, 8]       # the torso's up axis in the world
+    c = z2 if z2 < 1.0 else 1.0                                     # max(-1.0, min(1.0, z2))
+    c = c if c > -1.0 else -1.0
+    excess = math.acos(c) - limit_rad
+    if excess <= 0.0:
+        xfrc[body, 3], xfrc[body, 4], xfrc[body, 5] = 0.0, 0.0, 0.0
+        return -1.0
+    a0, a1, a2 = z1, -z0, 0.0                                       # z × world up: turns z back toward vertical
+    n = math.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+    n = 1e-12 if 1e-12 > n else n                                   # max(norm, 1e-12)
+    a0, a1, a2 = a0 / n, a1 / n, a2 / n
+    w_along = (cvel[body, 0] * a0 + cvel[body, 1] * a1) + cvel[body, 2] * a2   # the torso's angular velocity
+    s = k_nm_per_rad * excess - c_nm_s_per_rad * w_along
+    t0, t1, t2 = s * a0, s * a1, s * a2
+    xfrc[body, 3], xfrc[body, 4], xfrc[body, 5] = t0, t1, t2
+    return math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+
+
+@njit(numba.void(_A1, _I8, _A1, _I8, _A1, _A1, _A1, _F8))
+def imu_sense_k(sensordata, gyr_adr, acc_sum, n, f, omega, alpha, dt_s):
+    """The IMU inputs after a board step's ``n`` physics steps, in place (issue 18 step 5: one
+    compiled call for the numpy on 3-vectors it replaced): ``f`` the specific force averaged
+    over them (``acc_sum / n``), ``alpha`` the angular acceleration by differencing the site's
+    angular velocity now with ``omega`` over ``dt_s`` (not when ``dt_s`` is NaN: the first
+    step), then ``omega`` the angular velocity now; elementwise, as numpy rounds."""
+    for i in range(3):
+        f[i] = acc_sum[i] / n
+        w = sensordata[gyr_adr + i]
+        if not math.isnan(dt_s):
+            alpha[i] = (w - omega[i]) / dt_s
+        omega[i] = w
 
 
 class PhysicsBody:
@@ -106,7 +179,9 @@ class PhysicsBody:
         self._vadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in self.names])
         self._act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in self.names])
         self._qadr32 = np.ascontiguousarray(self._qadr, dtype=np.int32)
-        self._plane_R = None             # (tilt, plane_matrix(tilt)) last used by imu_height_m
+        self._plane = None               # (tilt, plane normal, origin) last used by imu_height_m
+        self._servo_arrays = None        # the servo kernel's arrays (_servo_prepare)
+        self._fixed_R = None             # a fixed floor's plane matrix (_progress_coord)
         self._act64 = np.ascontiguousarray(self._act, dtype=np.int64)
         self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "imu")
@@ -114,8 +189,8 @@ class PhysicsBody:
         self._foot_geom = {s: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}_foot_geom") for s in SIDES}
         self._floor_geoms = {i for i in range(m.ngeom)
                              if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith("floor")}
-        self._acc_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")]
-        self._gyr_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")]
+        self._acc_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_acc")])
+        self._gyr_adr = int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")])
         self._mocap = (m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "floor_body")]
                        if self.floor.kind == "moving" else None)
         self.pivot = np.asarray(cfg["floor"]["pivot_m"], dtype=float)
@@ -263,24 +338,16 @@ class PhysicsBody:
     # --- physics --------------------------------------------------------------------------
     def _hand(self, t_s: float) -> None:
         """The experimenter's backstop (see the module docstring): a spring-damper torque on
-        the torso toward vertical, only beyond the placed tilt, until ``hold_s``."""
+        the torso toward vertical, only beyond the placed tilt, until ``hold_s``
+        (:func:`hand_k`)."""
         d, b = self.d, self._torso
         if t_s >= self.hold_s:
             d.xfrc_applied[b, 3:6] = 0.0
             self.held = False
             return
-        z = d.xmat[b].reshape(3, 3)[:, 2]                        # the torso's up axis in the world
-        tilt = math.acos(max(-1.0, min(1.0, float(z[2]))))
-        excess = tilt - self._hand_limit_rad
-        if excess <= 0.0:
-            d.xfrc_applied[b, 3:6] = 0.0
-            return
-        axis = np.array([z[1], -z[0], 0.0])                     # z × world up: turns z back toward vertical
-        axis /= max(np.linalg.norm(axis), 1e-12)
-        w = d.cvel[b, 0:3]                                      # the torso's angular velocity (world frame)
-        tau = (self._hand_k * excess - self._hand_c * float(w @ axis)) * axis
-        d.xfrc_applied[b, 3:6] = tau
-        self.hand_torque_max_nm = max(self.hand_torque_max_nm, float(np.linalg.norm(tau)))
+        tau_nm = hand_k(d.xmat, d.cvel, d.xfrc_applied, b, self._hand_limit_rad, self._hand_k, self._hand_c)
+        if tau_nm >= 0.0:
+            self.hand_torque_max_nm = max(self.hand_torque_max_nm, tau_nm)
 
     def _physics_step(self, t_s: float) -> None:
         d = self.d
@@ -288,18 +355,31 @@ class PhysicsBody:
             self._hand(t_s)
         if self._mocap is not None:
             self._set_mocap(t_s)
+        a = self._servo_arrays
+        if (a is None or a[0] is not self.sensed or a[1] is not self.target or a[2] is not self.cal_offset
+                or a[3] is not self.kp or a[4] is not self.tau_max):
+            a = self._servo_prepare()
+        servo_ctrl_k(d.qpos, self._qadr32, a[5], a[6], a[7], a[8], a[9], self.deadband, self.backlash, d.ctrl,
+                     self._act64)
+        mujoco.mj_step(self.m, d)
+
+    def _servo_prepare(self) -> tuple:
+        """The kernel's per-servo arrays: float64 C arrays of what is set now (someone may have
+        set any of them). Kept for the next steps, keyed on the arrays themselves, only when
+        they are used as they are (a converted copy would not see a change made in place)."""
         if self.sensed.base is not None or not self.sensed.flags.c_contiguous:
             self.sensed = np.ascontiguousarray(self.sensed, dtype=float).copy()   # the kernel writes it in place
-        servo_ctrl_k(d.qpos, self._qadr32, self.sensed, self._c(self.target), self._c(self.cal_offset),
-                     self._c(self.kp), self._c(self.tau_max), self.deadband, self.backlash, d.ctrl, self._act64)
-        mujoco.mj_step(self.m, d)
+        own = (self.sensed, self.target, self.cal_offset, self.kp, self.tau_max)
+        used = tuple(self._c(x) for x in own)
+        a = own + used
+        self._servo_arrays = a if all(u is o for u, o in zip(used, own)) else None
+        return a
 
     @staticmethod
     def _c(a):
         """A float64 C array (what the kernel takes) of a per-servo array someone may have set."""
         return a if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous \
             else np.ascontiguousarray(a, dtype=float)
-
     # --- the Body interface ---------------------------------------------------------------
     def step(self, t_s: float, commanded_joints_deg: dict) -> None:
         t_s = float(t_s)
@@ -310,24 +390,22 @@ class PhysicsBody:
             self._next_servo_t = t_s
         if t_s >= self._next_servo_t - 1e-9:                    # 50 Hz servo update (ZOH)
             self.commanded_deg = {k: float(v) for k, v in commanded_joints_deg.items()}
-            self.target = np.radians([self.commanded_deg.get(n, math.degrees(self.target[i]))
+            held = self.target.tolist() if type(self.target) is np.ndarray else self.target
+            self.target = np.radians([self.commanded_deg.get(n, math.degrees(held[i]))
                                       for i, n in enumerate(self.names)])
             while self._next_servo_t <= t_s + 1e-9:
                 self._next_servo_t += self.servo_period_s
         n_target = int(round((t_s - self.t0_s) / self.dt))
         n = n_target - self._steps
-        w_prev = self._omega
-        acc = np.zeros(3)
-        for k in range(n):
-            self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
-            acc += self.d.sensordata[self._acc_adr:self._acc_adr + 3]
         if n > 0:
+            acc = np.zeros(3)
+            sd, a = self.d.sensordata, self._acc_adr
+            for k in range(n):
+                self._physics_step(self.t0_s + (self._steps + k + 1) * self.dt)
+                acc += sd[a:a + 3]
             self._steps = n_target
-            self._f = acc / n
-            w = self.d.sensordata[self._gyr_adr:self._gyr_adr + 3].copy()
-            if self.t_s is not None:
-                self._alpha = (w - w_prev) / (t_s - self.t_s)
-            self._omega = w
+            imu_sense_k(sd, self._gyr_adr, acc, n, self._f, self._omega, self._alpha,
+                        math.nan if self.t_s is None else t_s - self.t_s)
         self.t_s = t_s
         self._check_fall()
         if self._p0 is None:
@@ -359,7 +437,9 @@ class PhysicsBody:
             R, _ = self._surface(self.physics_time_s())
             return float((R.T @ (p - self.pivot))[0])
         if self.floor.kind == "fixed":
-            return float(plane_matrix(self.floor.pitch_rad, self.floor.roll_rad)[:, 0] @ p)
+            if self._fixed_R is None:
+                self._fixed_R = plane_matrix(self.floor.pitch_rad, self.floor.roll_rad)   # a fixed floor's, once
+            return float(self._fixed_R[:, 0] @ p)
         e = self.floor.edge_x_m
         if p[0] <= e:
             return float(p[0])
@@ -372,35 +452,46 @@ class PhysicsBody:
     def progress_m(self) -> float:
         return 0.0 if self._progress0 is None else self._progress_coord() - self._progress0
 
-    def imu_height_m(self) -> float:
+    def _plane_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(unit normal, a point) of the surface under the robot now, as float64 arrays (a
+        fixed floor's built once)."""
         pitch, roll = self.plane_tilt()
-        if self._plane_R is None or self._plane_R[0] != (pitch, roll):
-            self._plane_R = ((pitch, roll), plane_matrix(pitch, roll))   # a fixed floor's, once
-        R = self._plane_R[1]
-        if self.floor.kind == "moving":
-            origin = self.pivot
-        elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
-            origin = np.array([self.floor.edge_x_m, 0.0, 0.0])
-        else:
-            origin = np.zeros(3)
-        return float(R[:, 2] @ (self.torso_pos() - origin))
+        if self._plane is None or self._plane[0] != (pitch, roll):
+            if self.floor.kind == "moving":
+                origin = self.pivot
+            elif self.floor.kind == "flat_then_incline" and (pitch, roll) != (0.0, 0.0):
+                origin = np.array([self.floor.edge_x_m, 0.0, 0.0])
+            else:
+                origin = np.zeros(3)
+            normal = np.ascontiguousarray(plane_matrix(pitch, roll)[:, 2])
+            self._plane = ((pitch, roll), normal, np.ascontiguousarray(origin, dtype=float))
+        return self._plane[1], self._plane[2]
+
+    def imu_height_m(self) -> float:
+        normal, origin = self._plane_frame()
+        return height_k(self.d.xpos, self._torso, normal, origin)
 
     def feet_in_contact(self) -> dict:
         out = {s: False for s in SIDES}
-        d = self.d
-        for i in range(d.ncon):
-            c = d.contact[i]
+        c = self.d.contact                       # the contacts' geom pairs as arrays (one read, not ncon objects)
+        floor = self._floor_geoms
+        for g1, g2 in zip(c.geom1.tolist(), c.geom2.tolist()):
             for s in SIDES:
                 fg = self._foot_geom[s]
-                if (c.geom1 == fg and c.geom2 in self._floor_geoms) or (c.geom2 == fg and c.geom1 in self._floor_geoms):
+                if (g1 == fg and g2 in floor) or (g2 == fg and g1 in floor):
                     out[s] = True
         return out
 
     def _check_fall(self) -> None:
         if self.fallen:
             return
-        q = matrix_to_quat(self.torso_matrix())
-        if inclination_rad(q) > self.fall_tilt_rad or self.imu_height_m() < self.fall_min_height_m:
+        normal, origin = self._plane_frame()
+        fell = fall_k(self.d.xmat, self.d.xpos, self._torso, normal, origin, self.fall_tilt_rad,
+                      self.fall_min_height_m)
+        if fell < 0:                   # no quaternion of the torso's matrix: the helpers give their error
+            fell = (inclination_rad(matrix_to_quat(self.torso_matrix())) > self.fall_tilt_rad
+                    or self.imu_height_m() < self.fall_min_height_m)
+        if fell:
             self.fallen = True
             self.fall_t_s = self.t_s
 
