@@ -26,10 +26,17 @@ Sign conventions (robovie.frames; motor senses from the robot model / robovie.ki
   after the smoothing (they must be fast), only on a tick whose inputs are fresh and valid,
   never held: a stale orientation drops them at once (the rate limit below spreads the step).
 
+* Phase modulation (issue 19, gains 0 = the thesis): the board's walk cannot be slowed, so the
+  legs play it ``lag`` s late through the offsets (walk(t − lag) − walk(t) on every joint),
+  the lag growing when the torso tips back and in each double support on steep ground, repaid
+  otherwise, at most limits.gait_lag_max_s; the corrections are computed on that played pose.
+
 Smoothing (eq. 7.6) is applied to the four correction drivers (slope pitch/roll, arm θ/φ),
 not to the joint offsets: for the ankles and arms the offsets are linear in the drivers, so
 this is the thesis' filter on those targets; while walking it keeps the time-variant offsets
-in phase with the walk (filtering them would lag the gait itself).
+in phase with the walk (filtering them would lag the gait itself). Walking, the slope drivers
+may instead follow at a rate (gains.walking_slope_rate_deg_s) or follow the part of a change
+beyond ±c_walking_band_deg faster (gains.c_walking_fast); both 0 = eq. 7.6.
 
 Safety, in this order every tick: targets capped to ±max_offset_deg, scaled by an envelope
 (ramps 1 → 0 over ramp_s when inputs are stale/not ready/invalid, on a fall or when disabled;
@@ -52,7 +59,8 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_fast", "c_walking_band_deg", "walking_slope_rate_deg_s", "c_before_slope", "foot_follow_pitch",
+NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_fast", "c_walking_band_deg", "walking_slope_rate_deg_s",
+            "c_before_slope", "foot_follow_pitch",
             "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s",
             # balance terms beyond the thesis (issue 19); 0 = the thesis
@@ -306,9 +314,9 @@ class Corrector:
         return {n: float(raw.get(n, self.erect_deg[n])) for n in self.names}
 
     def _warp(self, cmd, pitch_deg, slope_pitch_deg, dt):
-        """Phase modulation (issue 19): the pose the legs should play, the walk ``lag`` s behind
-        the board's (laws.gait_lag_step), and its new lag. ``cmd`` itself when there is no lag
-        (every gain 0 = the thesis: nothing computed)."""
+        """Phase modulation (issue 19): advance the lag (laws.gait_lag_step) and return the pose
+        the legs should play, the walk ``lag`` s behind the board's; ``cmd`` itself when there is
+        no lag (every gain 0 = the thesis: nothing computed)."""
         p = self.params
         k, ds = p["gait_slow_s_per_deg_s"], p["gait_double_support_s"]
         if k == 0.0 and ds == 0.0 and self._lag_s == 0.0:
