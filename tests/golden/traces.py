@@ -78,7 +78,14 @@ def _recorder(pipeline) -> list:
 # (issue 19: the slope's gait-cycle mean, bench/results/slope_cycle.md; the ankle-roll gyro
 # damping, bench/results/terms.md), held at their old values here: the traces keep proving
 # that the compiled cores compute what the Python did, on the path they were recorded on.
-LEGACY = ["slope-estimator:walking_cycle.enabled=false", "corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.0"]
+LEGACY = ["slope-estimator:walking_cycle.enabled=false", "corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.0",
+          # and the values before robovie tune's (issue 19, study s2 trial 18: bench/results/tuned.md)
+          "corrector:gains.c_b=0.5", "corrector:gains.c_r=1.0", "corrector:gains.c=0.05",
+          "corrector:gains.c_walking=0.01", "corrector:gains.foot_follow_pitch=1.0", "corrector:gains.c_before_slope=0.02",
+          "corrector:gains.gyro_ankle_pitch_rad_per_rad_s=0.0", "corrector:gains.gyro_hip_pitch_rad_per_rad_s=0.0",
+          "corrector:gains.lateral_ankle_roll_deg_per_deg=0.0", "corrector:limits.balance_max_deg=6.0",
+          "fusion:filter.tilt_beta_walking=0.1", "slope-estimator:walking.q_deg2=2.5e-5",
+          "slope-estimator:walking_cycle.q_deg2=1.0e-4"]
 # and the physics' experimenter's hand (config/sim.toml hold_s, issue 19: it touches the
 # 6° uphill robot's sag in its first seconds)
 LEGACY_SIM = ["sim.hold_s=0"]

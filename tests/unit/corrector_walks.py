@@ -16,3 +16,14 @@ def synthetic_walk(model=None):
             j = kinematics.with_leg_joints_deg(model, side, j, kinematics.leg_ik(model.leg, side, f))
         poses.append({"name": f"p{k}", "status": k + 1, "time_s": 0.25, "joints_deg": j})
     return walk_from_dict({"name": "synthetic", "pose": poses}, model)
+
+
+# The shipped values before robovie tune's (issue 19, study s2 trial 18: bench/results/tuned.md),
+# for the physics tests that show one term's mechanism on the robot as it was measured then.
+PRE_TUNE = ["corrector:gains.c_b=0.5", "corrector:gains.c_r=1.0", "corrector:gains.c=0.05",
+            "corrector:gains.c_walking=0.01", "corrector:gains.foot_follow_pitch=1.0",
+            "corrector:gains.c_before_slope=0.02", "corrector:gains.gyro_ankle_roll_rad_per_rad_s=0.03",
+            "corrector:gains.gyro_ankle_pitch_rad_per_rad_s=0.0", "corrector:gains.gyro_hip_pitch_rad_per_rad_s=0.0",
+            "corrector:gains.lateral_ankle_roll_deg_per_deg=0.0", "corrector:limits.balance_max_deg=6.0",
+            "fusion:filter.tilt_beta_walking=0.1", "slope-estimator:walking.q_deg2=2.5e-5",
+            "slope-estimator:walking_cycle.q_deg2=1.0e-4"]

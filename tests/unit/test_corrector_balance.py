@@ -15,12 +15,15 @@ from robovie.corrector.laws import (clamp_abs, dead_band, lateral_balance_deg, r
                                     torso_pitch_integral_step)
 from robovie.robot_model import load_robot_model
 
-from corrector_walks import synthetic_walk
+from corrector_walks import PRE_TUNE, synthetic_walk
 
 MODEL = load_robot_model()
 DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
-SHIPPED_ON = ("gyro_ankle_roll_rad_per_rad_s",)   # the terms shipped on (bench/results/terms.md)
+# the terms shipped on: the ankle-roll damping (bench/results/terms.md), and the small gains
+# robovie tune's study s2 trial 18 gave three more (bench/results/tuned.md)
+SHIPPED_ON = ("gyro_ankle_roll_rad_per_rad_s", "gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s",
+              "lateral_ankle_roll_deg_per_deg")
 GAINS = ("gyro_ankle_pitch_rad_per_rad_s", "gyro_hip_pitch_rad_per_rad_s", "gyro_ankle_roll_rad_per_rad_s",
          "gyro_hip_roll_rad_per_rad_s", "lateral_ankle_roll_deg_per_deg", "lateral_hip_roll_deg_per_deg",
          "torso_pitch_integral_deg_per_deg_s", "sagittal_ankle_pitch_deg_per_deg")
@@ -97,7 +100,7 @@ def test_stance_sides_from_the_commanded_feet():
 def test_shipped_gains_are_zero_and_zero_gains_are_exactly_the_thesis():
     cfg = load_corrector_config()
     assert all(cfg["gains"][k] == 0.0 for k in GAINS if k not in SHIPPED_ON)
-    assert cfg["gains"]["gyro_ankle_roll_rad_per_rad_s"] == 0.03
+    assert all(cfg["gains"][k] > 0.0 for k in SHIPPED_ON)
     thesis, rated = corrector(**dict.fromkeys(GAINS, 0.0)), corrector(**dict.fromkeys(GAINS, 0.0))
     t = 0.0
     for k in range(200):   # walking on a slope with a moving torso: the rates must change nothing
@@ -335,7 +338,7 @@ def test_physics_lateral_roll_term_answers_the_torso_roll_the_slope_term_leaves(
 
     def walk(*sets):
         s = run_lockstep("incline_sideways", 0, slope_deg=4.0, robot="randomised", stand_s=2.0, duration_s=3.0,
-                         trace=True, overrides=["corrector:limits.max_slope_roll_deg=0",
+                         trace=True, overrides=[*PRE_TUNE, "corrector:limits.max_slope_roll_deg=0",
                                                 *(f"corrector:gains.{x}" for x in sets)])
         rows = [r for r in s.extra["trace"] if r["walk_t"] is not None]
         sign = kinematics.motor_axis_in_torso("right", "ankle_roll")[0]

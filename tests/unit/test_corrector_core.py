@@ -232,7 +232,7 @@ def test_walking_time_variant_raise_fk_of_commanded_plus_offsets(phase):
 @pytest.mark.parametrize("phase", [0.05, 0.2, 0.55, 0.7])
 @pytest.mark.parametrize("pitch", [-8.0, 6.0])
 def test_walking_feet_follow_the_pitched_plane(phase, pitch):
-    """Walking on slope pitch p, each foot dx ahead of its hip goes −dx·tan(p) up along torso z
+    """Walking on slope pitch p, each foot dx ahead of its hip goes −k·dx·tan(p) up along torso z (k = foot_follow_pitch)
     (uphill, p < 0: the leading foot raised, the trailing one lowered), its orientation kept."""
     walk = synthetic_walk()
     c = Corrector(MODEL, walk)
@@ -249,7 +249,7 @@ def test_walking_feet_follow_the_pitched_plane(phase, pitch):
         q_cmd = kinematics.leg_joints_rad(MODEL, side, cmd)
         f_cmd = kinematics.leg_fk(MODEL.leg, side, q_cmd)
         f_new = kinematics.leg_fk(MODEL.leg, side, kinematics.leg_joints_rad(MODEL, side, applied(tv, cmd)))
-        dz = -f_cmd.dx_m * math.tan(math.radians(sp))
+        dz = -c.params["foot_follow_pitch"] * f_cmd.dx_m * math.tan(math.radians(sp))
         assert f_new.as_array() == pytest.approx(
             np.array([f_cmd.dx_m, f_cmd.dy_m, f_cmd.dz_m + dz, f_cmd.alpha_rad, f_cmd.beta_rad]), abs=1e-9)
         if abs(f_cmd.dx_m) > 1e-3:
@@ -314,8 +314,9 @@ def test_walking_slope_rate_follows_a_step_of_the_estimate_at_the_rate():
     pose = walk.pose_at(0.2)
     rate = 5.0
     fast = Corrector(MODEL, walk, load_corrector_config(
-        overrides={"gains": {"walking_slope_rate_deg_s": rate, "foot_follow_pitch": 0.0}}))
-    slow = Corrector(MODEL, walk, load_corrector_config(overrides={"gains": {"foot_follow_pitch": 0.0}}))
+        overrides={"gains": {"walking_slope_rate_deg_s": rate, "foot_follow_pitch": 0.0, "c_walking": 0.01}}))
+    slow = Corrector(MODEL, walk, load_corrector_config(overrides={"gains": {"foot_follow_pitch": 0.0,
+                                                                             "c_walking": 0.01}}))
     for c in (fast, slow):
         run(c, 100, pose=pose)                     # ramped in on flat ground
     ankle = "left_ankle_pitch"

@@ -10,7 +10,7 @@ from robovie import frames
 from robovie.corrector import Corrector, load_corrector_config
 from robovie.robot_model import load_robot_model
 
-from corrector_walks import synthetic_walk
+from corrector_walks import PRE_TUNE, synthetic_walk
 
 MODEL = load_robot_model()
 WALK = synthetic_walk(MODEL)
@@ -44,11 +44,11 @@ def test_zero_is_eq_7_6():
 
 def test_beyond_the_band_the_driver_follows_fast_inside_it_as_the_thesis():
     cw, fast, band = 0.01, 0.1, 2.0
-    ys = drivers(corrector(c_walking_fast=fast, c_walking_band_deg=band), 10.0, 200)
+    ys = drivers(corrector(c_walking=cw, c_walking_fast=fast, c_walking_band_deg=band), 10.0, 200)
     # first tick: 0.01·10 + 0.1·(10 − 2)
     assert ys[0] == pytest.approx(cw * 10.0 + fast * 8.0, rel=1e-12)
     # the difference shrinks fast to the band (thesis: 10 → 8.2° in 20 ticks), then at eq. 7.6's pace only
-    thesis = drivers(corrector(), 10.0, 200)
+    thesis = drivers(corrector(c_walking=cw), 10.0, 200)
     assert 10.0 - ys[19] < band + 1.0 and 10.0 - thesis[19] > 8.0
     k = next(i for i, y in enumerate(ys) if 10.0 - y <= band)
     d0 = 10.0 - ys[k + 1]
@@ -73,12 +73,13 @@ def test_physics_the_ankles_follow_a_tilting_plane_sooner():
     """MuJoCo, the slope table's function: randomised seed 3, the plane tilted by hand to 10°
     (from 1 s into the walk, over 3 s). Between 3.5 and 4.1 s into the walk the slope estimate is
     several degrees behind the plane; with c_walking_fast 0.05 the ankle-pitch offsets are at
-    least 1.5× the thesis' eq. 7.6 ones (bench/results/slope_cycle.md: no more seeds walk)."""
+    least 1.5× the thesis' eq. 7.6 ones (bench/results/slope_cycle.md: no more seeds walk). The
+    shipped values before the tuner's (PRE_TUNE), as measured there."""
     from robovie.physics.lockstep import run_lockstep
 
     def ankle(fast):
         r = run_lockstep("hand_tilt", 3, slope_deg=10.0, corrections=True, duration_s=4.2, robot="randomised",
-                         overrides=[f"corrector:gains.c_walking_fast={fast}"], trace=True)
+                         overrides=[*PRE_TUNE, f"corrector:gains.c_walking_fast={fast}"], trace=True)
         rows = [x for x in r.extra["trace"] if x["walk_t"] is not None and 3.5 <= x["walk_t"] <= 4.1]
         assert len(rows) > 20
         return sum(abs(x["offsets"]["left_ankle_pitch"]) + abs(x["offsets"]["right_ankle_pitch"])

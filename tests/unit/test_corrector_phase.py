@@ -11,7 +11,7 @@ from robovie.corrector import Corrector, load_corrector_config
 from robovie.corrector.laws import gait_lag_step, stance_sides
 from robovie.robot_model import load_robot_model
 
-from corrector_walks import synthetic_walk
+from corrector_walks import PRE_TUNE, synthetic_walk
 
 MODEL = load_robot_model()
 DT = 0.02
@@ -139,12 +139,14 @@ def test_physics_a_longer_double_support_on_a_10_deg_uphill():
     """The term in the MuJoCo body (the slope table's function): randomised seed 1 walking a
     10° uphill; from 2 s into the walk (steep by then) both soles touch the plane in 18.5 % of
     the motor ticks with the thesis' timing and over 25 % with each double support held 40 ms
-    longer (repaid at 1.3×); it still walks. bench/results/terms.md has the slope table's view."""
+    longer (repaid at 1.3×); it still walks. bench/results/terms.md has the slope table's view
+    (measured with the shipped values before the tuner's: PRE_TUNE)."""
     from robovie.physics.lockstep import run_lockstep
 
     def share(ds):
         r = run_lockstep("incline_uphill", 1, slope_deg=10.0, corrections=True, duration_s=6, robot="randomised",
-                         overrides=[f"corrector:gains.gait_double_support_s={ds}", "corrector:gains.gait_catch_up=0.3"],
+                         overrides=[*PRE_TUNE, f"corrector:gains.gait_double_support_s={ds}",
+                                    "corrector:gains.gait_catch_up=0.3"],
                          trace=True)
         rows = [x for x in r.extra["trace"] if x["walk_t"] is not None and x["walk_t"] > 2.0]
         assert not r.fell and len(rows) > 150

@@ -60,8 +60,8 @@ def test_the_downhill_foot_goes_out_and_its_sole_keeps_its_angle(roll, low):
 
 
 def test_capped_by_wide_stance_max_deg():
-    a = standing(16.0, wide_stance_deg_per_deg=1.0, wide_stance_max_deg=3.0)
-    b = standing(16.0, wide_stance_deg_per_deg=3.0 / 16.0)   # exactly the cap
+    a = standing(16.0, n=1000, wide_stance_deg_per_deg=1.0, wide_stance_max_deg=3.0)
+    b = standing(16.0, n=1000, wide_stance_deg_per_deg=3.0 / 16.0)   # exactly the cap (eq. 7.6 settled)
     assert a["right_hip_roll"] == pytest.approx(b["right_hip_roll"], abs=1e-6)
 
 
