@@ -27,3 +27,15 @@ PRE_TUNE = ["corrector:gains.c_b=0.5", "corrector:gains.c_r=1.0", "corrector:gai
             "corrector:gains.lateral_ankle_roll_deg_per_deg=0.0", "corrector:limits.balance_max_deg=6.0",
             "fusion:filter.tilt_beta_walking=0.1", "slope-estimator:walking.q_deg2=2.5e-5",
             "slope-estimator:walking_cycle.q_deg2=1.0e-4"]
+
+
+KNEES = frozenset({"left_knee", "right_knee"})
+
+
+def only_knees_straightened(clamped_counts: dict, writes: int, share: float = 0.05) -> bool:
+    """The bridge's clamps on a 10° plane with the shipped (tuned) values: the feet following
+    the plane's pitch (foot_follow_pitch 1.05) straighten a knee more than 5° beyond the walk's
+    command for a few ticks of some steps. The bridge bounds an offset by the joint's own range
+    (it does not know the command: bridge.OffsetWriter.to_units), which cuts those. So: knees
+    only, and each on at most ``share`` of the ``writes``."""
+    return set(clamped_counts) <= KNEES and all(n <= share * writes for n in clamped_counts.values())

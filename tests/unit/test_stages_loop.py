@@ -18,7 +18,7 @@ from robovie.stages.loop import ClosedLoop
 from robovie.stages.slope import SlopeStage
 from robovie.stages.config import service_config
 
-from corrector_walks import PRE_TUNE
+from corrector_walks import only_knees_straightened
 
 
 def _settle(rows, t0, limit=1.0):
@@ -49,15 +49,13 @@ def test_true_orientation_loop_settles_standing_within_3_s(pitch, roll):
 
 
 def test_true_orientation_loop_walking_on_10_deg_keeps_torso_upright():
-    # the shipped values before the tuner's (PRE_TUNE): with the tuned foot_follow_pitch (1.05) the
-    # writer clamps the straightening trailing knee at its limit a few times per walk here
-    loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", truth_orientation=True, overrides=PRE_TUNE)
+    loop = ClosedLoop(scenario="fixed:pitch_deg=10", walk="default", truth_orientation=True)
     rows = loop.run(7.6)
     walk = [r for r in rows if r.t > 5.0]     # the walk starts at 3 s, blended in over 1 s
     assert len({r.pose_index for r in walk}) > 4              # the walk plays
     assert abs(statistics.mean(r.torso_pitch_deg for r in walk)) < 1.0
     assert abs(statistics.mean(r.torso_roll_deg for r in walk)) < 1.0
-    assert loop.writer.clamped_counts == {}
+    assert only_knees_straightened(loop.writer.clamped_counts, writes=round(7.6 * 50)), loop.writer.clamped_counts
 
 
 def test_without_corrections_the_torso_stays_on_the_plane_and_the_slope_is_read():
