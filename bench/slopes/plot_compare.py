@@ -19,7 +19,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from run import FAMILIES, THESIS_KEY  # noqa: E402  (the bench's own scenario names and thesis keys)
+from run import FAMILIES, thesis_panel  # noqa: E402  (the bench's own scenario names and panel)
 
 
 def _load(path: str) -> dict:
@@ -75,13 +75,7 @@ def main(argv=None) -> int:
                 c[0.0] = flat[lab]
             xs = sorted(c)
             ax.plot(xs, [c[x] for x in xs], marker=markers[i % len(markers)], lw=1, label=lab)
-        pre, corr = thesis[THESIS_KEY[fam]]
-        for v, ls in ((pre, ":"), (corr, "--")):
-            if v > 0:
-                ax.axvline(v, color="grey", ls=ls, lw=0.8)
-        ax.set_title(fam, fontsize=9)
-        ax.set_xlabel("slope (deg)")
-        ax.grid(alpha=0.3)
+        thesis_panel(ax, fam, thesis)
     axes[0][0].set_ylabel("share of seeds that walked")
     axes[0][0].legend(fontsize=7)
     fig.suptitle("success vs slope (grey: thesis predefined ':' / corrected '--')", fontsize=9)

@@ -413,19 +413,25 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
                 continue
             xs, ys = list(e["curve"]), list(e["curve"].values())
             ax.plot(xs, ys, marker=style[m][1], color=style[m][0], label=m, lw=1)
-        th = thesis[THESIS_KEY[fam]]
-        for v, ls in ((th[0], ":"), (th[1], "--")):
-            if v > 0:
-                ax.axvline(v, color="grey", ls=ls, lw=0.8)
-        ax.set_title(fam, fontsize=9)
-        ax.set_xlabel("slope (deg)")
-        ax.grid(alpha=0.3)
+        thesis_panel(ax, fam, thesis)
     axes[0][0].set_ylabel("success rate")
     axes[0][0].legend(fontsize=8)
     fig.suptitle("success vs slope (grey: thesis predefined ':' / corrected '--')", fontsize=9)
     fig.tight_layout()
     fig.savefig(f"{out}.png", dpi=110)
     print(f"wrote {out}.md, {out}.json, {out}.png ({wall / 60:.1f} min)", file=sys.stderr)
+
+
+def thesis_panel(ax, fam: str, thesis: dict) -> None:
+    """One scenario's panel of a success-vs-slope plot: the thesis' predefined (':') and
+    corrected ('--') figures marked, its title, axis label and grid (also plot_compare.py)."""
+    pre, corr = thesis[THESIS_KEY[fam]]
+    for v, ls in ((pre, ":"), (corr, "--")):
+        if v > 0:
+            ax.axvline(v, color="grey", ls=ls, lw=0.8)
+    ax.set_title(fam, fontsize=9)
+    ax.set_xlabel("slope (deg)")
+    ax.grid(alpha=0.3)
 
 
 if __name__ == "__main__":
