@@ -322,11 +322,11 @@ class Corrector:
         if k == 0.0 and ds == 0.0 and self._lag_s == 0.0:
             return cmd
         dt = min(dt, 2.0 * p["tick_s"])                     # a long pause does not jump the phase
-        warped = cmd if self._lag_s == 0.0 else self._walk_pose(self._walk_t - self._lag_s)
         hold = False
         if ds > 0.0 and abs(slope_pitch_deg) >= p["gait_steep_deg"]:
-            # steep ground: each double support (both commanded soles down) lasts ds longer;
-            # the swing after it plays faster to repay it (the board's cycle time is fixed)
+            # steep ground: each double support (both soles of the pose played now down) lasts ds
+            # longer; the swing after it plays faster to repay it (the board's cycle time is fixed)
+            warped = cmd if self._lag_s == 0.0 else self._walk_pose(self._walk_t - self._lag_s)
             dz = {s: self._kin.leg_fk(self.model.leg, s, self._kin.leg_joints_rad(self.model, s, warped)).dz_m
                   for s in SIDES}
             if len(stance_sides(dz, p["stance_tolerance_m"])) == len(SIDES):
