@@ -67,6 +67,14 @@ def condition_accel_k(r0, r1, r2, z0, z1, z2, g0, g1, g2):
     return (r0 - z0) * (g2 / g0), (r1 - z1) * (g2 / g1), (r2 - z2) * (g2 / g2)
 
 
+@njit(_V3(_F8, _F8, _F8, _F8, _F8, _F8))
+def subtract3(a0, a1, a2, b0, b1, b2):
+    """``a − b`` per axis: the accelerometer (torso frame) less a predicted linear acceleration
+    of the torso (robovie.fusion.walk_accel: the walk's own, known motion), so the filter sees
+    gravity's direction, not the gait's sway."""
+    return a0 - b0, a1 - b1, a2 - b2
+
+
 def condition_accel(raw_counts, zero_counts, one_g_counts):
     """Subtract per-axis zeros, rescale X and Y so 1 g reads like Z (in Z's counts)."""
     raw = np.asarray(raw_counts, dtype=float).tolist()

@@ -3,7 +3,7 @@
 :func:`process_k` is FusionCore.process without the dict: the drop / ADC-rail checks, the
 accelerometer conditioning, the rest detector, the gyro integrator with its leak, the two
 moving-average bias windows, the tilt-rate reference, the mounting / IMU → torso mapping,
-the recovery boost, the init-refuse rule, the max_step substeps and the filter update
+the walk's predicted acceleration subtracted (when on), the recovery boost, the init-refuse rule, the max_step substeps and the filter update
 (robovie.fusion.madgwick.filter_update, every mode). Its pieces are the conditioning
 functions (robovie.fusion.conditioning) and the filter kernel: the only sources of those
 algorithms. :func:`process_batch_k` runs it over arrays (``FusionCore.process_batch``).
@@ -20,7 +20,7 @@ import math
 from robovie.jit import njit, numba
 from robovie.fusion.conditioning import (GY_SIZE, GYP_SIZE, MB_HEAD, RS_SIZE, RSP_SIZE, TR_SIZE, adc_rail_ok,
                                          condition_accel_k, drop_ok, gyro_update, mat3_vec, mavg_reset,
-                                         mavg_update, rest_update, tilt_rate_reset, tilt_rate_update)
+                                         mavg_update, rest_update, subtract3, tilt_rate_reset, tilt_rate_update)
 from robovie.fusion.madgwick import (F_BOOST, F_INIT, F_STATUS, F_T, S_INITIALISING, S_REINITIALISED,
                                      S_REJECTED, filter_boost, filter_quat, filter_update)
 
@@ -39,7 +39,8 @@ C_DROPS = C_COUNT + 5                 # per axis: acc x, y, z, gyro x, y
 C_HAS_LAST = C_DROPS + 5
 C_VG_BIAS = C_HAS_LAST + 1            # the visual gyroscope's bias estimate (3), rad/s
 C_SCR = C_VG_BIAS + 3                 # scratch (4)
-S_SIZE = C_SCR + 4
+C_ACC_COMP = C_SCR + 4                # the walk's predicted linear acceleration (3), torso frame, Z counts
+S_SIZE = C_ACC_COMP + 3
 COUNTERS = ("rest_samples", "recoveries", "adc_rail", "acc_zero", "init_refused")
 
 # CP: parameters
@@ -50,7 +51,8 @@ K_DROP_THR = K_RS + RSP_SIZE
  K_MAX_GAP, K_RECOVER, K_ZERO, K_ONEG, K_M, K_HAS_TR, K_HAS_REST, K_WALKING, K_VG_ON, K_VG_HEADING_FREE,
  K_NB, K_NS, K_NR) = (K_DROP_THR + 1 + i for i in (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 16, 25, 26, 27, 28,
                                                     29, 30, 31, 32))
-CP_SIZE = K_NR + 1
+K_ACC_COMP = K_NR + 1                 # 1: subtract S[C_ACC_COMP] from the accelerometer (conditioning.walk_accel_comp)
+CP_SIZE = K_ACC_COMP + 1
 
 # OUT: the last result, then the visual gyroscope's history of this sample's filter updates
 O_Q, O_ROLL, O_PITCH, O_W, O_DROPS, O_NHIST, O_HIST = 0, 4, 5, 6, 8, 13, 14
@@ -179,6 +181,8 @@ def process_k(t, acc_x, acc_y, acc_z, gyro_x, gyro_y, F, FP, P, S, BUF, CP, OUT)
     at0 = at1 = at2 = 0.0  # zero norm: the filter skips the correction
     if has_a:
         at0, at1, at2 = mat3_vec(M, ai0, ai1, ai2)
+        if CP[K_ACC_COMP] != 0.0:      # the walk's own acceleration out (robovie.fusion.walk_accel)
+            at0, at1, at2 = subtract3(at0, at1, at2, S[C_ACC_COMP], S[C_ACC_COMP + 1], S[C_ACC_COMP + 2])
     if at_rest and CP[K_RECOVER] > 0.0 and F[F_INIT] != 0.0 and has_a:
         # recovery: at rest the accelerometer is the truth; far from it → fast gain again
         qw, qx, qy, qz = filter_quat(F, FP)

@@ -168,6 +168,11 @@ class FusionCore:
         CP[K.K_HAS_TR] = 1.0 if self.tilt_rate is not None else 0.0
         CP[K.K_HAS_REST] = 1.0 if self.rest is not None else 0.0
         CP[K.K_NB], CP[K.K_NS], CP[K.K_NR] = nb, ns, nr
+        # the walk's own torso acceleration, subtracted from the accelerometer before the filter
+        # (conditioning.walk_accel_comp; the caller that knows the walk's phase sets it per sample,
+        # set_walk_accel; robovie.stages.fusion)
+        self.walk_accel_comp = bool(cond["walk_accel_comp"])
+        CP[K.K_ACC_COMP] = 1.0 if self.walk_accel_comp else 0.0
         self.drops = _Drops(S)
         # the visual gyroscope (robovie.stages.fusion): its bias is removed before the filter,
         # and it keeps the history of the filter's estimates (attach_vgyro)
@@ -183,7 +188,8 @@ class FusionCore:
     # would change nothing the kernel computes, so it is refused
     _FIXED = frozenset({"config", "settings", "calibration", "imu_to_torso", "drop_threshold_counts", "adc_rail",
                         "filter", "max_step_s", "init_acc_norm_tol", "gyro", "bias", "tilt_rate", "standing_removal",
-                        "standing_bias", "rest", "recover_error_rad", "skip_zero_accel", "drops"})
+                        "standing_bias", "rest", "recover_error_rad", "skip_zero_accel", "drops",
+                        "walk_accel_comp"})
 
     def __setattr__(self, name, value):
         if name in self._FIXED and getattr(self, "_built", False):
@@ -201,6 +207,16 @@ class FusionCore:
         self.vgyro = vgyro
         self._CP[K.K_VG_ON] = 1.0
         self._CP[K.K_VG_HEADING_FREE] = 1.0 if vgyro.heading_free else 0.0
+
+    def set_walk_accel(self, acc_torso_g) -> None:
+        """The torso's predicted linear acceleration (torso frame, in g) for the next samples:
+        subtracted from the accelerometer before the filter (conditioning.walk_accel_comp on;
+        zeros = nothing subtracted). Held until set again."""
+        if not self.walk_accel_comp:
+            raise ValueError("conditioning.walk_accel_comp is off: nothing would be subtracted")
+        a0, a1, a2 = (float(v) for v in acc_torso_g)
+        g = self._one_g_counts          # the kernel's accelerometer unit (Z counts, condition_accel_k)
+        self._S[K.C_ACC_COMP], self._S[K.C_ACC_COMP + 1], self._S[K.C_ACC_COMP + 2] = a0 * g, a1 * g, a2 * g
 
     # -- mode switch (§8.2.2: walking needs the moving-average bias removal) --
     @property

@@ -3,7 +3,9 @@
 The fusion service, the offline replay pipeline and lockstep simulation all call this,
 so the three run the same code. Adds to the core what a stage needs: the bias-removal
 mode chosen from the pose status (§8.2.2: walking needs the moving-average removal), and
-the visual gyroscope (SPEC §1) when one publishes.
+the visual gyroscope (SPEC §1) when one publishes, and (``conditioning.walk_accel_comp``)
+the walk's own torso acceleration at the phase the pose status gives (§8.5), for the core
+to subtract from the accelerometer (robovie.fusion.walk_accel).
 """
 from __future__ import annotations
 
@@ -47,6 +49,37 @@ class FusionStage:
         self.counters = {"vgyro_used": 0, "vgyro_unusable": 0, "rejected": 0, "initialising": 0}
         if f["bias_mode"] != "auto":
             self.core.set_bias_mode(f["bias_mode"])
+        self.walk_accel = self._walk_accel(cfg) if self.core.walk_accel_comp else None
+
+    @staticmethod
+    def _walk_accel(cfg: dict):
+        """(walk, pose tracker, prediction table, per-axis gain) for the walk the robot plays."""
+        from robovie.fusion.walk_accel import WalkAccelTable
+        from robovie.robot_model import load_robot_model
+        from robovie.stages.pose import PoseTracker
+        from robovie.walk import load_walk
+        c = cfg["conditioning"]
+        model = load_robot_model()
+        walk = load_walk(cfg["walk"]["name"], model=model)
+        table = WalkAccelTable(walk, model, n=int(c["walk_accel_table_samples"]),
+                               double_support_m=float(c["walk_accel_double_support_m"]),
+                               lag_s=float(c["walk_accel_lag_s"]))
+        gain = tuple(float(v) for v in c["walk_accel_gain"])
+        if len(gain) != 3:
+            raise ValueError("conditioning.walk_accel_gain needs 3 values (torso x, y, z)")
+        # the status rides on the sample itself (the bridge reads both in one cycle): never stale here
+        return walk, PoseTracker(walk, math.inf), table, gain
+
+    def walk_accel_at(self, t: float, pose_status: int) -> tuple[float, float, float]:
+        """The predicted torso acceleration (g, torso frame, gain applied) for a sample at ``t``
+        with this pose status; zeros while no walk pose plays."""
+        walk, tracker, table, gain = self.walk_accel
+        tracker.on_status(t, pose_status)
+        pose = tracker.pose_at(t)
+        if pose is None:
+            return 0.0, 0.0, 0.0
+        a = table.at_g(walk.time_of(*pose))
+        return a[0] * gain[0], a[1] * gain[1], a[2] * gain[2]
 
     def _choose_bias_mode(self, t: float, pose_status: int) -> None:
         """Walking = the pose status changed at least twice within walking_hold_s: one
@@ -80,6 +113,8 @@ class FusionStage:
     def on_raw(self, msg: dict) -> dict | None:
         """A robovie/imu/raw message → a robovie/orient message (None: nothing usable)."""
         self._choose_bias_mode(msg["t"], msg["pose_status"])
+        if self.walk_accel is not None:
+            self.core.set_walk_accel(self.walk_accel_at(msg["t"], msg["pose_status"]))
         out = self.core.process(msg)
         q = out["quality"]
         if q == Quality.REJECTED:
