@@ -145,3 +145,26 @@ def test_the_stage_feeds_the_prediction_at_the_pose_phase_only_while_a_walk_pose
     assert got == pytest.approx(tuple(w * g for w, g in zip(want, gain)))
     assert got[1] != 0.0 and got[0] == 0.0 and got[2] == 0.0     # shipped gain: the lateral axis only
     assert FusionStage(service_config("fusion")).walk_accel is None
+
+
+def _walking_roll_error(overrides):
+    from robovie.physics.lockstep import run_lockstep
+    s = run_lockstep("flat", 0, corrections=False, duration_s=5.0, stand_s=1.5, blend_s=0.5, trace=True,
+                     overrides=overrides)
+    rows = [r for r in s.extra["trace"] if r["walk_t"] is not None and r["walk_t"] >= 1.0]
+    e = np.array([r["fusion_roll_deg"] - r["torso_roll_deg"] for r in rows])
+    phase = np.array([int((r["walk_t"] % 1.0) * 10) for r in rows])
+    profile = np.array([e[phase == k].mean() for k in range(10)])
+    torso = [r["torso_roll_deg"] for r in rows]
+    return float(np.sqrt(np.mean(e ** 2))), float(np.sqrt(np.mean(profile[phase] ** 2))), torso
+
+
+def test_on_the_physics_walk_the_term_takes_the_sway_out_of_fusions_roll():
+    """Corrections off, so both runs move the same torso (checked) and only fusion differs:
+    measured 1.58° → 0.72° rms roll error, its gait-locked part 1.46° → 0.51°."""
+    rms_off, locked_off, torso_off = _walking_roll_error([])
+    rms_on, locked_on, torso_on = _walking_roll_error(["fusion:conditioning.walk_accel_comp=true"])
+    assert torso_on == torso_off
+    assert locked_off > 1.0                       # the sway is there to be removed
+    assert locked_on < 0.5 * locked_off
+    assert rms_on < 0.65 * rms_off

@@ -246,7 +246,7 @@ def build_children(args) -> list[Child]:
             argv += ["--set", "bridge.shadow=true"]
         if name == "usb-bridge" and getattr(args, "max_offset_deg", None) is not None:
             argv += ["--set", f"bridge.max_offset_deg={float(args.max_offset_deg)!r}"]
-        if name in ("slope-estimator", "corrector") and args.walk:
+        if name in ("fusion", "slope-estimator", "corrector") and args.walk:
             argv += ["--set", f'walk.name="{args.walk}"']
         if name == "recorder" and args.record_dir:
             argv += ["--set", f'recorder.directory="{args.record_dir}"']
