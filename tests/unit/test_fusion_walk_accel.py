@@ -135,16 +135,36 @@ def test_the_predicted_acceleration_is_subtracted_before_the_filter():
     assert abs(res["on"]) < 0.05
 
 
-def test_the_stage_feeds_the_prediction_at_the_pose_phase_only_while_a_walk_pose_plays():
+def test_the_stage_feeds_the_prediction_at_the_pose_phase_only_while_walking_ramped_in():
     st = FusionStage(service_config("fusion", ["conditioning.walk_accel_comp=true"]))
-    walk, _tracker, table, gain = st.walk_accel
+    walk, _tracker, table, gain, ramp_s = st.walk_accel
+    assert ramp_s > 0.0
     assert st.walk_accel_at(10.0, 0) == (0.0, 0.0, 0.0)          # status 0: no walk pose playing
-    st.walk_accel_at(10.0, 3)                                     # pose index 2 starts at 10.0
-    got = st.walk_accel_at(10.05, 3)
-    want = table.at_g(walk.time_of(2, 0.05))
-    assert got == pytest.approx(tuple(w * g for w, g in zip(want, gain)))
+    st.core.set_bias_mode("standing")
+    assert st.walk_accel_at(10.0, 3) == (0.0, 0.0, 0.0)          # a pose, but not (yet) walking
+    st.core.set_bias_mode("walking")
+    assert st.walk_accel_at(10.0, 3) == (0.0, 0.0, 0.0)          # the ramp starts at 0
+    t4 = 10.0 + ramp_s + 0.01
+    st.walk_accel_at(t4, 4)                                       # pose index 3 starts at t4, ramp over
+    got = st.walk_accel_at(t4 + 0.05, 4)
+    want = [w * g for w, g in zip(table.at_g(walk.time_of(3, 0.05)), gain)]
+    assert got == pytest.approx(tuple(want))
     assert got[1] != 0.0 and got[0] == 0.0 and got[2] == 0.0     # shipped gain: the lateral axis only
+    st.core.set_bias_mode("standing")                             # the gait stopped: nothing, and
+    assert st.walk_accel_at(t4 + 0.06, 4) == (0.0, 0.0, 0.0)
+    st.core.set_bias_mode("walking")                              # a new walk ramps in again
+    assert st.walk_accel_at(t4 + 0.07, 4) == (0.0, 0.0, 0.0)
     assert FusionStage(service_config("fusion")).walk_accel is None
+
+
+def test_the_ramp_scales_the_prediction_linearly():
+    st = FusionStage(service_config("fusion", ["conditioning.walk_accel_comp=true", "conditioning.walk_accel_ramp_s=1.0",
+                                               "fusion.bias_mode=\"walking\""]))
+    walk, _tracker, table, gain, _ramp = st.walk_accel
+    st.walk_accel_at(10.0, 3)                                     # walking from here on
+    got = st.walk_accel_at(10.0 + 0.0625, 3)                      # 1/16 of the ramp
+    want = table.at_g(walk.time_of(2, 0.0625))[1] * gain[1]
+    assert got[1] == pytest.approx(want / 16.0)
 
 
 def _walking_roll_error(overrides):

@@ -50,10 +50,11 @@ class FusionStage:
         if f["bias_mode"] != "auto":
             self.core.set_bias_mode(f["bias_mode"])
         self.walk_accel = self._walk_accel(cfg) if self.core.walk_accel_comp else None
+        self._walk_accel_since = None
 
     @staticmethod
     def _walk_accel(cfg: dict):
-        """(walk, pose tracker, prediction table, per-axis gain) for the walk the robot plays."""
+        """(walk, pose tracker, prediction table, per-axis gain, ramp) for the walk the robot plays."""
         from robovie.fusion.walk_accel import WalkAccelTable
         from robovie.robot_model import load_robot_model
         from robovie.stages.pose import PoseTracker
@@ -67,19 +68,29 @@ class FusionStage:
         gain = tuple(float(v) for v in c["walk_accel_gain"])
         if len(gain) != 3:
             raise ValueError("conditioning.walk_accel_gain needs 3 values (torso x, y, z)")
+        ramp_s = float(c["walk_accel_ramp_s"])
+        if not ramp_s >= 0.0:
+            raise ValueError("conditioning.walk_accel_ramp_s must be >= 0")
         # the status rides on the sample itself (the bridge reads both in one cycle): never stale here
-        return walk, PoseTracker(walk, math.inf), table, gain
+        return walk, PoseTracker(walk, math.inf), table, gain, ramp_s
 
     def walk_accel_at(self, t: float, pose_status: int) -> tuple[float, float, float]:
         """The predicted torso acceleration (g, torso frame, gain applied) for a sample at ``t``
-        with this pose status; zeros while no walk pose plays."""
-        walk, tracker, table, gain = self.walk_accel
+        with this pose status: zeros unless a walk pose plays and the core is in walking mode,
+        ramped in linearly over ``walk_accel_ramp_s`` from the first walking sample (the
+        table is the steady cycle's: the first steps start from rest, and standing β would
+        take a wrong prediction straight into the estimate)."""
+        walk, tracker, table, gain, ramp_s = self.walk_accel
         tracker.on_status(t, pose_status)
         pose = tracker.pose_at(t)
-        if pose is None:
+        if pose is None or self.core.bias_mode != "walking":
+            self._walk_accel_since = None
             return 0.0, 0.0, 0.0
+        if self._walk_accel_since is None:
+            self._walk_accel_since = t
+        k = 1.0 if ramp_s == 0.0 else min(1.0, max(0.0, (t - self._walk_accel_since) / ramp_s))
         a = table.at_g(walk.time_of(*pose))
-        return a[0] * gain[0], a[1] * gain[1], a[2] * gain[2]
+        return a[0] * gain[0] * k, a[1] * gain[1] * k, a[2] * gain[2] * k
 
     def _choose_bias_mode(self, t: float, pose_status: int) -> None:
         """Walking = the pose status changed at least twice within walking_hold_s: one
