@@ -1,22 +1,24 @@
 """Acceleration compensation of the known walk in fusion: measurements (bench/results/accel_comp.md).
 
-For each run (lockstep, MuJoCo body, randomised robot) at the monitor rate (50 Hz) while walking:
+For each run (lockstep, MuJoCo body, randomised robot), while walking:
 
-* fusion's roll / pitch error against the torso's truth (RMS, mean);
-* the accelerometer's deviation from the gravity direction: the body's specific force ``f``
-  (torso frame, noise-free, the 5 ms mean the board samples) against ``R^T g ẑ``: the angle
-  (roll-like: about x, from the y component; pitch-like: about y, from x), and the torso's
-  own linear acceleration ``a = f − R^T g ẑ``;
-* the prediction of :class:`robovie.fusion.walk_accel.WalkAccelTable` at the walk time
-  (with lags 0..60 ms): per axis correlation, residual RMS and share of variance explained.
+* fusion's roll / pitch error against the torso's truth at the monitor rate (50 Hz): RMS, mean,
+  and the roll error's gait-locked part (its mean per 1/20 of the walk cycle);
+* at the board rate (200 Hz: what the board reads, a bench observer wraps ``imu_inputs``), over
+  centred means of 5 / 50 / 200 ms: the torso's own linear acceleration ``a = f − Rᵀ g ẑ`` (``f`` the
+  body's specific force, torso frame, before the VS-IX001 quirk model), the accelerometer's direction
+  deviation from gravity (roll-like atan2(f_y, f_z), pitch-like), before and after subtracting the
+  configured share of the prediction;
+* the prediction of :class:`robovie.fusion.walk_accel.WalkAccelTable` at lags 0..60 ms: per axis
+  correlation and share of the truth's variance explained.
 
-    PYTHONPATH=src .venv/bin/python bench/accel_comp.py --runs flat:0,incline_downhill:0 [--set fusion:...]
+    PYTHONPATH=src .venv/bin/python bench/accel_comp.py --runs flat:0,incline_downhill:1:10 [--configs off,comp]
+        [--set fusion:...] [--out FILE.json]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 import numpy as np
@@ -65,71 +67,99 @@ def one_run(scenario: str, seed: int, slope: float | None, duration_s: float, ov
 
 
 def accel_angles_deg(v):
-    """(roll-like, pitch-like) direction of a specific-force vector in the torso frame (deg):
-    the roll an accelerometer-only estimate would read (atan2(f_y, f_z)) and the pitch
-    (atan2(-f_x, |f_yz|))."""
+    """(roll-like, pitch-like) direction of specific-force vectors in the torso frame (deg): the roll
+    an accelerometer-only estimate reads (atan2(f_y, f_z)) and the pitch (atan2(-f_x, |f_yz|))."""
     return (np.degrees(np.arctan2(v[:, 1], v[:, 2])),
             np.degrees(np.arctan2(-v[:, 0], np.hypot(v[:, 1], v[:, 2]))))
 
 
-def analyse(r, table, lags_s=(0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06), skip_s=1.0):
-    w = np.isfinite(r["walk_t"]) & (np.nan_to_num(r["walk_t"], nan=-1) >= skip_s)
-    out = {"n": int(w.sum()), "fell": r["summary"].fell, "fall_t_s": r["summary"].fall_t_s}
-    if w.sum() < 10:
-        return out
+def _mean_filter(x, n):
+    """Centred moving mean over n samples, per column (n = 1: unchanged)."""
+    if n <= 1:
+        return x
+    k = np.ones(n) / n
+    return np.stack([np.convolve(x[:, i], k, mode="same") for i in range(x.shape[1])], 1)
+
+
+def _rms(x, axis=None):
+    return np.sqrt(np.mean(np.asarray(x) ** 2, axis=axis))
+
+
+def analyse(r, table, gain=(0.0, 1.0, 0.0), windows_ms=(5, 50, 200), lags_s=(0.0, 0.02, 0.04, 0.06),
+            skip_s=1.0):
+    """Section 1-3 numbers of one run: fusion's error at the monitor rate (walk time ≥ skip_s), and at the
+    board rate per centred-mean window the linear acceleration, the prediction's fit per lag and the
+    accelerometer's direction deviation before / after subtracting ``gain`` × prediction (at table.lag_s)."""
+    w = np.nan_to_num(r["walk_t"], nan=-1.0) >= skip_s
+    out = {"fell": r["summary"].fell, "fall_t_s": r["summary"].fall_t_s}
     er, ep = r["err_roll"][w], r["err_pitch"][w]
-    out.update(fusion_roll_rms=float(np.sqrt(np.mean(er ** 2))), fusion_pitch_rms=float(np.sqrt(np.mean(ep ** 2))),
-               fusion_roll_mean=float(er.mean()), fusion_pitch_mean=float(ep.mean()))
-    fr, fpi = accel_angles_deg(r["f"][w])
-    gr, gp = accel_angles_deg(r["g_t"][w])
-    out.update(acc_dev_roll_rms=float(np.sqrt(np.mean((fr - gr) ** 2))),
-               acc_dev_pitch_rms=float(np.sqrt(np.mean((fp_ := fpi - gp) ** 2))))
-    a = r["a"][w]
-    out["lin_acc_rms_m_s2"] = np.sqrt(np.mean(a ** 2, axis=0)).round(3).tolist()
-    best = None
-    per_lag = {}
-    for lag in lags_s:
-        table.lag_s = lag
-        p = np.array([table.at_m_s2(t) for t in r["walk_t"][w]])
-        res = a - p
-        expl = 1.0 - np.var(res, axis=0) / np.var(a, axis=0)
-        corr = [float(np.corrcoef(a[:, i], p[:, i])[0, 1]) for i in range(3)]
-        # the accelerometer's direction after subtracting the prediction
-        cr, cp = accel_angles_deg(r["f"][w] - p)
-        per_lag[lag] = dict(explained=expl.round(3).tolist(), corr=np.round(corr, 3).tolist(),
-                            resid_rms=np.sqrt(np.mean(res ** 2, axis=0)).round(3).tolist(),
-                            comp_dev_roll_rms=float(np.sqrt(np.mean((cr - gr) ** 2))),
-                            comp_dev_pitch_rms=float(np.sqrt(np.mean((cp - gp) ** 2))))
-        if best is None or expl[1] > per_lag[best]["explained"][1]:
-            best = lag
-    out["per_lag"] = per_lag
-    out["best_lag_y"] = best
+    ph = np.floor((r["walk_t"][w] % 1.0) * 20).astype(int)
+    prof = np.array([er[ph == k].mean() if np.any(ph == k) else 0.0 for k in range(20)])
+    out.update(fusion_roll_rms=float(_rms(er)), fusion_roll_gait_locked_rms=float(_rms(prof[ph])),
+               fusion_roll_mean=float(er.mean()), fusion_pitch_rms=float(_rms(ep)), fusion_pitch_mean=float(ep.mean()))
+    wt = r["hi_walk_t"]
+    hw = wt >= skip_s
+
+    def predicted(lag_s):
+        lag0, table.lag_s = table.lag_s, lag_s
+        try:
+            return np.array([table.at_m_s2(t) if t >= 0 else np.zeros(3) for t in wt])
+        finally:
+            table.lag_s = lag0
+    pred = {lag: predicted(lag) for lag in lags_s}
+    p_used = predicted(table.lag_s) * np.asarray(gain)
+    for n_ms in windows_ms:
+        n = max(1, int(round(n_ms / 5)))
+        f, g = _mean_filter(r["hi_f"], n)[hw], _mean_filter(r["hi_g_t"], n)[hw]
+        a = f - g
+        fr, fp = accel_angles_deg(f)
+        gr, gp = accel_angles_deg(g)
+        cr, cp = accel_angles_deg(_mean_filter(r["hi_f"] - p_used, n)[hw])
+        row = {"lin_acc_rms_m_s2": _rms(a, 0).round(3).tolist(),
+               "acc_roll_dev_rms_deg": float(_rms(fr - gr)), "acc_pitch_dev_rms_deg": float(_rms(fp - gp)),
+               "comp_roll_dev_rms_deg": float(_rms(cr - gr)), "comp_pitch_dev_rms_deg": float(_rms(cp - gp))}
+        for lag, p in pred.items():
+            pl = _mean_filter(p, n)[hw]
+            res = a - pl
+            row[f"lag_{lag:.2f}"] = {
+                "corr": [round(float(np.corrcoef(a[:, i], pl[:, i])[0, 1]), 3) for i in range(3)],
+                "explained": (1.0 - np.var(res, axis=0) / np.var(a, axis=0)).round(3).tolist(),
+                "pred_rms_m_s2": _rms(pl, 0).round(3).tolist()}
+        out[f"window_{n_ms}ms"] = row
     return out
+
+
+CONFIGS = {"off": [], "comp": ["fusion:conditioning.walk_accel_comp=true"],
+           "comp_beta0.3": ["fusion:conditioning.walk_accel_comp=true", "fusion:filter.tilt_beta_walking=0.3"],
+           "beta0.3": ["fusion:filter.tilt_beta_walking=0.3"]}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", required=True, help="scenario:seed[:slope],... e.g. flat:0,incline_downhill:1:10")
+    ap.add_argument("--configs", default="off", help=f"comma list of {list(CONFIGS)}")
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--set", action="append", default=[], help="SERVICE:section.key=value")
+    ap.add_argument("--set", action="append", default=[], help="SERVICE:section.key=value (on top of each config)")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
+    from robovie.fusion import load_fusion_config
     from robovie.fusion.walk_accel import WalkAccelTable
     from robovie.robot_model import load_robot_model
     from robovie.walk import load_walk
+    c = load_fusion_config()["conditioning"]
     model = load_robot_model()
-    table = WalkAccelTable(load_walk("default", model=model), model)
+    table = WalkAccelTable(load_walk("default", model=model), model, n=c["walk_accel_table_samples"],
+                           double_support_m=c["walk_accel_double_support_m"], lag_s=c["walk_accel_lag_s"])
     results = {}
-    for spec in args.runs.split(","):
-        parts = spec.split(":")
-        scen, seed = parts[0], int(parts[1])
-        slope = float(parts[2]) if len(parts) > 2 else None
-        r = one_run(scen, seed, slope, args.duration, args.set)
-        res = analyse(r, table)
-        results[spec] = res
-        print(spec, json.dumps({k: v for k, v in res.items() if k != "per_lag"}), flush=True)
-        for lag, v in res.get("per_lag", {}).items():
-            print(f"   lag {lag:.2f}: {json.dumps(v)}", flush=True)
+    for cname in args.configs.split(","):
+        for spec in args.runs.split(","):
+            parts = spec.split(":")
+            scen, seed = parts[0], int(parts[1])
+            slope = float(parts[2]) if len(parts) > 2 else None
+            r = one_run(scen, seed, slope, args.duration, CONFIGS[cname] + args.set)
+            res = analyse(r, table, gain=c["walk_accel_gain"])
+            results[f"{cname}|{spec}"] = res
+            print(f"{cname}|{spec}", json.dumps(res), flush=True)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(results, fh, indent=1, default=str)

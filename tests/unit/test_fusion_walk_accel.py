@@ -181,7 +181,7 @@ def _walking_roll_error(overrides):
 
 def test_on_the_physics_walk_the_term_takes_the_sway_out_of_fusions_roll():
     """Corrections off, so both runs move the same torso (checked) and only fusion differs:
-    measured 1.58° → 0.72° rms roll error, its gait-locked part 1.46° → 0.51°."""
+    measured 1.58° → 0.82° rms roll error, its gait-locked part 1.46° → 0.54°."""
     rms_off, locked_off, torso_off = _walking_roll_error([])
     rms_on, locked_on, torso_on = _walking_roll_error(["fusion:conditioning.walk_accel_comp=true"])
     assert torso_on == torso_off
