@@ -1,8 +1,8 @@
 """A pytest plugin that writes each test's wall time and CPU time (this process and its
 waited-for children: the services a test starts and stops) as JSON lines.
 
-Used by bench/test_time.py; alone: ``PYTHONPATH=bench TEST_TIME_OUT=t.jsonl
-.venv/bin/python -m pytest -p test_time_plugin``. A module fixture's set-up is counted in
+Used by bench/suite_time.py; alone: ``PYTHONPATH=bench SUITE_TIME_OUT=t.jsonl
+.venv/bin/python -m pytest -p suite_time_plugin``. A module fixture's set-up is counted in
 the first test that uses it."""
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def _cpu() -> tuple[float, float]:
 def pytest_runtest_protocol(item, nextitem):
     global _out
     if _out is None:
-        _out = open(os.environ.get("TEST_TIME_OUT", "test_time.jsonl"), "a")
+        _out = open(os.environ.get("SUITE_TIME_OUT", "suite_time.jsonl"), "a")
     w0, (s0, c0) = time.monotonic(), _cpu()
     yield
     s1, c1 = _cpu()

@@ -1,9 +1,9 @@
 """Where the test suite's time goes: wall and CPU per test file (issue 18: `.ci/run` in
-≤ 6 min). Runs the suite (or the given pytest arguments) with bench/test_time_plugin.py,
+≤ 6 min). Runs the suite (or the given pytest arguments) with bench/suite_time_plugin.py,
 then prints a table; or, with ``--from FILE``, only summarises an earlier run's JSON lines.
 
-    .venv/bin/python bench/test_time.py [--out t.jsonl] [--top 30] [-- PYTEST ARGS]
-    .venv/bin/python bench/test_time.py --from t.jsonl
+    .venv/bin/python bench/suite_time.py [--out t.jsonl] [--top 30] [-- PYTEST ARGS]
+    .venv/bin/python bench/suite_time.py --from t.jsonl
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def summarise(path: Path, top: int) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("test_time.jsonl"))
+    ap.add_argument("--out", type=Path, default=Path("suite_time.jsonl"))
     ap.add_argument("--from", dest="src", type=Path, help="summarise this earlier run only")
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("pytest_args", nargs="*")
@@ -52,8 +52,8 @@ def main(argv=None) -> int:
             ap.error(f"{a.out} exists: give another --out (runs are appended, never mixed)")
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO / "bench"),
                                                                          os.environ.get("PYTHONPATH")])),
-               "TEST_TIME_OUT": str(a.out.resolve())}
-        subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "test_time_plugin", *a.pytest_args],
+               "SUITE_TIME_OUT": str(a.out.resolve())}
+        subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "suite_time_plugin", *a.pytest_args],
                        cwd=REPO, env=env)
     print(summarise(a.src or a.out, a.top))
     return 0
