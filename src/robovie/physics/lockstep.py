@@ -96,7 +96,8 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
                  duration_s: float = 20.0, overrides=(), stand_s: float | None = None,
                  blend_s: float | None = None, walk: str = "", robot: str | None = None, oracle: tuple = (),
                  trace: bool = False, stop_on_fall: bool = True, on_tick=None,
-                 bus_delay_s: float | None = None, sim_overrides=(), taps=(), body: str = "physics") -> RunSummary:
+                 bus_delay_s: float | None = None, sim_overrides=(), taps=(), body: str = "physics",
+                 stalls: dict | None = None) -> RunSummary:
     """One deterministic run; see the module docstring. ``body``: ``physics`` (MuJoCo) or
     ``kinematic`` (robovie.sim.body: the stance foot flat on the plane, so no fall and no
     progress: ``progress_m`` is NaN). ``robot``: ``nominal`` | ``spread`` | ``randomised``
@@ -108,7 +109,10 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     (truth, estimate, offsets) in ``summary.extra["trace"]``; ``on_tick(t_s, body)`` is
     called at every monitor tick (rendering); ``taps``: observers ``tap(t, key, msg, payload)``
     of every bus publication (golden traces). ``oracle``: see
-    :func:`robovie.stages.loop.sim_pipeline` (diagnosis only)."""
+    :func:`robovie.stages.loop.sim_pipeline` (diagnosis only). ``stalls``: the stages'
+    processes paused as a loaded machine pauses them, the keywords of
+    :class:`robovie.stages.pipeline.StallPlan` (``stages``, ``pause_s``, ``every_s``, ``seed``)
+    with ``start_s`` counted from the walk's start (default 0: the pauses begin with the walk)."""
     import time as _time
 
     from robovie.sim.factory import board_spec_from_config, sim_config
@@ -126,8 +130,14 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
         r = draw_robot(load_randomisation_config(), spec.seed, (), ())
         hop = BusJitter(pipeline_defaults()["bus_delay_s"] if bus_delay_s is None else bus_delay_s,
                         r["bus_jitter_mean_s"], r["bus_jitter_max_s"], spec.seed)
+    plan = None
+    if stalls:
+        from robovie.stages.pipeline import T0_S, StallPlan
+        st = dict(stalls)
+        st["start_s"] = T0_S + spec.stand_s + spec.blend_s + float(st.get("start_s", 0.0))
+        plan = StallPlan(**st)
     p, board = sim_pipeline(spec, overrides, corrections=corrections, oracle=oracle, bus_delay_s=bus_delay_s,
-                            hop=hop)
+                            hop=hop, stalls=plan)
     motion = board.walk_motion
     body = board.physics if body == "physics" else board.body
     corrector = p.by_name["corrector"]
@@ -163,6 +173,8 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     summary.cpu_s = _time.process_time() - cpu0
     summary.extra["sim_s"] = p.now() - p.t0_s
     summary.extra["dropped"] = dict(p.dropped)
+    if plan is not None:
+        summary.extra["stalls"] = {"pauses": sum(1 for a, _b in plan.windows if a < p.now()), "deferred": dict(p.stalled)}
     if m.fall_pose is not None:       # torso attitude when the fall was declared: which way it went
         summary.extra["fall_pitch_deg"], summary.extra["fall_roll_deg"] = m.fall_pose
     if trace:

@@ -42,7 +42,7 @@ class Row:
 
 
 def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple = (), manual=(),
-                 bus_delay_s: float | None = None, hop=None):
+                 bus_delay_s: float | None = None, hop=None, stalls=None):
     """(pipeline, board) for a :class:`robovie.sim.factory.BoardSpec`: the services' stages
     on their effective configs (``SERVICE:section.key=value`` overrides; the stages get the
     board's walk, as ``robovie up --walk`` gives it), the bridge reaching the board through
@@ -50,7 +50,8 @@ def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple 
     ``oracle`` (diagnosis only): ``"orientation"`` replaces fusion's quaternion with the
     true torso's at the sample's time, ``"slope"`` the slope estimate with the true plane.
     ``hop``: the bus's delivery time (:class:`robovie.stages.pipeline.Pipeline`), None = a
-    fixed ``bus_delay_s``."""
+    fixed ``bus_delay_s``. ``stalls``: a :class:`robovie.stages.pipeline.StallPlan`, the
+    stages' processes paused (a loaded machine)."""
     from robovie.sim.factory import build_board
     from robovie.sim.usb_backend import get_inprocess_backend
 
@@ -61,7 +62,7 @@ def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple 
     holder: dict = {}
     stages = make_stages(configs, model=board.model, backend=backend, clock=lambda: holder["p"].now())
     p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s,
-                 bus_cfg={n: c["bus"] for n, c in configs.items()}, hop=hop)
+                 bus_cfg={n: c["bus"] for n, c in configs.items()}, hop=hop, stalls=stalls)
     holder["p"] = p
     if not corrections:
         p.by_name["corrector"].set_enabled(False)

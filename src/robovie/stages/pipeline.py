@@ -21,6 +21,14 @@ subscriber ``bus_delay_s`` later (one hop, ``config/pipeline.toml``), events run
 (raw samples injected at their recorded times), the in-process kinematic loop
 (:mod:`robovie.stages.loop`) and the physics lockstep (:mod:`robovie.physics.lockstep`),
 with the services' effective configs (:mod:`robovie.stages.config`).
+
+``stalls`` (a :class:`StallPlan`): the machine pausing a stage's process, as a loaded CI
+machine does (SIGSTOP for ~130 ms and more). A stalled stage does nothing in its windows;
+what was delivered meanwhile reaches it when the window ends (its receive time then), and
+its missed ticks run then as a live service's loop runs them (:meth:`robovie.bus.service.
+Service.run`: the messages first, then the late ticks back to back, or one when more than
+``runtime.max_catchup_ticks`` were missed). The board is never stalled here: its body
+steps on the clock, as the live simulator's does (it catches up after its own pause).
 """
 from __future__ import annotations
 
@@ -37,6 +45,41 @@ T0_S = 1000.0   # in-process runs start here (bus times must be > 0)
 
 def pipeline_defaults() -> dict:
     return tomllib.loads(resources.files("robovie").joinpath("config/pipeline.toml").read_text())["pipeline"]
+
+
+class StallPlan:
+    """Pauses of the stages ``stages`` (names; every stage when empty): one of ``pause_s``
+    every ``every_s`` × U(0.7, 1.3) from ``start_s`` (absolute time), drawn from ``seed``, so
+    the pauses land at every phase of the gait. ``windows``: explicit ``(start, end)`` pairs
+    instead. Deterministic."""
+
+    def __init__(self, stages: Iterable[str] = (), *, pause_s: float = 0.0, every_s: float = 1.0,
+                 start_s: float = T0_S, end_s: float = T0_S + 3600.0, seed: int = 0, windows=None):
+        import random
+        self.stages = frozenset(stages)
+        if windows is None:
+            if not pause_s > 0 or not every_s > pause_s:
+                raise ValueError(f"a stall plan needs 0 < pause_s < every_s (got {pause_s}, {every_s})")
+            rng, windows, t = random.Random(seed), [], float(start_s)
+            while True:
+                t += every_s * rng.uniform(0.7, 1.3)
+                if t >= end_s:
+                    break
+                windows.append((t, t + pause_s))
+        # on the event queue's time grid (it rounds to 1 ns): an event deferred to a pause's end
+        # is then past it
+        self.windows = sorted((round(float(a), 9), round(float(b), 9)) for a, b in windows)
+        self._starts = [a for a, _b in self.windows]
+
+    def resume_at(self, stage: str, t: float) -> float | None:
+        """The end of the pause stage ``stage`` is in at ``t``, or None."""
+        if self.stages and stage not in self.stages:
+            return None
+        import bisect
+        i = bisect.bisect_right(self._starts, t) - 1
+        if i >= 0 and t < self.windows[i][1]:
+            return self.windows[i][1]
+        return None
 
 
 class PipelineError(RuntimeError):
@@ -69,7 +112,8 @@ class Pipeline:
 
     def __init__(self, stages: Iterable, *, bus_delay_s: float | None = None, t0_s: float = T0_S,
                  clock=None, encode: bool = True, strict: bool = False, manual: Iterable[str] = (),
-                 bus_cfg: dict | None = None, hop: Callable[[float, str, str], float] | None = None):
+                 bus_cfg: dict | None = None, hop: Callable[[float, str, str], float] | None = None,
+                 stalls: StallPlan | None = None):
         from robovie.config import common_defaults
         from robovie.sim.clock import ManualClock
         self.stages = list(stages)
@@ -83,6 +127,9 @@ class Pipeline:
         # hop(t, subscriber, key) -> delivery time, instead of t + bus_delay_s: a jittered bus
         # (robovie.physics.randomisation.BusJitter, the randomised robot's)
         self.hop = hop
+        self.stalls = stalls
+        self.max_catchup_ticks = int(common_defaults()["runtime"]["max_catchup_ticks"])
+        self.stalled: dict[str, int] = {}        # events a stall deferred, per stage
         self.t0_s = float(t0_s)
         self.clock = clock or ManualClock()
         self.encode, self.strict = encode, strict
@@ -173,6 +220,8 @@ class Pipeline:
             t, _n, kind, a, b, c = heapq.heappop(heap)
             if t - self.t0_s > self.clock.now_s():
                 self.clock.set(t - self.t0_s)
+            if self.stalls is not None and self._stalled(t, kind, a, b, c):
+                continue
             if kind == "deliver":
                 stage, key, msg = a, b, c
                 gate = self.gates[stage.name]
@@ -191,7 +240,12 @@ class Pipeline:
                 self._emit(t, stage, outs, msg)
             else:
                 what, period = a, b
-                self._push(t + period, "tick", what, period)
+                # c: the time a stall made this tick late from (None: on time). As a live service's
+                # loop: the next is one period after the one due, unless that is too far behind
+                nxt = (t if c is None else c) + period
+                if c is not None and t - nxt > self.max_catchup_ticks * period:
+                    nxt = t + period
+                self._push(nxt, "tick", what, period)
                 if callable(what):
                     if what(t) is StopIteration:
                         self._heap.clear()
@@ -205,6 +259,22 @@ class Pipeline:
                     self._emit(t, what, outs)
         if t_end - self.t0_s > self.clock.now_s():
             self.clock.set(t_end - self.t0_s)
+
+    def _stalled(self, t, kind, a, b, c) -> bool:
+        """Defer an event of a stage in a pause to the pause's end (ticks just after the
+        messages, as a live loop drains its queue first); True if deferred."""
+        stage = a if kind == "deliver" else None if callable(a) else a
+        if stage is None:
+            return False
+        end = self.stalls.resume_at(stage.name, t)
+        if end is None:
+            return False
+        self.stalled[stage.name] = self.stalled.get(stage.name, 0) + 1
+        if kind == "deliver":
+            self._push(end, kind, a, b, c)
+        else:
+            self._push(end + 1e-6, kind, a, b, t if c is None else c)
+        return True
 
     def step_stage(self, name: str, t: float) -> None:
         """Run up to ``t``, then one tick of stage ``name`` at ``t`` (a caller-driven clock)."""
