@@ -58,6 +58,25 @@ def test_gyro_integrator_holds_dropped_axis_and_ignores_bad_dt():
     assert np.allclose(integ.update(5.0, [100.0, 100.0]), w)    # gap
 
 
+def test_gyro_integrator_bounds_the_time_one_sample_is_integrated_over():
+    """max_dt_s: a sample after a stall (60 ms, under max_gap_s) adds α·max_dt_s, not α·Δt;
+    the leak still runs over the whole Δt."""
+    bounded = GyroIntegrator([0.0, 0.0], [1.0, 1.0], max_gap_s=0.1, max_dt_s=0.01)
+    plain = GyroIntegrator([0.0, 0.0], [1.0, 1.0], max_gap_s=0.1)
+    for integ in (bounded, plain):
+        integ.update(0.0, [0, 0])
+    assert np.allclose(bounded.update(0.06, [100.0, -50.0]), [1.0, -0.5])
+    assert np.allclose(plain.update(0.06, [100.0, -50.0]), [6.0, -3.0])
+    assert np.allclose(bounded.update(0.065, [100.0, 0.0]), [1.5, -0.5])    # a normal Δt: all of it
+    leaky = GyroIntegrator([0.0, 0.0], [1.0, 1.0], max_gap_s=0.1, max_dt_s=0.01, leak_tau_s=0.1)
+    leaky.update(0.0, [0, 0])
+    leaky.update(0.005, [1000.0, 0.0])
+    w0 = leaky.omega_deg_s[0]
+    assert leaky.update(0.085, [0.0, 0.0])[0] == pytest.approx(w0 * np.exp(-0.8))
+    with pytest.raises(ValueError):
+        GyroIntegrator([0.0, 0.0], [1.0, 1.0], max_dt_s=-1.0)
+
+
 @settings(max_examples=60, deadline=None)
 @given(n=st.integers(min_value=1, max_value=12),
        xs=st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)), min_size=1, max_size=60))

@@ -149,3 +149,50 @@ def test_a_gap_does_not_reinitialise_from_a_zero_z_dropout(tol, refused):
         assert r["quality"] == Quality.OK and math.hypot(r["roll_deg"] - 5.0, r["pitch_deg"] + 10.0) < 1.0
     else:
         assert r["quality"] == Quality.REINITIALISED and err > 30.0, err
+
+
+def _walking_core(**bias):
+    core = FusionCore(CAL, config=load_fusion_config(overrides={"bias": bias} if bias else None))
+    core.set_bias_mode("walking")
+    for i in range(400):                                  # level, still: 2 s
+        core.process(raw_sample(i * 0.005, [0, 0, 1]))
+    return core
+
+
+@pytest.mark.parametrize("gap_s", [0.13, 0.4])
+def test_walking_a_gap_holds_the_attitude_instead_of_one_accelerometer_sample(gap_s):
+    """A paused process (a loaded machine: ~130 ms and more) leaves a gap in the samples. While
+    walking the sample after it reads the sway and an impact as tilt (here 15° of roll): the
+    attitude is held (bias.walking_hold_gap_s), and the rate across the gap restarts from 0."""
+    t = 400 * 0.005 + gap_s                               # over filter.max_gap_s (0.1)
+    held = _walking_core().process(raw_sample(t, up_for(15.0, 0.0), (0.0, 3000.0, 0.0)))
+    assert held["quality"] == Quality.OK
+    assert abs(held["roll_deg"]) < 0.5 and held["gyro_x_rad_s"] == 0.0 and held["gyro_y_rad_s"] == 0.0
+    off = _walking_core(walking_hold_gap_s=0.0).process(raw_sample(t, up_for(15.0, 0.0)))
+    assert off["quality"] == Quality.REINITIALISED and off["roll_deg"] == pytest.approx(15.0, abs=1e-6)
+
+
+def test_a_long_gap_or_standing_still_reinitialises():
+    """Beyond walking_hold_gap_s (a cable out: the robot may have been moved) and standing (the
+    accelerometer is the attitude then) a gap re-initialises from the accelerometer, as before."""
+    long_gap = _walking_core().process(raw_sample(400 * 0.005 + 0.8, up_for(15.0, 0.0)))
+    assert long_gap["quality"] == Quality.REINITIALISED and long_gap["roll_deg"] == pytest.approx(15.0, abs=1e-6)
+    core = FusionCore(CAL)
+    for i in range(400):
+        core.process(raw_sample(i * 0.005, [0, 0, 1]))
+    r = core.process(raw_sample(400 * 0.005 + 0.13, up_for(15.0, 0.0)))
+    assert r["quality"] == Quality.REINITIALISED and r["roll_deg"] == pytest.approx(15.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("bound_s,expect_rad_s", [(0.01, 0.01), (0.0, 0.09)])
+def test_a_late_sample_spreads_its_angular_acceleration_over_at_most_max_integration_dt(bound_s, expect_rad_s):
+    """The sample after a 90 ms stall (under max_gap_s) is one instant's angular acceleration,
+    not the gap's: integrated over at most bias.max_integration_dt_s (0: the whole Δt, as before)."""
+    cfg = load_fusion_config(overrides={**THESIS, "bias": {**THESIS["bias"], "max_integration_dt_s": bound_s}})
+    core = FusionCore(CAL, config=cfg)
+    core.process(raw_sample(0.0, [0, 0, 1]))
+    core.process(raw_sample(0.005, [0, 0, 1]))
+    alpha = math.degrees(1.0)                             # 1 rad/s² about torso x, deg/s²
+    r = core.process(raw_sample(0.095, [0, 0, 1], (alpha, 0.0, 0.0)))
+    assert r["quality"] == Quality.OK
+    assert r["gyro_x_rad_s"] == pytest.approx(expect_rad_s, rel=1e-6)

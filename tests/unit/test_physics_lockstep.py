@@ -61,3 +61,17 @@ def test_corrections_on_flat_ground_keep_the_robot_walking():
     s = run_lockstep("flat", 0, corrections=True, duration_s=12.0)
     assert not s.fell and s.progress_m > 0.3, (s.fall_t_s, s.progress_m)
     assert s.max_offset_deg > 0.1        # the corrector ran
+
+
+def test_the_flat_walk_survives_usb_read_stalls_that_felled_it():
+    """The bridge's process paused 90 ms every ~0.5 s (a loaded CI machine; under max_gap_s, so
+    no re-initialisation): the sample after each pause was integrated over the whole gap (one
+    angular acceleration × 90 ms) and fusion turned ~16° with it; the robot fell sideways at
+    3.2 s. Bounded (fusion bias.max_integration_dt_s, bias.walking_hold_gap_s) it walks."""
+    stalls = dict(stages=("usb-bridge",), pause_s=0.09, every_s=0.5, seed=0)
+    s = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls)
+    assert s.extra["stalls"]["pauses"] >= 8 and s.extra["stalls"]["deferred"]["usb-bridge"] > 0
+    assert not s.fell and s.torso_roll_max_deg < 10.0
+    off = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls,
+                       overrides=("fusion:bias.max_integration_dt_s=0.0", "fusion:bias.walking_hold_gap_s=0.0"))
+    assert off.fell, "the unbounded integration should fell this walk (the test would not see the fix)"

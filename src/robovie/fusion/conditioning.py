@@ -139,17 +139,19 @@ def ring_fsum(buf, newest, count, col, size, square):
 
 # -- gyro integrator: state [ω_x, ω_y, t_s, has t_s, rate resets], parameters
 # [offset x, y, scale x, y, max_gap_s, leak_tau_s, max_rate_deg_s]
-GY_SIZE, GYP_SIZE = 5, 7
+GY_SIZE, GYP_SIZE = 5, 8
 
 
 @njit(numba.void(_A1, _A1, _F8, _F8, _F8, numba.boolean, numba.boolean))
 def gyro_update(st, prm, t_s, c0, c1, ok0, ok1):
-    """ω_deg_s += c_p · (g − offset) · Δt per axis (§6.1.3), into st[0:2]."""
+    """ω_deg_s += c_p · (g − offset) · Δt per axis (§6.1.3), into st[0:2]; Δt at most prm[7]
+    (> 0) in the sum: one angular-acceleration sample stands for that long at most."""
     if st[3] != 0.0:
         dt = t_s - st[2]
         if 0.0 < dt <= prm[4]:
-            i0 = prm[2] * (c0 - prm[0]) * dt
-            i1 = prm[3] * (c1 - prm[1]) * dt
+            h = dt if prm[7] <= 0.0 else min(dt, prm[7])
+            i0 = prm[2] * (c0 - prm[0]) * h
+            i1 = prm[3] * (c1 - prm[1]) * h
             if not ok0:
                 i0 = 0.0
             if not ok1:
@@ -172,12 +174,18 @@ class GyroIntegrator:
     """Angular acceleration counts → angular velocity, one integration, own Δt per sample.
 
     ``ω_deg_s += c_p · (g − offset) · Δt`` per axis (§6.1.3). A dropped axis holds its
-    velocity for that sample. Δt ≤ 0 or above ``max_gap_s`` adds nothing. Two axes (the
-    VS-IX001's x, y). A view over :func:`gyro_update`.
+    velocity for that sample. Δt ≤ 0 or above ``max_gap_s`` adds nothing. ``max_dt_s`` > 0:
+    a sample is integrated over at most that long (the leak still runs over the whole Δt):
+    after a stall of the reads (a paused process, a loaded machine) the one sample that ends
+    it is not one instant's angular acceleration — an impact's, at walking — spread over the
+    whole gap (92 ms × 40 rad/s² read 3.5 rad/s of roll rate that was not there, and the
+    filter turned 16° with it: bench/results/live_stalls.md). Two axes (the VS-IX001's x, y).
+    A view over :func:`gyro_update`.
     """
 
     def __init__(self, offset_counts, scale_deg_per_count_s2, max_gap_s: float = math.inf,
-                 leak_tau_s: float = 0.0, max_rate_deg_s: float = 0.0, *, state=None, params=None):
+                 leak_tau_s: float = 0.0, max_rate_deg_s: float = 0.0, *, max_dt_s: float = 0.0,
+                 state=None, params=None):
         self.offset_counts = np.asarray(offset_counts, dtype=float)
         self.scale_deg_per_count_s2 = np.asarray(scale_deg_per_count_s2, dtype=float)
         if self.offset_counts.shape != (2,) or self.scale_deg_per_count_s2.shape != (2,):
@@ -192,9 +200,13 @@ class GyroIntegrator:
         # (a spike or a clipped read integrated) and re-zeroes the velocity.
         self.leak_tau_s = leak_tau_s
         self._prm[6] = float(max_rate_deg_s)
+        if not max_dt_s >= 0.0:
+            raise ValueError("max_dt_s must be >= 0 (0: no bound)")
+        self._prm[7] = float(max_dt_s)
         self.reset()
 
     max_gap_s = property(lambda self: float(self._prm[4]))
+    max_dt_s = property(lambda self: float(self._prm[7]))
     max_rate_deg_s = property(lambda self: float(self._prm[6]))
     rate_resets = property(lambda self: int(self._st[4]))
 

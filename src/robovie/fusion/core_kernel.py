@@ -50,7 +50,8 @@ K_DROP_THR = K_RS + RSP_SIZE
  K_MAX_GAP, K_RECOVER, K_ZERO, K_ONEG, K_M, K_HAS_TR, K_HAS_REST, K_WALKING, K_VG_ON, K_VG_HEADING_FREE,
  K_NB, K_NS, K_NR) = (K_DROP_THR + 1 + i for i in (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 16, 25, 26, 27, 28,
                                                     29, 30, 31, 32))
-CP_SIZE = K_NR + 1
+K_HOLD_GAP = K_NR + 1                 # walking: a gap up to this holds the attitude (bias.walking_hold_gap_s)
+CP_SIZE = K_HOLD_GAP + 1
 
 # OUT: the last result, then the visual gyroscope's history of this sample's filter updates
 O_Q, O_ROLL, O_PITCH, O_W, O_DROPS, O_NHIST, O_HIST = 0, 4, 5, 6, 8, 13, 14
@@ -142,9 +143,22 @@ def process_k(t, acc_x, acc_y, acc_z, gyro_x, gyro_y, F, FP, P, S, BUF, CP, OUT)
         rest_update(BUF[r_rs:r_rs + nr, :5], S[S_RS:S_RS + RS_SIZE], CP[K_RS:K_RS + RSP_SIZE],
                     ai0, ai1, ai2, gyro_x, gyro_y)
     at_rest = has_rest and S[S_RS + 3] != 0.0
+    # a gap over max_gap_s while walking, up to walking_hold_gap_s (a paused process, a loaded
+    # machine): the attitude is held, not retaken from this one accelerometer sample (mid-stride
+    # it reads the sway and the impacts as tilt: 3-18° of roll measured live); the rate across
+    # the gap is unknown and restarts from zero, the walking mean, as after a re-initialisation
+    dt_gap = t - F[F_T]
+    held = (CP[K_WALKING] != 0.0 and F[F_INIT] != 0.0 and CP[K_HOLD_GAP] > CP[K_MAX_GAP]
+            and CP[K_MAX_GAP] < dt_gap <= CP[K_HOLD_GAP])
     # gyro: offset, one integration (§6.1.3), moving-average bias removal (§8.2.2)
     GY = S[S_GY:S_GY + GY_SIZE]
     gyro_update(GY, CP[K_GY:K_GY + GYP_SIZE], t, gyro_x if ok3 else 0.0, gyro_y if ok4 else 0.0, ok3, ok4)
+    if held:
+        GY[0] = GY[1] = 0.0
+        mavg_reset(S[S_MB:S_MB + MB_HEAD + 2])
+        mavg_reset(S[S_MS:S_MS + MB_HEAD + 2])
+        if CP[K_HAS_TR] != 0.0:
+            tilt_rate_reset(S[S_TR:S_TR + TR_SIZE])
     w0, w1 = GY[0], GY[1]
     if at_rest:   # still: the true rate is 0, whatever the integration accumulated
         GY[0] = GY[1] = 0.0
@@ -179,7 +193,9 @@ def process_k(t, acc_x, acc_y, acc_z, gyro_x, gyro_y, F, FP, P, S, BUF, CP, OUT)
     at0 = at1 = at2 = 0.0  # zero norm: the filter skips the correction
     if has_a:
         at0, at1, at2 = mat3_vec(M, ai0, ai1, ai2)
-    if at_rest and CP[K_RECOVER] > 0.0 and F[F_INIT] != 0.0 and has_a:
+    if held:               # no accelerometer for the filter: it holds the estimate, restarts its clock
+        at0 = at1 = at2 = 0.0
+    if at_rest and CP[K_RECOVER] > 0.0 and F[F_INIT] != 0.0 and has_a and not held:
         # recovery: at rest the accelerometer is the truth; far from it → fast gain again
         qw, qx, qy, qz = filter_quat(F, FP)
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)

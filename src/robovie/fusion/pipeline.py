@@ -142,8 +142,13 @@ class FusionCore:
         CP[K.K_INIT_TOL], CP[K.K_ONE_G] = self.init_acc_norm_tol, self._one_g_counts
         self.gyro = GyroIntegrator(calibration.gyro_offset_counts, calibration.gyro_scale_deg_per_count_s2,
                                    max_gap_s=self.filter.max_gap_s, leak_tau_s=b["leak_tau_s"],
-                                   max_rate_deg_s=b["max_rate_deg_s"],
+                                   max_rate_deg_s=b["max_rate_deg_s"], max_dt_s=b["max_integration_dt_s"],
                                    state=S[K.S_GY:K.S_GY + K.GY_SIZE], params=CP[K.K_GY:K.K_GY + K.GYP_SIZE])
+        # walking, a gap between max_gap_s and this holds the attitude instead of re-initialising
+        # (core_kernel.process_k); 0 = off, every gap re-initialises
+        if not b["walking_hold_gap_s"] >= 0.0:
+            raise ValueError("bias.walking_hold_gap_s must be >= 0 (0: off)")
+        CP[K.K_HOLD_GAP] = float(b["walking_hold_gap_s"])
         self.bias = MovingAverageBias(nb, n_axes=2, state=S[K.S_MB:K.S_MS], buffer=BUF[0:nb, :2])
         # walking: give back the part of the window mean that the accelerometer sees as rotation
         r_tr = nb + ns
