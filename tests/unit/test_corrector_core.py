@@ -331,3 +331,25 @@ def test_walking_slope_rate_follows_a_step_of_the_estimate_at_the_rate():
     assert fast._smooth.y[0] == -8.0
     with pytest.raises(ValueError, match="walking_slope_rate_deg_s"):
         fast.set_params(walking_slope_rate_deg_s=-1.0)
+
+
+def test_a_burst_of_catch_up_ticks_moves_the_offsets_no_faster_than_the_time_it_covers():
+    """A paused corrector process runs its missed ticks back to back when it resumes (the
+    service loop, up to runtime.max_catchup_ticks): each of those used to move a whole
+    rate_limit_deg_per_tick, so the robot got 10 steps (20°) at once after 200 ms. Now the
+    limit spends elapsed time: a burst moves at most two ticks' steps; ticks on time, one each."""
+    c = Corrector(MODEL)
+    c.set_params(c=1.0)                                   # eq. 7.6 off: the target jumps to the slope at once
+    run(c, 60)                                            # ready and active, offsets ~0
+    rate = c.params["rate_limit_deg_per_tick"]
+    t = 60 * DT + 0.2                                     # a 200 ms pause, then 10 ticks 0.1 ms apart
+    outs = [c.tick(t + 1e-4 * k, (UP, t), (est(pitch=15.0), t)) for k in range(10)]
+    moved = max(abs(v) for v in outs[-1].offsets_deg.values())
+    assert 1.9 * rate <= moved <= rate * (2.0 + 9 * 1e-4 / DT) + 1e-6, moved     # not 10 steps
+    t2 = t + 1e-3
+    prev = outs[-1].offsets_deg
+    for k in range(1, 4):                                 # back on time: one whole step per tick
+        o = c.tick(t2 + k * DT, (UP, t2 + k * DT), (est(pitch=15.0), t2 + k * DT))
+        step = max(abs(o.offsets_deg[n] - prev[n]) for n in prev)
+        assert step == pytest.approx(rate, abs=1e-6) or step >= 0.99 * rate, step
+        prev = o.offsets_deg

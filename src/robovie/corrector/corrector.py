@@ -40,8 +40,10 @@ beyond ±c_walking_band_deg faster (gains.c_walking_fast); both 0 = eq. 7.6.
 
 Safety, in this order every tick: targets capped to ±max_offset_deg, scaled by an envelope
 (ramps 1 → 0 over ramp_s when inputs are stale/not ready/invalid, on a fall or when disabled;
-0 → 1 over ramp_in_s when good again), rate-limited to rate_limit_deg_per_tick against the
-previous output, then clamped so commanded + offset stays inside the joint's limits.
+0 → 1 over ramp_in_s when good again), rate-limited to rate_limit_deg_per_tick per tick, and per tick_s
+of elapsed time (a burst of catch-up ticks after a paused process moves at most two ticks'
+steps, not one per tick) against the previous output, then clamped so commanded +
+offset stays inside the joint's limits.
 """
 from __future__ import annotations
 
@@ -166,6 +168,7 @@ class Corrector:
         self._held = {n: 0.0 for n in self.names}
         self._out = {n: 0.0 for n in self.names}
         self._last_now = None
+        self._rate_budget = 0.0    # ticks of elapsed time the rate limit has not spent (tick())
         self._fallen = False
         self._last_cmd = dict(self.erect_deg)
         self._pitch_integral_deg = 0.0   # the stance hip's torso-pitch integral (walking, fresh inputs only)
@@ -558,7 +561,18 @@ class Corrector:
         else:
             self._envelope = max(0.0, self._envelope - dt / p["ramp_s"])
 
-        cap, rate, env = p["max_offset_deg"], p["rate_limit_deg_per_tick"], self._envelope
+        # the rate limit spends elapsed time: the catch-up ticks a paused process runs back to back
+        # (robovie.bus.service, up to runtime.max_catchup_ticks) are µs apart, and each moving a
+        # whole tick's step let the offsets jump 20° after a 200 ms pause. Each tick moves at most
+        # one step, times the ticks of time not yet spent (kept up to two: a late tick's remainder
+        # is the next early tick's, so a jittered loop keeps the full rate; a long pause does not
+        # jump, as everywhere here). A tick on time (within 0.1 %: a simulated clock's float grid)
+        # counts as exactly one.
+        u = dt / p["tick_s"]
+        self._rate_budget = min(2.0, self._rate_budget + (1.0 if abs(u - 1.0) <= 1e-3 else u))
+        k = min(1.0, self._rate_budget)
+        self._rate_budget -= k
+        cap, rate, env = p["max_offset_deg"], p["rate_limit_deg_per_tick"] * k, self._envelope
         out, limited = {}, []
         for n in self.names:
             target = max(-cap, min(cap, env * (self._held[n] + bal.get(n, 0.0))))
