@@ -369,3 +369,33 @@ def test_physics_torso_pitch_integral_pitches_a_leaning_walk_back():
     assert not off.fell and not on.fell
     assert off.torso_pitch_mean_deg > 0.8                       # the lean the term answers
     assert on.torso_pitch_mean_deg < off.torso_pitch_mean_deg - 0.3
+
+
+def test_stage_withholds_the_rates_after_a_gap_in_the_orientations():
+    """A stall of the IMU reads (a paused process, a loaded machine: 12 ms every ~50 ms felled
+    the flat lockstep walk through the damping terms) leaves fusion's integrated rate short of
+    part of its integral: for stage.rate_holdoff_s after a gap over stage.rate_gap_s the damping
+    terms get no rate; orientations on the 200 Hz grid keep them."""
+    from robovie.stages.config import service_config
+    from robovie.stages.corrector import CorrectorStage
+    cfg = service_config("corrector")
+    stage = CorrectorStage(cfg, model=MODEL, walk=walk())
+    gap, hold = cfg["stage"]["rate_gap_s"], cfg["stage"]["rate_holdoff_s"]
+    for k in range(4):
+        stage.on_orient(_orient_msg(0.005 * k, 1.0, 1.0))
+    assert stage.orient[2] == pytest.approx((1.0, 1.0))
+    t = 0.015 + gap + 0.005                                 # the reads stalled
+    stage.on_orient(_orient_msg(t, 2.0, 2.0))
+    assert stage.orient[2] is None and stage.rates_withheld == 1
+    stage.step(t)
+    k = 1
+    while 0.005 * k < hold - 1e-9:                          # on the grid again, still within the hold-off
+        stage.on_orient(_orient_msg(t + 0.005 * k, 2.0, 2.0))
+        assert stage.orient[2] is None
+        k += 1
+    stage.on_orient(_orient_msg(t + hold + 0.001, 2.0, 2.0))
+    assert stage.orient[2] == pytest.approx((2.0, 2.0))
+    off = CorrectorStage({**cfg, "stage": {**cfg["stage"], "rate_gap_s": 0.0}}, model=MODEL, walk=walk())
+    off.on_orient(_orient_msg(0.0, 1.0, 1.0))
+    off.on_orient(_orient_msg(0.5, 2.0, 2.0))
+    assert off.orient[2] == pytest.approx((1.5, 1.5))       # 0: never withheld (the rates of the tick averaged)

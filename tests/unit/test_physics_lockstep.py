@@ -75,3 +75,15 @@ def test_the_flat_walk_survives_usb_read_stalls_that_felled_it():
     off = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls,
                        overrides=("fusion:bias.max_integration_dt_s=0.0", "fusion:bias.walking_hold_gap_s=0.0"))
     assert off.fell, "the unbounded integration should fell this walk (the test would not see the fix)"
+
+
+def test_the_flat_walk_survives_the_short_frequent_pauses_of_a_loaded_machine():
+    """The bridge paused 12 ms every ~50 ms (what a loaded machine does to the 200 Hz loop: many
+    reads 10-17 ms apart): fusion's integrated rate misses part of its integral each time and the
+    gyro damping terms fed that back; the robot fell sideways at 2.1 s. With the rates withheld
+    after a gap (corrector stage.rate_gap_s, rate_holdoff_s) it walks."""
+    stalls = dict(stages=("usb-bridge",), pause_s=0.012, every_s=0.05, seed=0)
+    s = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls)
+    assert not s.fell and s.torso_roll_max_deg < 10.0
+    off = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls, overrides=("corrector:stage.rate_gap_s=0.0",))
+    assert off.fell, "the rates through every gap should fell this walk (the test would not see the fix)"

@@ -32,6 +32,14 @@ class CorrectorStage:
         self.orient = None      # (quat, t, (gyro_x_rad_s, gyro_y_rad_s)): the newest orientation and the
                                 # torso's rates averaged over the orientations since the last motor tick
         self._rate_sum, self._rate_n = [0.0, 0.0], 0
+        # the gyro damping's rates are left out for rate_holdoff_s after a gap in the orientations
+        # longer than rate_gap_s (the IMU reads stalled: fusion's rate, integrated from angular
+        # accelerations, missed part of its integral; see the defaults)
+        self.rate_gap_s = float(cfg["stage"]["rate_gap_s"])
+        self.rate_holdoff_s = float(cfg["stage"]["rate_holdoff_s"])
+        self._last_orient_t: float | None = None
+        self._rates_from_t = -float("inf")     # orientations at or after this carry usable rates
+        self.rates_withheld = 0
         self.slope = None       # (view, t)
         self.last = None
         self.falls = 0
@@ -69,6 +77,13 @@ class CorrectorStage:
             # walk's ω has most of its power above 20 Hz (impacts, servo ringing; fusion/README.md), which
             # one sample per tick would alias into the gyro damping terms.
             gx, gy = msg.get("gyro_x_rad_s"), msg.get("gyro_y_rad_s")
+            t = msg["t"]
+            last, self._last_orient_t = self._last_orient_t, t
+            if self.rate_gap_s > 0.0 and last is not None and t - last > self.rate_gap_s:
+                self._rates_from_t = t + self.rate_holdoff_s
+            if t < self._rates_from_t:            # after a gap: the rate is not known well enough to damp with
+                self.rates_withheld += 1
+                gx = gy = None
             if gx is None or gy is None:          # no rates: the damping terms stay off (the core's check)
                 self.orient = (msg["quat_wxyz"], msg["t"], None)
                 return
@@ -110,7 +125,7 @@ class CorrectorStage:
 
     def status(self) -> dict:
         o = self.last
-        return {"enabled": self.core.enabled, "falls": self.falls,
+        return {"enabled": self.core.enabled, "falls": self.falls, "rates_withheld": self.rates_withheld,
                 "params": {k: self.core.params[k] for k in LIVE_PARAMS},
                 **({} if o is None else {"active": o.active, "reason": o.reason, "envelope": round(o.envelope, 3),
                                          "fall": o.fall, "mode": o.mode, "raised_side": o.raised_side,
