@@ -11,7 +11,9 @@ Output dict (torso frame, ``robovie.frames`` conventions)::
 
 ``quality`` (:class:`Quality`): ``ok``; ``initialising`` (no usable accelerometer sample
 yet: the quaternion is the identity, do not act on it); ``reinitialised`` (Δt ≤ 0 or a gap
-over ``max_gap_s``: attitude retaken from the accelerometer); ``dropped_sample`` (one or
+over ``max_gap_s``: attitude retaken from the accelerometer; walking, a gap up to
+``bias.walking_hold_gap_s`` holds the attitude instead, rate restarted from 0, quality ``ok``);
+``dropped_sample`` (one or
 more axes were failed reads, > 6000 counts, §6.1.3: gyro axes hold their velocity, a
 dropped accelerometer axis skips the correction, the estimate is gyro-propagated);
 ``rejected`` (non-finite time or missing keys: nothing changed, last estimate repeated).
