@@ -61,3 +61,29 @@ def test_corrections_on_flat_ground_keep_the_robot_walking():
     s = run_lockstep("flat", 0, corrections=True, duration_s=12.0)
     assert not s.fell and s.progress_m > 0.3, (s.fall_t_s, s.progress_m)
     assert s.max_offset_deg > 0.1        # the corrector ran
+
+
+def test_the_flat_walk_survives_usb_read_stalls_that_felled_it():
+    """The bridge's process paused 90 ms every ~0.5 s (a loaded CI machine; under max_gap_s, so
+    no re-initialisation): the sample after each pause was integrated over the whole gap (one
+    angular acceleration × 90 ms) and fusion turned ~16° with it; the robot fell sideways at
+    3.2 s. Bounded (fusion bias.max_integration_dt_s, bias.walking_hold_gap_s) it walks."""
+    stalls = dict(stages=("usb-bridge",), pause_s=0.09, every_s=0.5, seed=0)
+    s = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls)
+    assert s.extra["stalls"]["pauses"] >= 8 and s.extra["stalls"]["deferred"]["usb-bridge"] > 0
+    assert not s.fell and s.torso_roll_max_deg < 10.0
+    off = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls,
+                       overrides=("fusion:bias.max_integration_dt_s=0.0", "fusion:bias.walking_hold_gap_s=0.0"))
+    assert off.fell, "the unbounded integration should fell this walk (the test would not see the fix)"
+
+
+def test_the_flat_walk_survives_the_short_frequent_pauses_of_a_loaded_machine():
+    """The bridge paused 12 ms every ~50 ms (what a loaded machine does to the 200 Hz loop: many
+    reads 10-17 ms apart): fusion's integrated rate misses part of its integral each time and the
+    gyro damping terms fed that back; the robot fell sideways at 2.1 s. With the rates withheld
+    after a gap (corrector stage.rate_gap_s, rate_holdoff_s) it walks."""
+    stalls = dict(stages=("usb-bridge",), pause_s=0.012, every_s=0.05, seed=0)
+    s = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls)
+    assert not s.fell and s.torso_roll_max_deg < 10.0
+    off = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls, overrides=("corrector:stage.rate_gap_s=0.0",))
+    assert off.fell, "the rates through every gap should fell this walk (the test would not see the fix)"
