@@ -119,7 +119,9 @@ class Service:
         self._pubs: dict[str, Publisher] = {}
         self._commands: dict[str, tuple[Callable, Any]] = {}
         self._ticks: list[list] = []  # [period_s, next_due, fn]
-        self._queue: queue.Queue = queue.Queue()
+        # SimpleQueue: put/get are C calls with one lock, no Condition and no per-wait lock
+        # (queue.Queue cost more CPU per sample than the decode; bench/results/service_cpu.md)
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = False
         self._started = time.time()
         self.state = "starting"
@@ -209,12 +211,16 @@ class Service:
         maxq = self.cfg["runtime"]["queue_max"]
         index = len(self._subs)
 
-        def on_sample(sample, _q=q, _i=index):  # Zenoh thread: copy and hand over, nothing else
-            if _q.qsize() >= maxq:
+        # a key without wildcards is every sample's key: no str(key_expr) per sample
+        fixed_key = None if ("*" in pattern or "$" in pattern) else pattern
+
+        def on_sample(sample, _qsize=q.qsize, _put=q.put, _i=index, _key=fixed_key):
+            # Zenoh thread: copy and hand over, nothing else
+            if _qsize() >= maxq:
                 self.drop_reasons["queue_full"] += 1
                 self.counters["dropped"] += 1
                 return
-            _q.put_nowait((_i, str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp))
+            _put((_i, _key or str(sample.key_expr), sample.payload.to_bytes(), sample.timestamp))
 
         sub.zsub = s.declare_subscriber(pattern, on_sample)
         self._subs.append(sub)
@@ -353,19 +359,26 @@ class Service:
         if self.state == "starting":
             self.set_state("running")
         poll = self.cfg["runtime"]["poll_s"]
+        get, empty, dispatch, monotonic = self._queue.get, self._queue.empty, self._dispatch, time.monotonic
+        queries_due = 0.0
         try:
             while not self._stop:
-                now_m = time.monotonic()
-                due = min((t[1] for t in self._ticks), default=now_m + poll)
-                timeout = max(0.0, min(poll, due - now_m))
+                now_m = monotonic()
+                due = queries_due
+                for t in self._ticks:
+                    if t[1] < due:
+                        due = t[1]
                 try:
-                    item = self._queue.get(timeout=timeout)
-                    self._dispatch(item)
-                    for _ in range(256):  # drain a burst before serving the rest
-                        self._dispatch(self._queue.get_nowait())
+                    item = get(timeout=min(poll, max(0.0, due - now_m)))
                 except queue.Empty:
-                    pass
-                now_m = time.monotonic()
+                    item = None
+                if item is not None:
+                    dispatch(item)
+                    for _ in range(256):  # drain a burst before serving the rest
+                        if empty():
+                            break
+                        dispatch(get())
+                now_m = monotonic()
                 for t in self._ticks:
                     if now_m >= t[1]:
                         t[1] += t[0]
@@ -378,7 +391,11 @@ class Service:
                         except Exception as e:
                             self.count_error("tick", f"periodic task failed: {e!r}")
                             self.log.debug("traceback", exc_info=True)
-                self._serve_queries()
+                if now_m >= queries_due:
+                    # Status queries and commands wait at most poll_s, as when idle; polling
+                    # every queryable after every sample cost more than the sample did.
+                    queries_due = now_m + poll
+                    self._serve_queries()
         finally:
             self.set_state("stopping")
             for fn in self._on_stop:
