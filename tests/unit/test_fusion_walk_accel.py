@@ -4,8 +4,6 @@ import math
 import numpy as np
 import pytest
 
-from robovie.calibration import Calibration
-from robovie.frames import quat_from_roll_pitch, quat_to_matrix
 from robovie.fusion import load_fusion_config
 from robovie.fusion.pipeline import FusionCore
 from robovie.fusion.walk_accel import WalkAccelTable, torso_in_sole, walk_accel_samples
@@ -14,24 +12,10 @@ from robovie.stages.config import service_config
 from robovie.stages.fusion import FusionStage
 from robovie.walk import load_walk, walk_from_dict
 
+from fusion_samples import CAL, raw_sample, up_for
+
 MODEL = load_robot_model()
 COMP_ON = {"conditioning": {"walk_accel_comp": True}}
-CAL = Calibration([14.0, -22.0, 31.0], [968.0, 1034.0, 1000.0], [2.6, -1.8], [4.8, 5.3])
-M = np.array(load_fusion_config()["imu_to_torso"]["matrix"])  # v_torso = M v_imu
-
-
-def raw_sample(t, up_torso, alpha_torso_deg_s2=(0.0, 0.0, 0.0)):
-    """Board counts for a torso specific force (g) and angular acceleration (as test_fusion_pipeline)."""
-    f_imu = M.T @ np.asarray(up_torso, float)
-    acc = np.asarray(CAL.acc_zero_counts) + np.asarray(CAL.acc_one_g_counts) * f_imu
-    a_imu = (M.T @ np.asarray(alpha_torso_deg_s2, float))[:2]
-    gyr = np.asarray(CAL.gyro_offset_counts) + a_imu / np.asarray(CAL.gyro_scale_deg_per_count_s2)
-    return {"t": t, "acc_x_counts": acc[0], "acc_y_counts": acc[1], "acc_z_counts": acc[2],
-            "gyro_x_counts": gyr[0], "gyro_y_counts": gyr[1]}
-
-
-def up_for(roll_deg, pitch_deg):
-    return quat_to_matrix(quat_from_roll_pitch(math.radians(roll_deg), math.radians(pitch_deg)))[2, :]
 
 
 def _sway_walk(sway_m: float, period_s: float = 1.0, n: int = 8):
