@@ -8,7 +8,7 @@ from filter_strategies import steps
 from hypothesis import given, settings, strategies as st
 
 from robovie.calibration import Calibration
-from robovie.frames import quat_from_roll_pitch, quat_to_matrix, remove_heading
+from robovie.frames import quat_from_roll_pitch, quat_to_matrix, remove_heading, roll_pitch_from_quat
 from robovie.fusion import load_fusion_config
 from robovie.fusion.factory import make_filter
 from robovie.fusion.settings import FILTER_MODES, filter_settings
@@ -316,6 +316,50 @@ def test_pipeline_standing_and_walking_beta_are_mode_specific():
         assert core.filter.beta == cfg["filter"][walk]
     fc = load_fusion_config()["filter"]
     assert fc["tilt_beta_standing"] != fc["beta_standing"] and fc["tilt_beta_walking"] != fc["beta"]
+
+
+def _converge_from_level(f, roll_rad, pitch_rad, n=100, dt=0.005):
+    """Settled level for 10 s, then an accelerometer tilted for 0.5 s with no gyro (the
+    steady-state gain, not the initial covariance's): the (roll, pitch) reached, deg."""
+    for i in range(2000):
+        f.update(i * dt, [0, 0, 0], [0.0, 0.0, 1.0])
+    q_true = remove_heading(quat_from_roll_pitch(roll_rad, pitch_rad))
+    for i in range(2000, 2000 + n):
+        q = f.update(i * dt, [0, 0, 0], up(q_true))
+    r, p = roll_pitch_from_quat(q)
+    return math.degrees(r), math.degrees(p)
+
+
+def test_roll_beta_ratio_slows_roll_only():
+    """The roll (torso x) axis' β as a share of β: below 1 the roll follows the accelerometer
+    more slowly, the pitch as before; 1 is the isotropic filter, bit for bit."""
+    tilt = math.radians(8.0)
+    iso = _converge_from_level(plain_tilt(beta=0.3, max_gap_s=1.0), tilt, tilt)
+    f = plain_tilt(beta=0.3, max_gap_s=1.0)
+    assert f.roll_beta_ratio == 1.0
+    f.roll_beta_ratio = 1.0
+    assert _converge_from_level(f, tilt, tilt) == iso          # × 1.0 changes nothing
+    assert abs(iso[0] - iso[1]) < 0.05                         # isotropic: both axes alike
+    f = plain_tilt(beta=0.3, max_gap_s=1.0)
+    f.roll_beta_ratio = 0.3
+    slow = _converge_from_level(f, tilt, tilt)
+    assert slow[0] < 0.8 * iso[0]                              # roll lags
+    assert abs(slow[1] - iso[1]) < 0.1 * iso[1]                # pitch ~ as before
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            f.roll_beta_ratio = bad
+
+
+def test_pipeline_roll_ratio_applies_while_walking_only():
+    """filter.tilt_beta_walking_roll_ratio: walking only; standing both axes take the standing β."""
+    cfg = load_fusion_config(overrides={"filter": {"tilt_beta_walking_roll_ratio": 0.4}})
+    core = FusionCore(CAL, config=cfg)
+    core.set_bias_mode("walking")
+    assert core.filter.roll_beta_ratio == 0.4
+    core.set_bias_mode("standing")
+    assert core.filter.roll_beta_ratio == 1.0
+    core.set_bias_mode("walking")
+    assert core.filter.roll_beta_ratio == 0.4
 
 
 def _heel_strikes(f, n=4000, dt=0.005):

@@ -182,7 +182,9 @@ P_MODE, P_BETA, P_MAX_GAP, P_GRG, P_GRT, P_ZETA, P_BINIT, P_INIT_S = 0, 1, 2, 3,
 P_ACC_TOL, P_G_FIXED, P_REST_G, P_REST_A, P_REST_MIN, P_REST_TAU, P_REST_BTAU, P_ACC_LP = 8, 9, 10, 11, 12, 13, 14, 15
 P_T_ACCN, P_T_WZN, P_T_WZTAU, P_T_DEVG, P_T_WZMAX, P_T_REJ, P_T_VMEAN = 16, 17, 18, 19, 20, 21, 22
 P_TWO = 23        # 2.0, read at run time: x ** 2 in Python is libm's pow(x, 2.0), which differs from x * x
-P_SIZE = 24       # in the last bit for ~0.1 % of x; math.pow with a constant 2.0 would be folded into x * x
+                  # in the last bit for ~0.1 % of x; math.pow with a constant 2.0 would be folded into x * x
+P_T_ROLL = 24     # tilt: the x (roll) axis' gyro-error density as a share of β's (1: isotropic)
+P_SIZE = 25
 MODE_CODES = {"thesis": 0, "projected": 1, "full": 2, "tilt": 3}
 STATUS_NAMES = ("initialising", "initialised", "reinitialised", "ok", "no_correction", "rejected")
 S_INITIALISING, S_INITIALISED, S_REINITIALISED, S_OK, S_NO_CORRECTION, S_REJECTED = range(6)
@@ -522,8 +524,8 @@ def _advance(F, FP, P, g0, g1, g2, has_a, ax, ay, az, cx, cy, cz, beta, dt):
         ax = ay = az = cx = cy = cz = 0.0
     gn = F[F_GN] if F[F_HAS_GN] != 0.0 else 0.0
     err, n0, n1, n2, wz, Pn, rejected = _advance_kernel(
-        F[F_G], F[F_G + 1], F[F_G + 2], F[F_WZ], P[0], g0, g1, has_a, ax, ay, az, cx, cy, cz, beta, dt,
-        FP[P_T_ACCN], FP[P_T_WZN], FP[P_T_WZTAU], FP[P_T_DEVG], FP[P_T_REJ], FP[P_T_VMEAN] != 0.0,
+        F[F_G], F[F_G + 1], F[F_G + 2], F[F_WZ], P[0], g0, g1, has_a, ax, ay, az, cx, cy, cz, beta,
+        FP[P_T_ROLL], dt, FP[P_T_ACCN], FP[P_T_WZN], FP[P_T_WZTAU], FP[P_T_DEVG], FP[P_T_REJ], FP[P_T_VMEAN] != 0.0,
         FP[P_ACC_LP], gn, FP[P_T_WZMAX], P)
     if rejected:
         F[F_ACC_REJ] += 1.0
@@ -703,6 +705,7 @@ class OrientationFilter:
         FP[P_REST_G], FP[P_REST_A], FP[P_REST_MIN] = s.rest_gyro_rad_s, s.rest_acc_dev, s.rest_min_s
         FP[P_REST_TAU], FP[P_REST_BTAU], FP[P_ACC_LP] = s.rest_tau_s, s.rest_bias_tau_s, self.acc_lp_tau_s
         FP[P_TWO] = 2.0
+        FP[P_T_ROLL] = 1.0
 
     # the parameters are copied into the kernel's arrays at construction: setting one afterwards
     # would change nothing, so it is refused (β, q and the tilt filter's ω_z are settable state)
@@ -725,6 +728,19 @@ class OrientationFilter:
     @beta.setter
     def beta(self, value: float) -> None:
         self._FP[P_BETA] = float(value)
+
+    @property
+    def roll_beta_ratio(self) -> float:
+        """Tilt mode: the roll (torso x) axis' β as a share of :attr:`beta` (1: both axes alike;
+        the Madgwick modes ignore it)."""
+        return float(self._FP[P_T_ROLL])
+
+    @roll_beta_ratio.setter
+    def roll_beta_ratio(self, value: float) -> None:
+        value = float(value)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError("roll_beta_ratio must be finite and >= 0")
+        self._FP[P_T_ROLL] = value
 
     @property
     def q(self):

@@ -247,6 +247,9 @@ class FusionCore:
             # in the tilt EKF β is a noise density (proportional correction), not Madgwick's bounded
             # correction rate: the same rate error needs a wider band to leave a small offset
             standing_beta, walking_beta = s.tilt_beta_standing, s.tilt_beta_walking
+            # walking, roll may trust the gyro more than pitch: the lateral sway is the largest
+            # accelerometer error, a tilting plane's pitch must still be followed (issue 19)
+            self.filter.roll_beta_ratio = s.tilt_beta_walking_roll_ratio if mode == "walking" else 1.0
         self.filter.beta = walking_beta if mode == "walking" else standing_beta
         b = self.config["bias"]
         self.gyro.leak_tau_s = float(b["walking_leak_tau_s"] if mode == "walking" else b["leak_tau_s"])

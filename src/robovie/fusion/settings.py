@@ -43,6 +43,7 @@ class FilterSettings:
     acc_lp_tau_s: float            # s: full mode: accelerometer low-pass in the strapdown frame (0 = off)
     tilt_beta_standing: float      # tilt: β while standing (FusionCore)
     tilt_beta_walking: float       # tilt: β while walking (FusionCore)
+    tilt_beta_walking_roll_ratio: float  # tilt: while walking, the roll (torso x) axis' β as a share of tilt_beta_walking
     tilt_acc_noise: float          # tilt: accelerometer direction noise density (rad·√s)
     tilt_wz_noise: float           # tilt: z-rate random-walk density (rad/s/√s)
     tilt_wz_tau_s: float           # s: tilt: the z rate decays to 0 with this time constant (0 = never)

@@ -88,13 +88,14 @@ _ERRORS = {1: "gravity estimate collapsed", 2: "tilt EKF innovation covariance",
 
 
 @njit(numba.types.Tuple((numba.int64, _F8, _F8, _F8, _F8, _M, numba.boolean))(
-    _F8, _F8, _F8, _F8, _M, _F8, _F8, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8,
+    _F8, _F8, _F8, _F8, _M, _F8, _F8, numba.boolean, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8, _F8,
     _F8, _F8, _F8, _F8, _F8, numba.boolean, _F8, _F8, _F8, numba.float64[:, :, ::1]))
-def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz, beta, dt,
+def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz, beta, roll_ratio, dt,
                     acc_noise, wz_noise, wz_tau_s, acc_dev_gain, acc_reject_dev, acc_vector_mean,
                     acc_lp_tau_s, gravity_norm, wz_max_rad_s, W):
     """One EKF step (TiltFilter._advance): (error, g, ω_z, P, accelerometer rejected).
 
+    ``roll_ratio``: the x (roll) gyro error as a share of y's (β's), 1 isotropic.
     ``has_a``: (ax, ay, az) is the unit accelerometer direction to correct with and
     (cx, cy, cz) the raw sample; ``gravity_norm`` 0: not known yet. error ≠ 0 (_ERRORS):
     the step failed, the rest is to be ignored. ``W`` (7+, 4, 4): the step's scratch matrices
@@ -129,7 +130,9 @@ def _advance_kernel(g0x, g0y, g0z, wz, P, gx, gy, has_a, ax, ay, az, cx, cy, cz,
         Pn[i, 3] = lam * A[i, 3]
     sg = max(beta, 0.0) / _SQRT_3_4
     sg2 = sg * sg * dt      # x/y gyro error (Madgwick's β)
-    Pn[0, 0] += sg2
+    # a smaller x share trusts the gyro more in roll, where a walk's lateral sway is the
+    # accelerometer's largest error, and keeps pitch following a tilting plane (issue 19)
+    Pn[0, 0] += sg2 * (roll_ratio * roll_ratio)     # × 1.0 is exact: ratio 1 is the isotropic filter
     Pn[1, 1] += sg2
     Pn[3, 3] += wz_noise * wz_noise * dt
     wz *= lam
