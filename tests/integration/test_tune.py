@@ -133,3 +133,28 @@ def test_a_result_file_that_is_the_config_file_is_refused(tmp_path):
     assert not (tmp_path / "s.journal").exists()          # nothing ran
     r = subprocess.run(argv + ["--out", str(tmp_path / "s.journal")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "is the --study file" in r.stderr
+
+
+def test_an_enqueued_point_runs_first_with_its_values(tmp_path):
+    """--enqueue: a point of the space (the other keys at their shipped values) runs before the
+    sampler's trials; queued once however often it is given; outside the space: refused before
+    the study file exists."""
+    space = load_space(load_tune_config())
+    p = next(p for p in space if not p.choices)
+    value = p.low + 0.25 * (p.high - p.low)
+    bad = subprocess.run(_argv(tmp_path, 2) + ["--enqueue", f"{p.key}={p.high * 2 + 1}"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and "outside the search space" in bad.stderr, bad.stdout + bad.stderr
+    assert not (tmp_path / "s.journal").exists()
+    r = subprocess.run(_argv(tmp_path, 2) + ["--enqueue", f"{p.key}={value}"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    trials = _complete(tmp_path)
+    shipped = shipped_values(space)
+    assert [t.user_attrs["origin"] for t in trials] == ["shipped defaults", f"enqueued: {p.key}={value}"]
+    assert trials[1].params[p.key] == pytest.approx(value)
+    assert all(trials[1].params[q.key] == pytest.approx(q.clip(shipped[q.key])) for q in space if q.key != p.key)
+    r = subprocess.run(_argv(tmp_path, 3) + ["--enqueue", f"{p.key}={value}"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0 and "already in the study" in r.stdout, r.stdout + r.stderr
+    assert "origin" not in _complete(tmp_path)[2].user_attrs          # the third: the sampler's

@@ -3,6 +3,7 @@
     robovie tune --study runs/tune.journal [--trials 60] [--seeds tuning] [--config FILE]
                  [--families ...] [--slopes 4,6,8] [--duration S] [--workers 2]
                  [--set SERVICE:section.key=value] [--out runs/tune.toml]
+                 [--enqueue SERVICE:section.key=value,...]
 
 Searches the keys of the search space (robovie/tune/defaults.toml ``[[param]]``, or
 ``--config``) with Optuna's TPE: each trial runs the shipped pipeline with the trial's
@@ -36,7 +37,40 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SERVICE:section.key=value",
                    help="a key held fixed for the whole study (repeatable)")
     p.add_argument("--out", default=None, metavar="FILE", help="the result TOML (default: --study with .toml)")
+    p.add_argument("--enqueue", action="append", default=[], metavar="SERVICE:section.key=value[,...]",
+                   help="run this point before the sampler's (repeatable; keys of the space, the others at "
+                        "their shipped values; a point already in the study is not queued again)")
     return p
+
+
+def parse_point(text: str, space) -> dict:
+    """``KEY=VALUE,KEY=VALUE`` → {key: value}: a number for a range, a choice's text as it is."""
+    kinds = {p.key: p for p in space}
+    out = {}
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        key, sep, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key or not value:
+            raise ValueError(f"--enqueue {item!r}: expected SERVICE:section.key=value")
+        p = kinds.get(key)
+        if p is None:
+            raise ValueError(f"--enqueue {key}: not a key of the search space")
+        if p.choices:
+            out[key] = value.strip('"')
+        else:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                raise ValueError(f"--enqueue {key}={value}: expected a number") from None
+        v = out[key]
+        if (v not in p.choices) if p.choices else not (p.low <= v <= p.high):
+            where = f"one of {list(p.choices)}" if p.choices else f"in [{p.low:g}, {p.high:g}]"
+            raise ValueError(f"--enqueue {key}={value}: outside the search space (must be {where})")
+    if not out:
+        raise ValueError(f"--enqueue {text!r}: no key=value")
+    return out
 
 
 def _floats(text: str) -> list[float]:
@@ -46,7 +80,7 @@ def _floats(text: str) -> list[float]:
 def run(args) -> int:
     from robovie.config import ConfigError
     from robovie.stages.config import pipeline_configs
-    from robovie.tune import check_config, load_tune_config, parse_seeds
+    from robovie.tune import check_config, load_space, load_tune_config, parse_seeds
     try:
         import optuna  # noqa: F401
     except ImportError:
@@ -68,6 +102,7 @@ def run(args) -> int:
         check_config(cfg)
         seeds = parse_seeds(args.seeds if args.seeds is not None else cfg["run"]["seeds"], cfg["seeds"])
         pipeline_configs(args.overrides)                 # a typo is refused before any run
+        points = [parse_point(text, load_space(cfg)) for text in args.enqueue]
     except (ConfigError, ValueError) as e:
         print(f"robovie tune: {e}", file=sys.stderr)
         return 2
@@ -97,6 +132,9 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, _stop)
     try:
         with Study(args.study, cfg, seeds, args.overrides, log=lambda m: print(m, flush=True)) as st:
+            for text, point in zip(args.enqueue, points):
+                if not st.enqueue(point, f"enqueued: {text}"):
+                    print(f"robovie tune: --enqueue {text}: already in the study, not queued again", flush=True)
             done = len(st.complete_trials())
             print(f"robovie tune: study {st.path} ({done} complete trial(s)), {len(st.space)} keys, seeds {seeds}, "
                   f"{cfg['run']['robot']} robot, {cfg['run']['workers']} worker(s); target {args.trials} trials",

@@ -226,6 +226,25 @@ class Study:
             st.enqueue_trial({p.key: p.clip(shipped[p.key]) for p in self.space},
                              user_attrs={"origin": "shipped defaults"})
 
+    def enqueue(self, values: dict, origin: str) -> bool:
+        """Queue a trial at ``values`` (keys of the space; the others at their shipped values,
+        clipped into the range), before the sampler's own. A value outside its range or a key
+        outside the space is refused (TuneError): an explicit point is run as given, or not at
+        all. A point already in the study (queued or run) is not queued again: False."""
+        space = {p.key: p for p in self.space}
+        for k, v in values.items():
+            p = space.get(k)
+            if p is None:
+                raise TuneError(f"--enqueue {k}: not a key of the search space")
+            if (v not in p.choices) if p.choices else not (p.low <= v <= p.high):
+                where = f"one of {list(p.choices)}" if p.choices else f"in [{p.low:g}, {p.high:g}]"
+                raise TuneError(f"--enqueue {k}={v!r}: outside the search space (must be {where})")
+        shipped = shipped_values(self.space)
+        params = {p.key: values.get(p.key, p.clip(shipped[p.key])) for p in self.space}
+        before = len(self.study.get_trials(deepcopy=False))
+        self.study.enqueue_trial(params, user_attrs={"origin": origin}, skip_if_exists=True)
+        return len(self.study.get_trials(deepcopy=False)) > before
+
     def _requeue_cut_off(self) -> None:
         """Trials left RUNNING by a killed process (we hold the lock: nobody else runs them)
         are failed and queued again with their values."""
