@@ -169,3 +169,21 @@ def test_a_trial_the_services_refuse_runs_nothing():
     out = evaluate({"corrector:gains.c_b": 1.2, "corrector:gains.c_r": 0.5}, load_tune_config(), [0], [], r)
     assert not out["feasible"] and out["constraints"]["refused"] == 1 and "c_r" in out["refused"]
     assert r.jobs == []
+
+
+def test_enqueue_points_parse_against_the_space():
+    """--enqueue's text: numbers for ranges, a choice as its literal or text; anything else, a
+    key outside the space or a value outside its range is refused naming it."""
+    from robovie.cli.tune import parse_point
+    space = [Param("fusion:filter.tilt_beta_walking", 0.03, 0.8, True),
+             Param("fusion:conditioning.walk_accel_comp", choices=(False, True)),
+             Param("corrector:gains.before_slope_ready", choices=("wait", "orientation"))]
+    assert parse_point("fusion:filter.tilt_beta_walking=0.3, fusion:conditioning.walk_accel_comp=true,"
+                       "corrector:gains.before_slope_ready=\"orientation\"", space) == {
+        "fusion:filter.tilt_beta_walking": 0.3, "fusion:conditioning.walk_accel_comp": True,
+        "corrector:gains.before_slope_ready": "orientation"}
+    for text, word in (("fusion:filter.tilt_beta_walking=0.9", "outside"), ("fusion:filter.tilt_beta_walking=x", "number"),
+                       ("fusion:conditioning.walk_accel_comp=1", "outside"), ("corrector:gains.c=0.1", "not a key"),
+                       ("fusion:filter.tilt_beta_walking", "expected"), ("", "no key")):
+        with pytest.raises(ValueError, match=word):
+            parse_point(text, space)

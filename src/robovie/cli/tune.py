@@ -58,7 +58,10 @@ def parse_point(text: str, space) -> dict:
         if p is None:
             raise ValueError(f"--enqueue {key}: not a key of the search space")
         if p.choices:
-            out[key] = value.strip('"')
+            # a choice as its TOML literal (true / false) or its text, quoted or not
+            text = value.strip('"')
+            out[key] = next((c for c in p.choices if (str(c).lower() if isinstance(c, bool) else str(c)) == text),
+                            text)
         else:
             try:
                 out[key] = float(value)
