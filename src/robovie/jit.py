@@ -12,14 +12,66 @@ function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
   loads it instead of compiling (the image caches it at build, services/Dockerfile); where
   nothing is writable it is compiled at every start, still before the first sample;
 * no ``fastmath``: IEEE arithmetic in the source's order, so the compiled path matches the
-  interpreted one (and the golden traces of tests/golden) to rounding.
+  interpreted one (and the golden traces of tests/golden) to rounding;
+* the cache is keyed by the sources, all of them: numba checks only the stamp of a function's
+  own file, so a kernel calling a kernel of another file (core_kernel → madgwick → tilt_ekf),
+  or freezing another module's constant, kept the old machine code after that file changed,
+  silently (a new filter key read by the EKF was ignored by FusionCore). The cache lives in a
+  directory named by a digest of every module the kernels import from this package
+  (:func:`kernel_sources`), so any change to one of them compiles every kernel afresh.
 """
 from __future__ import annotations
+
+import hashlib
+import os
+import re
+from pathlib import Path
 
 import numba
 import numba.extending
 
-__all__ = ["fma", "njit", "numba"]
+__all__ = ["fma", "kernel_sources", "njit", "numba"]
+
+_PKG = Path(__file__).resolve().parent
+_IMPORT = re.compile(rb"^[ \t]*(?:from[ \t]+(robovie[\w.]*)[ \t]+import|import[ \t]+(robovie[\w.]*))", re.M)
+
+
+def _module_file(name: str) -> Path | None:
+    rel = Path(*name.split(".")[1:])
+    for p in (_PKG / rel).with_suffix(".py"), _PKG / rel / "__init__.py":
+        if p.is_file():
+            return p
+    return None
+
+
+def kernel_sources() -> list[Path]:
+    """Every module of the package that defines a compiled kernel (imports robovie.jit), and
+    every package module those import, transitively: what a kernel's machine code can depend on."""
+    texts = {p: p.read_bytes() for p in _PKG.rglob("*.py")}
+    todo = [p for p, t in texts.items() if b"robovie.jit" in t] + [Path(__file__).resolve()]
+    seen = set(todo)
+    while todo:
+        text = texts.get(todo.pop()) or b""
+        for a, b in _IMPORT.findall(text):
+            p = _module_file((a or b).decode())
+            if p is not None and p not in seen:
+                seen.add(p)
+                todo.append(p)
+    return sorted(seen)
+
+
+def _cache_dir() -> str:
+    h = hashlib.blake2b(digest_size=8)
+    for p in kernel_sources():
+        h.update(str(p.relative_to(_PKG)).encode() + b"\0" + p.read_bytes() + b"\0")
+    # NUMBA_CACHE_DIR (a read-only install) is honoured, with the digest below it
+    base = os.environ.get("NUMBA_CACHE_DIR") or str(_PKG / "__pycache__" / "numba")
+    return os.path.join(base, "robovie-" + h.hexdigest())
+
+
+# before any kernel is defined: numba's locator reads it when a cached function is created
+# (an unwritable directory falls back to numba's own locations, still compiled at import)
+numba.config.CACHE_DIR = _cache_dir()
 
 
 def njit(signature):

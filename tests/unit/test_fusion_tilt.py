@@ -362,6 +362,28 @@ def test_pipeline_roll_ratio_applies_while_walking_only():
     assert core.filter.roll_beta_ratio == 0.4
 
 
+def test_fusion_core_applies_the_roll_ratio_end_to_end():
+    """Through FusionCore's one compiled kernel (core_kernel → madgwick → tilt_ekf, three files):
+    walking on a plane tilted in roll and pitch alike, a roll share of 0.3 leaves roll behind
+    pitch. (Before robovie.jit keyed its cache by every kernel source, an edit of tilt_ekf.py
+    left FusionCore on the old machine code in a developer's tree: this failed there.)"""
+    from fusion_samples import raw_sample, up_for
+    out = {}
+    for ratio in (1.0, 0.3):
+        cfg = load_fusion_config(overrides={"filter": {"tilt_beta_walking_roll_ratio": ratio}})
+        core = FusionCore(CAL, config=cfg)
+        core.set_bias_mode("walking")
+        level, tilted = up_for(0.0, 0.0), up_for(6.0, 6.0)
+        for i in range(2000):
+            core.process(raw_sample(i * 0.005, level))
+        for i in range(2000, 2060):
+            r = core.process(raw_sample(i * 0.005, tilted))
+        out[ratio] = (r["roll_deg"], r["pitch_deg"])
+    assert abs(out[1.0][0] - out[1.0][1]) < 0.3
+    assert out[0.3][0] < 0.8 * out[1.0][0]
+    assert abs(out[0.3][1] - out[1.0][1]) < 0.1 * abs(out[1.0][1])
+
+
 def _heel_strikes(f, n=4000, dt=0.005):
     """Gravity straight up plus a zero-mean linear acceleration whose vertical and fore-aft
     parts move together (a heel strike: 0.5 g up with 0.25 g forward, then the reverse)."""
