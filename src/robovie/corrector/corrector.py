@@ -61,7 +61,8 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_fast", "c_walking_band_deg", "walking_slope_rate_deg_s",
+NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_roll_ratio", "c_walking_fast", "c_walking_band_deg",
+            "walking_slope_rate_deg_s",
             "c_before_slope", "foot_follow_pitch",
             "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
             "fall_clear_deg", "tick_s",
@@ -213,6 +214,9 @@ class Corrector:
         if p.get("before_slope_ready") not in BEFORE_SLOPE_READY:
             raise ValueError(f"before_slope_ready: must be one of {', '.join(BEFORE_SLOPE_READY)}, "
                              f"got {p.get('before_slope_ready')!r}")
+        if p["c_walking"] * p["c_walking_roll_ratio"] > 1.0:
+            raise ValueError(f"c_walking_roll_ratio: {p['c_walking_roll_ratio']} × c_walking ({p['c_walking']}) must be "
+                             f"≤ 1 (eq. 7.6's c)")
         if p["c_walking"] + p["c_walking_fast"] > 1.0:
             raise ValueError(f"c_walking_fast: {p['c_walking_fast']} + c_walking ({p['c_walking']}) must be ≤ 1 "
                              f"(the slope drivers would overshoot the estimate)")
@@ -520,6 +524,14 @@ class Corrector:
                 y_sp, y_sr = self._smooth.y[0], self._smooth.y[1]
                 x_sp, x_sr = sp, sr
                 sp, sr, theta, phi = self._smooth.step((sp, sr, theta, phi))
+                roll_ratio = p["c_walking_roll_ratio"]
+                if gait and roll_ratio != 1.0:
+                    # issue 19: a tilting plane wants the pitch driver fast, while the walking
+                    # estimate's roll carries the lateral sway a steep sideways plane cannot
+                    # afford in the ankles: the roll driver at its own share of c_walking
+                    cr = p["c_walking"] * roll_ratio
+                    sr = (1.0 - cr) * y_sr + cr * x_sr
+                    self._smooth.y[1] = sr
                 fast = p["c_walking_fast"]
                 if gait and fast > 0.0:
                     # issue 19, a faster answer to a tilting plane: eq. 7.6 keeps filtering the

@@ -1,0 +1,65 @@
+"""Walking, the roll slope driver at its own share of c_walking (gains.c_walking_roll_ratio,
+issue 19: a tilting plane wants the pitch driver fast, a steep sideways plane a slow roll one);
+1 = eq. 7.6 on both (the thesis), standing untouched, c_walking × ratio ≤ 1 enforced."""
+from types import SimpleNamespace
+
+import pytest
+
+from robovie import frames
+from robovie.corrector import Corrector, load_corrector_config
+from robovie.robot_model import load_robot_model
+
+from corrector_walks import synthetic_walk
+
+MODEL = load_robot_model()
+WALK = synthetic_walk(MODEL)
+DT = 0.02
+UP = frames.quat_from_roll_pitch(0.0, 0.0)
+
+
+def corrector(walking=True, **gains):
+    cfg = load_corrector_config()
+    cfg["gains"].update(gains)
+    return Corrector(MODEL, WALK if walking else None, cfg)
+
+
+def drivers(c, n, pose=(1, 0.1), pitch=8.0, roll=8.0):
+    """(pitch, roll) slope drivers after each of n ticks on a plane of this pitch and roll."""
+    est = SimpleNamespace(slope_pitch_deg=pitch, slope_roll_deg=roll, ready=True)
+    out = []
+    for k in range(n):
+        t = k * DT
+        c.tick(t, (UP, t, (0.0, 0.0)), (est, t), pose)
+        out.append((c._smooth.y[0], c._smooth.y[1]))
+    return out
+
+
+def test_one_is_eq_7_6_on_both_drivers():
+    g = load_corrector_config()["gains"]
+    assert g["c_walking_roll_ratio"] == 1.0
+    cw = g["c_walking"]
+    ys = drivers(corrector(), 50)
+    assert ys[-1][0] == pytest.approx(8.0 * (1 - (1 - cw) ** 50), rel=1e-12)
+    assert ys[-1][1] == pytest.approx(8.0 * (1 - (1 - cw) ** 50), rel=1e-12)
+
+
+def test_the_roll_driver_follows_at_its_share_the_pitch_driver_as_before():
+    cw, ratio = 0.1, 0.2
+    ys = drivers(corrector(c_walking=cw, c_walking_roll_ratio=ratio), 40)
+    ref = drivers(corrector(c_walking=cw), 40)
+    assert [y[0] for y in ys] == [y[0] for y in ref]                      # pitch untouched
+    assert ys[-1][1] == pytest.approx(8.0 * (1 - (1 - cw * ratio) ** 40), rel=1e-12)
+    assert ys[-1][1] < 0.6 * ref[-1][1]
+
+
+def test_standing_is_untouched():
+    a = drivers(corrector(walking=False, c_walking_roll_ratio=0.2), 30, pose=None)
+    b = drivers(corrector(walking=False), 30, pose=None)
+    assert a == b
+
+
+def test_out_of_bounds_or_over_one_is_refused():
+    with pytest.raises(ValueError, match="c_walking_roll_ratio"):
+        corrector(c_walking=0.5, c_walking_roll_ratio=3.0)
+    with pytest.raises(ValueError, match="c_walking_roll_ratio"):
+        corrector(c_walking_roll_ratio=0.0)
