@@ -63,3 +63,26 @@ def test_out_of_bounds_or_over_one_is_refused():
         corrector(c_walking=0.5, c_walking_roll_ratio=3.0)
     with pytest.raises(ValueError, match="c_walking_roll_ratio"):
         corrector(c_walking_roll_ratio=0.0)
+
+
+def test_physics_the_ankles_follow_a_plane_tilting_in_roll_more_slowly():
+    """MuJoCo, the slope table's function: randomised seed 3, the plane tilted by hand in roll to
+    8° (from 1 s into the walk, over 3 s), c_walking 0.1. Late in the tilt the ankle-roll offsets
+    with c_walking_roll_ratio 0.2 are well below those of eq. 7.6 on both drivers, and the
+    ankle-pitch ones (a level-pitch plane: the sway only) move by far less than that."""
+    from robovie.physics.lockstep import run_lockstep
+
+    def ankles(ratio):
+        r = run_lockstep("hand_tilt:pitch_deg=0,roll_deg=8", 3, corrections=True,
+                         duration_s=4.2, robot="randomised", trace=True,
+                         overrides=["corrector:gains.c_walking=0.1", f"corrector:gains.c_walking_roll_ratio={ratio}"])
+        rows = [x for x in r.extra["trace"] if x["walk_t"] is not None and 3.5 <= x["walk_t"] <= 4.1]
+        assert len(rows) > 20
+        mean = lambda j: sum(abs(x["offsets"][f"left_{j}"]) + abs(x["offsets"][f"right_{j}"])  # noqa: E731
+                             for x in rows) / (2 * len(rows))
+        return mean("ankle_roll"), mean("ankle_pitch")
+
+    (roll_1, pitch_1), (roll_02, pitch_02) = ankles(1.0), ankles(0.2)
+    print(f"ankle roll {roll_1:.2f} -> {roll_02:.2f} deg, pitch {pitch_1:.2f} -> {pitch_02:.2f} deg")
+    assert roll_1 > 1.0 and roll_02 < 0.7 * roll_1
+    assert abs(pitch_02 - pitch_1) < 0.5 * (roll_1 - roll_02)
