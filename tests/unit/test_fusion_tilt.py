@@ -441,3 +441,25 @@ def test_walking_leak_is_switched_with_the_bias_mode():
     for k in range(1, 61):      # 0.3 s of zero angular acceleration at 200 Hz
         w = core.gyro.update(k * 0.005, [CAL.gyro_offset_counts[0], CAL.gyro_offset_counts[1]])
     assert np.allclose(w, [20.0 * math.exp(-3.0), -20.0 * math.exp(-3.0)])
+
+
+def test_physics_walking_roll_ratio_trades_roll_tracking_for_less_sway():
+    """MuJoCo, the slope table's function: randomised seed 3 walking on flat ground (β walking 0.3,
+    corrections off). A roll share of 0.3 passes less of the walk's lateral sway into fusion's
+    roll (its wander about the torso's true roll while walking is smaller) and leaves the pitch
+    error within a tenth of a degree."""
+    from robovie.physics.lockstep import run_lockstep
+
+    def errors(ratio):
+        r = run_lockstep("flat", 3, corrections=False, duration_s=6.0, robot="randomised", trace=True,
+                         overrides=["fusion:filter.tilt_beta_walking=0.3",
+                                    f"fusion:filter.tilt_beta_walking_roll_ratio={ratio}"])
+        rows = [x for x in r.extra["trace"] if x["walk_t"] is not None and x["walk_t"] >= 2.0]
+        assert len(rows) > 100 and not r.fell
+        rms = lambda a, b: math.sqrt(sum((x[a] - x[b]) ** 2 for x in rows) / len(rows))  # noqa: E731
+        return rms("fusion_roll_deg", "torso_roll_deg"), rms("fusion_pitch_deg", "torso_pitch_deg")
+
+    (roll_1, pitch_1), (roll_03, pitch_03) = errors(1.0), errors(0.3)
+    print(f"fusion roll rms error {roll_1:.2f} -> {roll_03:.2f} deg, pitch {pitch_1:.2f} -> {pitch_03:.2f} deg")
+    assert roll_03 < 0.9 * roll_1
+    assert abs(pitch_03 - pitch_1) < 0.1
