@@ -85,7 +85,9 @@ LEGACY = ["slope-estimator:walking_cycle.enabled=false", "corrector:gains.gyro_a
           "corrector:gains.gyro_ankle_pitch_rad_per_rad_s=0.0", "corrector:gains.gyro_hip_pitch_rad_per_rad_s=0.0",
           "corrector:gains.lateral_ankle_roll_deg_per_deg=0.0", "corrector:limits.balance_max_deg=6.0",
           "fusion:filter.tilt_beta_walking=0.1", "slope-estimator:walking.q_deg2=2.5e-5",
-          "slope-estimator:walking_cycle.q_deg2=1.0e-4"]
+          "slope-estimator:walking_cycle.q_deg2=1.0e-4",
+          # and the roll slope driver's share before study s3 trial 0 (bench/results/tuned.md)
+          "corrector:gains.c_walking_roll_ratio=1.0"]
 # and the physics' experimenter's hand (config/sim.toml hold_s, issue 19: it touches the
 # 6° uphill robot's sag in its first seconds)
 LEGACY_SIM = ["sim.hold_s=0"]

@@ -26,7 +26,9 @@ PRE_TUNE = ["corrector:gains.c_b=0.5", "corrector:gains.c_r=1.0", "corrector:gai
             "corrector:gains.gyro_ankle_pitch_rad_per_rad_s=0.0", "corrector:gains.gyro_hip_pitch_rad_per_rad_s=0.0",
             "corrector:gains.lateral_ankle_roll_deg_per_deg=0.0", "corrector:limits.balance_max_deg=6.0",
             "fusion:filter.tilt_beta_walking=0.1", "slope-estimator:walking.q_deg2=2.5e-5",
-            "slope-estimator:walking_cycle.q_deg2=1.0e-4"]
+            "slope-estimator:walking_cycle.q_deg2=1.0e-4",
+            # and before study s3 trial 0 (c_walking and β walking as above: s2's own are not these)
+            "corrector:gains.c_walking_roll_ratio=1.0"]
 
 
 KNEES = frozenset({"left_knee", "right_knee"})

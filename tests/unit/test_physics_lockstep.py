@@ -43,7 +43,8 @@ def test_fusion_follows_the_physics_torso_standing_and_walking():
     """Standing: the mounting correction is in the lockstep's calibration (without it the
     VS-IX001 misalignment quirk read -0.8° pitch / +1.15° roll). Walking: the leaky
     integration (bias.walking_leak_tau_s) keeps the dropouts' lost Δω from piling up
-    (without it 5.9° / 6.3° rms pitch / roll in this window, measured)."""
+    (without it 5.9° / 6.3° rms pitch / roll in this window, measured; with it 0.97° / 2.2° at the
+    shipped β walking 0.3 of robovie tune s3, which passes more of the lateral sway than s2's 0.171)."""
     s = run_lockstep("flat", 0, corrections=False, duration_s=10.0, stand_s=3.0, blend_s=0.5, trace=True)
     assert not s.fell
     tr = s.extra["trace"]
@@ -53,7 +54,7 @@ def test_fusion_follows_the_physics_torso_standing_and_walking():
     mean, _ = _fusion_error_deg(standing)
     assert len(standing) > 20 and max(abs(mean)) < 0.3, mean
     _, rms = _fusion_error_deg(walking)
-    assert len(walking) > 300 and max(rms) < 2.0, rms
+    assert len(walking) > 300 and max(rms) < 2.6, rms
 
 
 def test_corrections_on_flat_ground_keep_the_robot_walking():
@@ -61,6 +62,12 @@ def test_corrections_on_flat_ground_keep_the_robot_walking():
     s = run_lockstep("flat", 0, corrections=True, duration_s=12.0)
     assert not s.fell and s.progress_m > 0.3, (s.fall_t_s, s.progress_m)
     assert s.max_offset_deg > 0.1        # the corrector ran
+
+
+# the walking gains when the stall faults below were measured and fixed (robovie tune s2 trial 18):
+# the negative controls fall with them; the shipped s3 gains walk even without some of the fixes
+S2_GAINS = ("corrector:gains.c_walking=0.0144", "corrector:gains.c_walking_roll_ratio=1.0",
+            "fusion:filter.tilt_beta_walking=0.171")
 
 
 def test_the_flat_walk_survives_usb_read_stalls_that_felled_it():
@@ -72,8 +79,10 @@ def test_the_flat_walk_survives_usb_read_stalls_that_felled_it():
     s = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls)
     assert s.extra["stalls"]["pauses"] >= 8 and s.extra["stalls"]["deferred"]["usb-bridge"] > 0
     assert not s.fell and s.torso_roll_max_deg < 10.0
+    s2 = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls, overrides=S2_GAINS)
+    assert not s2.fell and s2.torso_roll_max_deg < 10.0
     off = run_lockstep("flat", 0, duration_s=5.0, stalls=stalls,
-                       overrides=("fusion:bias.max_integration_dt_s=0.0", "fusion:bias.walking_hold_gap_s=0.0"))
+                       overrides=(*S2_GAINS, "fusion:bias.max_integration_dt_s=0.0", "fusion:bias.walking_hold_gap_s=0.0"))
     assert off.fell, "the unbounded integration should fell this walk (the test would not see the fix)"
 
 
@@ -85,5 +94,7 @@ def test_the_flat_walk_survives_the_short_frequent_pauses_of_a_loaded_machine():
     stalls = dict(stages=("usb-bridge",), pause_s=0.012, every_s=0.05, seed=0)
     s = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls)
     assert not s.fell and s.torso_roll_max_deg < 10.0
-    off = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls, overrides=("corrector:stage.rate_gap_s=0.0",))
+    s2 = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls, overrides=S2_GAINS)
+    assert not s2.fell and s2.torso_roll_max_deg < 10.0
+    off = run_lockstep("flat", 0, duration_s=4.0, stalls=stalls, overrides=(*S2_GAINS, "corrector:stage.rate_gap_s=0.0"))
     assert off.fell, "the rates through every gap should fell this walk (the test would not see the fix)"

@@ -113,12 +113,14 @@ def test_walking_bias_removal_keeps_the_rotation_the_corrector_makes():
     """§8.2.2's moving average alone strips a slow real rotation with the drift; the
     tilt-rate reference gives it back (bias.keep_tilt_rate). The mechanism alone (walking
     leak off: 0.96° vs 2.51°), then with the shipped leak, which costs the turn some of it
-    (1.87° vs 2.60°: the leak forgets the lost samples' Δω, and part of the turn with them)."""
+    (the leak forgets the lost samples' Δω, and part of the turn with them): 2.41° vs 3.0° with
+    the shipped β walking 0.3 (robovie tune s3), which passes more of the walk's sway into fusion
+    than s2's 0.171 did (1.87° vs 2.60° there)."""
     with_ref, without = _walking_turn_fusion_error(True), _walking_turn_fusion_error(False)
     assert with_ref < 1.5, with_ref
     assert without > 2.0 and with_ref < 0.6 * without, (with_ref, without)
     shipped, shipped_without = _walking_turn_fusion_error(True, None), _walking_turn_fusion_error(False, None)
-    assert shipped < 2.0 and shipped < shipped_without, (shipped, shipped_without)
+    assert shipped < 2.6 and shipped < 0.9 * shipped_without, (shipped, shipped_without)
 
 
 def _fusion_error_after_stalls(max_step_s: float, stall_s: float = 0.06, mode: str = "projected") -> float:
