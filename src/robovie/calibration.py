@@ -78,6 +78,13 @@ def calibration_from_dict(d: dict, source: str = "calibration") -> Calibration:
         raise ValueError(f"{source}: missing calibration key {e}") from None
 
 
+def default_calibration_path() -> str:
+    """The simulated board's nominal calibration (shipped in the package): what fusion
+    loads, and the recorder stores, when ``fusion.calibration`` names none."""
+    from importlib import resources
+    return str(resources.files("robovie").joinpath("data/calibration/sim_default.toml"))
+
+
 def load_calibration(path) -> Calibration:
     with open(path, "rb") as fh:
         d = tomllib.load(fh)

@@ -11,16 +11,10 @@ from __future__ import annotations
 
 import collections
 import math
-from importlib import resources
-
 from robovie import bus
-from robovie.calibration import load_calibration
+from robovie.calibration import default_calibration_path, load_calibration  # noqa: F401 (re-exported)
 from robovie.fusion.pipeline import FusionCore, Quality
 from robovie.fusion.vgyro import VisualGyroFilter
-
-
-def default_calibration_path() -> str:
-    return str(resources.files("robovie").joinpath("data/calibration/sim_default.toml"))
 
 
 def load_calibration_or_default(path: str | None):

@@ -18,7 +18,9 @@ def output_path(rc: dict, explicit: str | None = None) -> Path:
 
 
 def calibration_text(path: str) -> str | None:
-    from robovie.stages.fusion import default_calibration_path
+    # from the calibration module, not the fusion stage: the recorder runs no fusion kernel
+    # and must not load them (issue 18: ~1 s of CPU at every recorder start)
+    from robovie.calibration import default_calibration_path
     p = Path(path or default_calibration_path())
     try:
         return p.read_text()
