@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from robovie.fsum_kernel import ring_fsum  # noqa: F401 (re-exported; the slope kernel calls it too)
 from robovie.jit import fma, njit, numba
 
 _F8 = numba.float64
@@ -95,54 +96,6 @@ def mat3_vec(M, v0, v1, v2):
     out1 = fma(M[5], v2, fma(M[3], v0, M[4] * v1))
     out2 = fma(M[8], v2, fma(M[6], v0, M[7] * v1))
     return out0, out1, out2
-
-
-@njit(_F8(_A2, numba.int64, numba.int64, numba.int64, numba.int64, numba.boolean))
-def ring_fsum(buf, newest, count, col, size, square):
-    """math.fsum (exactly rounded, Shewchuk's partials) of column ``col`` (squared if
-    ``square``) over the ``count`` ring rows ending at ``newest`` (ring of ``size`` rows)."""
-    partials = np.zeros(80)
-    m = 0
-    for j in range(count):
-        x = buf[(newest - j) % size, col]
-        if square:
-            x = x * x
-        i = 0
-        for k in range(m):
-            y = partials[k]
-            if abs(x) < abs(y):
-                x, y = y, x
-            hi = x + y
-            lo = y - (hi - x)
-            if lo != 0.0:
-                partials[i] = lo
-                i += 1
-            x = hi
-        partials[i] = x
-        m = i + 1
-    # CPython's final rounding of the partials
-    n = m
-    hi = 0.0
-    lo = 0.0
-    if n > 0:
-        n -= 1
-        hi = partials[n]
-        while n > 0:
-            x = hi
-            n -= 1
-            y = partials[n]
-            hi = x + y
-            yr = hi - x
-            lo = y - yr
-            if lo != 0.0:
-                break
-        if n > 0 and ((lo < 0.0 and partials[n - 1] < 0.0) or (lo > 0.0 and partials[n - 1] > 0.0)):
-            y = lo * 2.0
-            x = hi + y
-            yr = x - hi
-            if y == yr:
-                hi = x
-    return hi
 
 
 # -- gyro integrator: state [ω_x, ω_y, t_s, has t_s, rate resets], parameters

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from robovie.fusion.conditioning import ring_fsum
+from robovie.fsum_kernel import ring_fsum
 from robovie.jit import njit, numba
 from robovie.slope.kalman import KF_INIT, KF_P, KF_Q, KF_R, KF_SIZE, KF_X, kf_predict, kf_update
 from robovie.slope.measure import measure_k
