@@ -18,17 +18,39 @@ function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
   or freezing another module's constant, kept the old machine code after that file changed,
   silently (a new filter key read by the EKF was ignored by FusionCore). The cache lives in a
   directory named by a digest of every module the kernels import from this package
-  (:func:`kernel_sources`), so any change to one of them compiles every kernel afresh.
+  (:func:`kernel_sources`), so any change to one of them compiles every kernel afresh;
+* numba is imported without its BLAS probe: loading its numpy implementations
+  (``numba.np.arraymath``) imports ``scipy.linalg`` only to see whether ``np.correlate`` /
+  ``np.convolve`` may call BLAS, ~0.17 s of CPU at the start of every process that runs a
+  kernel (bench/results/service_start.md). No kernel here calls those two (a unit test
+  checks it); BLAS itself (``np.dot``, ``np.linalg``) still imports scipy when a kernel
+  uses it, and a process that imported scipy.linalg first keeps numba's probe.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 import re
+import sys
 from pathlib import Path
 
-import numba
-import numba.extending
+
+def _import_numba_without_blas_probe() -> None:
+    if "scipy.linalg" in sys.modules:
+        import numba.np.arraymath  # noqa: F401
+        return
+    sys.modules["scipy.linalg"] = None    # `import scipy.linalg` fails while numba probes
+    try:
+        import numba.np.arraymath  # noqa: F401  (the probing module, loaded with numba)
+    finally:
+        if "scipy.linalg" in sys.modules and sys.modules["scipy.linalg"] is None:
+            del sys.modules["scipy.linalg"]
+
+
+_import_numba_without_blas_probe()
+
+import numba  # noqa: E402
+import numba.extending  # noqa: E402
 
 __all__ = ["fma", "kernel_sources", "njit", "numba"]
 
