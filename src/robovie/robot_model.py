@@ -17,15 +17,9 @@ from typing import Mapping
 import numpy as np
 
 from robovie import kinematics
+from robovie.joints import JOINT_NAMES  # noqa: F401  (re-exported: the board's joints, in board order)
 from robovie.kinematics import LegGeometry  # noqa: F401  (re-exported: the model's leg)
 
-JOINT_NAMES = (
-    "head_yaw",
-    "left_shoulder_pitch", "left_shoulder_roll", "left_elbow",
-    "right_shoulder_pitch", "right_shoulder_roll", "right_elbow",
-    "left_hip_roll", "left_hip_pitch", "left_knee", "left_ankle_pitch", "left_ankle_roll",
-    "right_hip_roll", "right_hip_pitch", "right_knee", "right_ankle_pitch", "right_ankle_roll",
-)
 AXES = ("pitch", "roll", "yaw")
 SIDES = ("left", "right", "center")
 _AXIS_COMPONENT = {"roll": 0, "pitch": 1, "yaw": 2}

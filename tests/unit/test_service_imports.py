@@ -97,3 +97,21 @@ def test_no_kernel_module_calls_the_numpy_functions_numbas_blas_probe_decides():
     offending = [str(p.relative_to(SRC)) for p in kernels
                  if any(f"{m}.{f}" in p.read_text() for m in ("np", "numpy") for f in ("correlate", "convolve"))]
     assert offending == []
+
+
+def test_the_bus_and_its_tools_import_no_numpy():
+    """`robovie status`, `echo`, `hz` and the control commands speak the bus contract only:
+    no numpy (~0.15 s of CPU per call), no numba."""
+    code = ("import sys\n"
+            "from robovie.cli.main import main\n"
+            "for argv in (['status', '--timeout', '0'], ['slope', 'reset', '--help']):\n"
+            "    try:\n"
+            "        main(argv)\n"
+            "    except SystemExit:\n"
+            "        pass\n"
+            "import robovie.bus.service, robovie.bus.tools, robovie.cli.bus_tools\n"
+            "print(sorted(m for m in ('numpy', 'numba') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(SRC)),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]"

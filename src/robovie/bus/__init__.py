@@ -37,7 +37,7 @@ from typing import Any, Iterable
 
 import msgpack
 
-from robovie.robot_model import JOINT_NAMES
+from robovie.joints import JOINT_NAMES
 
 ENCODING = "application/msgpack"
 PREFIX = "robovie"
