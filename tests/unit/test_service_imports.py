@@ -51,7 +51,9 @@ STAGES = {"usb-bridge": "robovie.stages.bridge:BridgeStage", "fusion": "robovie.
 EXPECT = {
     "usb-bridge": ((), HEAVY + ("robovie.fusion.pipeline",)),
     "corrector": (("robovie.corrector.corrector",), HEAVY),
-    "recorder": (("mcap",), tuple(m for m in HEAVY if m != "mcap") + ("robovie.fusion.pipeline",)),
+    "recorder": (("mcap", "robovie.recorder.writer"),
+                 tuple(m for m in HEAVY if m != "mcap") + ("robovie.fusion.pipeline", "robovie.recorder.offline",
+                                                          "robovie.recorder.reader")),
     "fusion": (("numba", "robovie.fusion.core_kernel"),
                ("scipy.linalg", "mujoco", "mcap", "matplotlib", "optuna", "robovie.slope.kernel")),
     "slope-estimator": (("numba", "robovie.slope.kernel", "robovie.fsum_kernel"),
@@ -111,6 +113,16 @@ def test_the_bus_and_its_tools_import_no_numpy():
             "        pass\n"
             "import robovie.bus.service, robovie.bus.tools, robovie.cli.bus_tools\n"
             "print(sorted(m for m in ('numpy', 'numba') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(SRC)),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_live_view_loads_the_channel_layout_not_the_recorder():
+    code = ("import sys, robovie.liveview.server\n"
+            "print(sorted(m for m in ('numba', 'robovie.recorder.offline', 'robovie.recorder.reader',\n"
+            "                         'robovie.recorder.writer', 'robovie.stages.pipeline') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(SRC)),
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
