@@ -1,6 +1,7 @@
 """Walking, the roll slope driver at its own share of c_walking (gains.c_walking_roll_ratio,
 issue 19: a tilting plane wants the pitch driver fast, a steep sideways plane a slow roll one);
-1 = eq. 7.6 on both (the thesis), standing untouched, c_walking × ratio ≤ 1 enforced."""
+1 = eq. 7.6 on both (the thesis; shipped 0.144 since robovie tune s3), standing untouched,
+c_walking × ratio ≤ 1 enforced."""
 from types import SimpleNamespace
 
 import pytest
@@ -35,10 +36,8 @@ def drivers(c, n, pose=(1, 0.1), pitch=8.0, roll=8.0):
 
 
 def test_one_is_eq_7_6_on_both_drivers():
-    g = load_corrector_config()["gains"]
-    assert g["c_walking_roll_ratio"] == 1.0
-    cw = g["c_walking"]
-    ys = drivers(corrector(), 50)
+    cw = load_corrector_config()["gains"]["c_walking"]
+    ys = drivers(corrector(c_walking_roll_ratio=1.0), 50)
     assert ys[-1][0] == pytest.approx(8.0 * (1 - (1 - cw) ** 50), rel=1e-12)
     assert ys[-1][1] == pytest.approx(8.0 * (1 - (1 - cw) ** 50), rel=1e-12)
 
@@ -46,7 +45,7 @@ def test_one_is_eq_7_6_on_both_drivers():
 def test_the_roll_driver_follows_at_its_share_the_pitch_driver_as_before():
     cw, ratio = 0.1, 0.2
     ys = drivers(corrector(c_walking=cw, c_walking_roll_ratio=ratio), 40)
-    ref = drivers(corrector(c_walking=cw), 40)
+    ref = drivers(corrector(c_walking=cw, c_walking_roll_ratio=1.0), 40)
     assert [y[0] for y in ys] == [y[0] for y in ref]                      # pitch untouched
     assert ys[-1][1] == pytest.approx(8.0 * (1 - (1 - cw * ratio) ** 40), rel=1e-12)
     assert ys[-1][1] < 0.6 * ref[-1][1]
@@ -54,7 +53,7 @@ def test_the_roll_driver_follows_at_its_share_the_pitch_driver_as_before():
 
 def test_standing_is_untouched():
     a = drivers(corrector(walking=False, c_walking_roll_ratio=0.2), 30, pose=None)
-    b = drivers(corrector(walking=False), 30, pose=None)
+    b = drivers(corrector(walking=False, c_walking_roll_ratio=1.0), 30, pose=None)
     assert a == b
 
 
