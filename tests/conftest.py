@@ -18,6 +18,23 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _worker_port_share(low: int = 20000, high: int = 32768, span: int = 16) -> str | None:
+    """Under pytest-xdist (``scripts/test`` runs 2 workers) each worker draws its private
+    port bases from its own share of free_port_base's range, so two workers can never pick
+    the same base between one's free check and its processes' binds."""
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER", ""), os.environ.get("PYTEST_XDIST_WORKER_COUNT", "")
+    if not (worker.startswith("gw") and count.isdigit() and int(count) > 1):
+        return None
+    i, n = int(worker[2:]), int(count)
+    slots = (high - low) // span // n
+    return f"{low + i * slots * span}-{low + (i + 1) * slots * span}"
+
+
+if (_share := _worker_port_share()) is not None:
+    from robovie.bus.session import FREE_PORTS_ENV
+    os.environ[FREE_PORTS_ENV] = _share
+
+
 @pytest.fixture
 def port_base(monkeypatch) -> int:
     """A Zenoh port range of our own, so tests never see another run's processes."""
@@ -79,6 +96,35 @@ class Procs:
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+
+
+# The longest files first (wall s of each, bench/results/suite_time.md, serial run): with
+# `--dist loadfile` (scripts/test) a worker takes the next file in collection order when it
+# is free, so long files started last would leave one worker running alone at the end.
+# Within a file the order is kept (test_readme_commands' lines depend on theirs). A file not
+# listed keeps its place after these.
+LONG_FILES_S = {
+    "tests/integration/test_readme_commands.py": 199, "tests/integration/test_physics_walk_60s.py": 92,
+    "tests/integration/test_closed_loop.py": 88, "tests/integration/test_recorder_pipeline.py": 86,
+    "tests/integration/test_physics_live.py": 61, "tests/integration/test_tune.py": 61,
+    "tests/integration/test_bad_input_pipeline.py": 53, "tests/unit/test_fuzz_decoders.py": 51,
+    "tests/integration/test_faults_pipeline.py": 48, "tests/integration/test_calibration_wizard.py": 44,
+    "tests/integration/test_foxglove_live.py": 43, "tests/integration/test_bridge_sim.py": 43,
+    "tests/integration/test_up_refusal.py": 29, "tests/integration/test_first_contact.py": 29,
+    "tests/integration/test_tools_beside_up.py": 28, "tests/integration/test_closed_loop_walk.py": 27,
+    "tests/integration/test_security_acl.py": 25, "tests/integration/test_runtime_services.py": 21,
+    "tests/unit/test_stages_loop.py": 19, "tests/integration/test_pipeline_launcher.py": 17,
+    "tests/integration/test_recorder_service.py": 16, "tests/integration/test_fusion_sim.py": 15,
+    "tests/integration/test_shadow_mode.py": 15, "tests/integration/test_calibrate_servo.py": 12,
+    "tests/golden/test_golden_traces.py": 10,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    def file_s(item) -> float:
+        rel = Path(str(item.path)).resolve().relative_to(REPO).as_posix() if item.path else ""
+        return LONG_FILES_S.get(rel, 0.0)
+    items.sort(key=lambda it: -file_s(it))          # stable: each file's own order is kept
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -90,15 +90,24 @@ class ListenError(SystemExit):
         self.detail = error
 
 
-def free_port_base(span: int = 16, tries: int = 200, low: int = 20000, high: int = 32768) -> int:
+FREE_PORTS_ENV = "ROBOVIE_FREE_PORTS"   # "LOW-HIGH": where free_port_base looks (one pytest-xdist worker's share)
+
+
+def free_port_base(span: int = 16, tries: int = 200, low: int | None = None, high: int | None = None) -> int:
     """A ``ROBOVIE_ZENOH_PORT_BASE`` whose ports ``base`` … ``base + span - 1`` are free on
     loopback now: tests and benchmarks run a private bus there, never another run's.
 
     ``base`` itself is the secure router's (``router_slot`` 0). The range stays below Linux's
     ephemeral ports (32768–60999), so an outgoing connection cannot take one of the ports
-    between this check and the bind."""
+    between this check and the bind. ``low``/``high`` default to ``ROBOVIE_FREE_PORTS``
+    ("LOW-HIGH", set per worker by the test suite's conftest so that two workers never draw
+    the same range between one's check and its processes' binds), else 20000–32768."""
     import random
     import socket
+    if low is None or high is None:
+        lo_env, _, hi_env = os.environ.get(FREE_PORTS_ENV, "20000-32768").partition("-")
+        low = int(lo_env) if low is None else low
+        high = int(hi_env) if high is None else high
     for _ in range(tries):
         base = random.randrange(low, high - span + 1, span)
         try:
