@@ -138,3 +138,23 @@ def test_launcher_restarts_a_crashing_child_with_backoff(tmp_path):
     assert "restarting in 0.1 s" in text and "restarting in 0.2 s" in text and "restarting in 0.4 s" in text
     assert ok.pid == steady_pid and ok.restarts == 0
     assert len(marker.read_text()) >= 3  # the last restart may not have run its line yet
+
+
+def test_free_port_base_draws_from_robovie_free_ports(monkeypatch):
+    """One pytest-xdist worker's share (tests/conftest.py sets it): every base and its whole
+    range inside LOW-HIGH, so two workers' shares never meet."""
+    from conftest import _worker_port_share
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    shares = []
+    for w in ("gw0", "gw1"):
+        monkeypatch.setenv("PYTEST_XDIST_WORKER", w)
+        lo, hi = map(int, _worker_port_share().split("-"))
+        shares.append((lo, hi))
+        monkeypatch.setenv("ROBOVIE_FREE_PORTS", f"{lo}-{hi}")
+        for _ in range(20):
+            base = free_port_base()
+            assert lo <= base and base + 16 <= hi and (base - lo) % 16 == 0
+    (lo0, hi0), (lo1, hi1) = shares
+    assert hi0 <= lo1 and lo0 >= 20000 and hi1 <= 32768
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "1")
+    assert _worker_port_share() is None                  # one process: the whole range
