@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -158,10 +159,25 @@ def test_sigterm_zeroes_every_offset_variable(procs, probe, tmp_path):
     sender = OffsetsSender(probe)
     offsets = {name: 2.0 + 0.5 * i for i, name in enumerate(MODEL.joints)}
     offsets = {n: MODEL.clamp_deg(n, v) for n, v in offsets.items()}
-    sender.send(offsets)
     variables = {MODEL.offset_var_of(n): units(v, n) for n, v in offsets.items()}
-    wait_for(lambda: all(board_var(probe, i) == u for i, u in variables.items()), 2, 0.01,
-             "every offset written")
+    # fresh offsets at the corrector's 50 Hz until every variable holds its value, as in the
+    # pipeline: one message, if a machine pause makes it older than offset_max_age_s when the
+    # bridge reads it (or the watchdog's offset_timeout_s passes), is rightly never written
+    # or is ramped away. The wait is a hang guard, not a speed limit (bench/pipeline_latency.py)
+    stop = threading.Event()
+
+    def keep_sending():
+        while not stop.is_set():
+            sender.send(offsets)
+            stop.wait(0.02)
+    th = threading.Thread(target=keep_sending, daemon=True)
+    th.start()
+    try:
+        wait_for(lambda: all(board_var(probe, i) == u for i, u in variables.items()), 30, 0.01,
+                 "every offset written")
+    finally:
+        stop.set()
+        th.join(2)
     sender.send(offsets)                               # fresh, so no watchdog ramp is under way
     os.killpg(bridge.pid, signal.SIGTERM)
     assert bridge.wait(timeout=5) == 0
