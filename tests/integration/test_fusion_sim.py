@@ -45,6 +45,10 @@ def after_gaps(orient: list[dict]) -> tuple[set, int]:
 
 
 def rmse_against_truth(orient: list[dict], truth: list[dict], skip=frozenset()) -> tuple[float, int]:
+    """RMSE of the inclination against the truth interpolated at each orientation's time.
+    Where two truth samples are more than GAP_S apart (the VM paused the sim, whose truth
+    is 50 Hz) there is no truth to interpolate: a walking torso is not a straight line
+    across a 100 ms hole, so the orientations in it are not compared."""
     offset = min(o["_recv"] - o["t"] for o in orient)
     tt = np.array([m["t"] for m in truth])
     tq = np.array([m["torso_quat_wxyz"] for m in truth])
@@ -57,6 +61,8 @@ def rmse_against_truth(orient: list[dict], truth: list[dict], skip=frozenset()) 
             continue
         i = int(np.searchsorted(tt, tw))
         i = max(1, min(i, len(tt) - 1))
+        if tt[i] - tt[i - 1] > GAP_S:
+            continue
         a = (tw - tt[i - 1]) / (tt[i] - tt[i - 1])
         q0, q1 = tq[i - 1], tq[i] if np.dot(tq[i - 1], tq[i]) >= 0 else -tq[i]
         errs.append(inclination_error_deg(np.asarray(o["quat_wxyz"]), quat_normalize((1 - a) * q0 + a * q1)))
