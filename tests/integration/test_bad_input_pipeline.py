@@ -9,8 +9,9 @@ test injects for 10 s, each from a publisher of its own:
 * offsets naming joints the robot does not have;
 * wrong types (a string where counts go, on robovie/imu/raw and robovie/orient).
 
-The corrector's offsets must stay where they were (compared with the baseline's own
-statistics over 10 s before, so a machine pause of ~130 ms changes nothing), and every
+The corrector's offsets must stay where they were (each joint's median against the
+baselines' over 10 s before and after, its magnitude never past theirs, so a machine pause
+that dips the offsets toward zero for a moment changes nothing), and every
 kind must be counted in `robovie status --json` by the services that read it; the second
 publishers show there while they publish, and each is logged once as a warning.
 """
@@ -168,15 +169,20 @@ def test_bad_inputs_for_10_s_move_no_offset_and_are_each_counted(tmp_path):
         assert w and min(len(v) for v in w.values()) >= 50, "too few steady corrector ticks to compare"
     moved = max(abs(v).max() for v in before.values())
     assert moved > 2.0                       # the 5° plane: the corrector has something to hold
+    # Each joint's median under injection within 0.5° of the baselines' medians, and its
+    # magnitude never past theirs: a bad input that got through pushes an offset by degrees
+    # (or to the cap), or holds it away from its value for much of the 10 s. How far an
+    # offset dips toward zero for a moment is not judged: the machine's pauses (~130 ms,
+    # longer under a parallel suite) do that to the fresh, unlimited ticks too, before and
+    # during the injection alike (bench/results/suite_time.md: 2.7° in a loaded run).
     shifts = {}
     for j in before:
         meds = (np.median(before[j]), np.median(later[j]))
-        lo = min(np.percentile(before[j], 1), np.percentile(later[j], 1)) - 0.5
-        hi = max(np.percentile(before[j], 99), np.percentile(later[j], 99)) + 0.5
-        m, p5, p95 = np.median(inj[j]), np.percentile(inj[j], 5), np.percentile(inj[j], 95)
+        hi = max(np.percentile(np.abs(before[j]), 99), np.percentile(np.abs(later[j]), 99)) + 0.5
+        m, p95 = np.median(inj[j]), np.percentile(np.abs(inj[j]), 95)
         shifts[j] = max(0.0, min(meds) - m, m - max(meds))
         assert shifts[j] < 0.5, (j, meds, m)
-        assert lo <= p5 and p95 <= hi, (j, lo, hi, p5, p95)
+        assert p95 <= hi, (j, hi, p95)
     print(f"offsets held: max |offset| {moved:.2f} deg; largest median outside the baselines' "
           f"{max(shifts.values()):.3f} deg; sent {sent}")
 
