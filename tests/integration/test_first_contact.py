@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -105,12 +106,31 @@ def test_doctor_passes_on_the_simulated_board(procs, tmp_path):
     sock = start_sim(procs, tmp_path)
     r = robovie("doctor", "--sim-socket", sock, "--imu-s", "1.5", "--write-test")
     assert_clean(r)
-    assert r.returncode == 0, r.stdout
     checks = lines_of(r.stdout)
     for name in ("device present", "permission to open", "interface claimed", "read-variable round trip",
-                 "IMU read rate", "status changes while the walk plays", "write/read round trip"):
+                 "status changes while the walk plays", "write/read round trip"):
         assert checks[name][0] == "pass", checks[name]
     assert checks["libusb found"][0] == "skipped"
+    # The IMU read rate measures the PC as much as the board: the simulated board is a process
+    # on this shared machine, and a loaded run read 125 Hz of 200 (the doctor rightly failed it,
+    # "a busy PC"). So its verdict is judged against its own numbers, not the rate against the
+    # wall clock (bench/protocol_bridge_rate.py measures that): every read answered, the sim's
+    # dropouts within the limits, pass exactly when the rate reached 90 % of bridge.rate_hz,
+    # and the exit status 0 exactly when every check passed.
+    state, line = checks["IMU read rate"]
+    m = re.search(r"([\d.]+) Hz over [\d.]+ s \((\d+) reads, (\d+) timeouts\); dropouts \(accel 0\) ([\d.]+)% "
+                  r"\(limit (\d+)%\), rail .*? ([\d.]+)% \(limit (\d+)%\)", line)
+    assert m, line
+    hz, reads, timeouts = float(m[1]), int(m[2]), int(m[3])
+    assert reads > 0 and timeouts == 0, line
+    assert float(m[4]) <= float(m[5]) and float(m[6]) <= float(m[7]), line
+    from robovie.cli.usb import bridge_config, doctor_defaults
+    need = doctor_defaults()["doctor"]["min_rate_fraction"] * bridge_config(None, [])["bridge"]["rate_hz"]
+    assert state == ("pass" if hz >= need else "fail"), (need, line)
+    if state == "fail":
+        assert "a busy PC" in r.stdout, r.stdout
+        print(f"\n[doctor] IMU read rate {hz:.1f} Hz on this machine now: failed as a busy PC, rightly")
+    assert (r.returncode == 0) == all(st in ("pass", "skipped") for st, _l in checks.values()), r.stdout
     # the write test restored what it wrote: the board's variable holds its old value again
     assert "restored 0" in checks["write/read round trip"][1]
 
