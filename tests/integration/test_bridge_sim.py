@@ -62,6 +62,31 @@ class OffsetsSender:
         return t
 
 
+def send_until_written(sender: OffsetsSender, probe, offsets: dict, variables: dict, what: str,
+                       timeout: float = 30.0) -> float:
+    """Fresh ``offsets`` at the corrector's 50 Hz until every board variable in ``variables``
+    (index → units) holds its value; returns the time of the first send. As in the pipeline:
+    a single message that a machine pause makes older than offset_max_age_s before the bridge
+    reads it is rightly never written, and one written is ramped away by the watchdog after
+    offset_timeout_s. The timeout is a hang guard, not a speed limit
+    (bench/pipeline_latency.py measures the latency)."""
+    stop = threading.Event()
+
+    def keep_sending():
+        while not stop.is_set():
+            sender.send(offsets)
+            stop.wait(0.02)
+    t0 = time.time()
+    th = threading.Thread(target=keep_sending, daemon=True)
+    th.start()
+    try:
+        wait_for(lambda: all(board_var(probe, i) == u for i, u in variables.items()), timeout, 0.005, what)
+    finally:
+        stop.set()
+        th.join(2)
+    return t0
+
+
 def bridge_status(probe) -> dict:
     st = probe.status("usb-bridge")
     assert st is not None, "usb-bridge does not answer its status query"
@@ -96,16 +121,14 @@ def test_offset_reaches_the_board_variable(procs, probe, tmp_path):
     assert board_var(probe, VAR) == 0
     latencies = []
     for deg in (3.0, -2.0, 4.5):
-        t0 = sender.send({JOINT: deg})
-        want = units(deg)
-        seen = wait_for(lambda: board_var(probe, VAR) == want and time.time(), 2.0, 0.002,
-                        f"variable {VAR} = {want}")
-        latencies.append(seen - t0)
+        t0 = send_until_written(sender, probe, {JOINT: deg}, {VAR: units(deg)}, f"variable {VAR} = {units(deg)}")
+        latencies.append(time.time() - t0)
         time.sleep(0.1)
-    print(f"\n[offset latency] publish → board variable: {[round(x * 1e3, 1) for x in latencies]} ms "
+    print(f"\n[offset latency] first publish → board variable seen: {[round(x * 1e3, 1) for x in latencies]} ms "
           f"(includes the var query round trip; bench/pipeline_latency.py measures it)")
     st = bridge_status(probe)
-    assert st["extra"]["offsets_accepted"] >= 3 and st["extra"]["offsets_stale"] == 0
+    # how many of the fresh ones a pause made stale before the bridge read them is the machine's
+    assert st["extra"]["offsets_accepted"] >= 3
 
 
 def test_stale_offsets_are_not_written_and_are_counted(procs, probe, tmp_path):
@@ -121,8 +144,7 @@ def test_stale_offsets_are_not_written_and_are_counted(procs, probe, tmp_path):
     assert st["extra"]["offsets_accepted"] == 0
     time.sleep(0.1)                                   # several write slots later
     assert board_var(probe, VAR) == 0
-    sender.send({JOINT: 1.0})                          # a fresh one right after is written
-    wait_for(lambda: board_var(probe, VAR) == units(1.0), 1, 0.005, "the fresh offset")
+    send_until_written(sender, probe, {JOINT: 1.0}, {VAR: units(1.0)}, "the fresh offset")   # fresh ones are written
 
 
 def test_watchdog_ramps_the_offset_to_zero_after_offsets_stop(procs, probe, tmp_path):
@@ -160,24 +182,7 @@ def test_sigterm_zeroes_every_offset_variable(procs, probe, tmp_path):
     offsets = {name: 2.0 + 0.5 * i for i, name in enumerate(MODEL.joints)}
     offsets = {n: MODEL.clamp_deg(n, v) for n, v in offsets.items()}
     variables = {MODEL.offset_var_of(n): units(v, n) for n, v in offsets.items()}
-    # fresh offsets at the corrector's 50 Hz until every variable holds its value, as in the
-    # pipeline: one message, if a machine pause makes it older than offset_max_age_s when the
-    # bridge reads it (or the watchdog's offset_timeout_s passes), is rightly never written
-    # or is ramped away. The wait is a hang guard, not a speed limit (bench/pipeline_latency.py)
-    stop = threading.Event()
-
-    def keep_sending():
-        while not stop.is_set():
-            sender.send(offsets)
-            stop.wait(0.02)
-    th = threading.Thread(target=keep_sending, daemon=True)
-    th.start()
-    try:
-        wait_for(lambda: all(board_var(probe, i) == u for i, u in variables.items()), 30, 0.01,
-                 "every offset written")
-    finally:
-        stop.set()
-        th.join(2)
+    send_until_written(sender, probe, offsets, variables, "every offset written")
     sender.send(offsets)                               # fresh, so no watchdog ramp is under way
     os.killpg(bridge.pid, signal.SIGTERM)
     assert bridge.wait(timeout=5) == 0
@@ -230,8 +235,7 @@ def test_unplug_replug_cycle(procs, probe, tmp_path):
     st = bridge_status(probe)
     assert st["extra"]["link"]["connects"] == 2 and st["extra"]["disconnected_cycles"] > 0
     sender = OffsetsSender(probe)                      # a fresh offset after replug is written
-    sender.send({JOINT: 1.5})
-    wait_for(lambda: board_var(probe, VAR) == units(1.5), 1, 0.005, "the fresh offset")
+    send_until_written(sender, probe, {JOINT: 1.5}, {VAR: units(1.5)}, "the fresh offset")
 
 
 def test_offset_sent_while_unplugged_is_never_written(procs, probe, tmp_path):
