@@ -122,7 +122,10 @@ LONG_FILES_S = {
 
 def pytest_collection_modifyitems(config, items):
     def file_s(item) -> float:
-        rel = Path(str(item.path)).resolve().relative_to(REPO).as_posix() if item.path else ""
+        try:
+            rel = Path(str(item.path)).resolve().relative_to(REPO).as_posix()
+        except ValueError:          # a test file outside the checkout: keeps its place
+            return 0.0
         return LONG_FILES_S.get(rel, 0.0)
     items.sort(key=lambda it: -file_s(it))          # stable: each file's own order is kept
 
