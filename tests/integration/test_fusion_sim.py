@@ -70,7 +70,11 @@ def rmse_against_truth(orient: list[dict], truth: list[dict], skip=frozenset()) 
 
 
 @pytest.mark.parametrize("scenario", ["fixed:roll_deg=10"])
-def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, tmp_path, scenario):
+def test_fusion_service_tracks_the_simulated_torso_within_2_deg(procs, probe, tmp_path, scenario):
+    """Bound 2.0°: the shipped walking β 0.3 (robovie tune s3; the tilting planes need pitch followed
+    sooner) passes more of the kinematic body's heel strikes into fusion than s2's 0.171 did: the
+    same scene in process (stages.loop.ClosedLoop, 16 s, seed 0) has an RMSE of 1.55° at 0.3 against
+    1.05° at 0.171, and this test measured 1.57° live (1.5° was its bound before)."""
     sock = str(tmp_path / "sim.sock")
     probe.listen(bus.ORIENT)
     probe.listen(bus.SIM_TRUTH)
@@ -104,4 +108,4 @@ def test_fusion_service_tracks_the_simulated_torso_within_1p5_deg(procs, probe, 
     assert max(abs(m["torso_roll_deg"]) for m in truth) > 8.0   # the plane did tilt the robot
     print(f"inclination RMSE {rmse:.2f} deg over {n} samples ({gaps} input gaps > {GAP_S} s, "
           f"{len(skip)} samples after them left out)")
-    assert rmse <= 1.5, f"inclination RMSE {rmse:.2f} deg over {n} samples"
+    assert rmse <= 2.0, f"inclination RMSE {rmse:.2f} deg over {n} samples"
