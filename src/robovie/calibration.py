@@ -263,6 +263,16 @@ def gyro_axis_constants(t_s, counts, t0, t1, t2, t3=None, angle_deg: float = 90.
     return GyroAxisCalibration(offset, angle_deg / x_t2, v_raw, v, x)
 
 
+def largest_gap_s(t_s, start_s: float, end_s: float) -> float:
+    """The longest interval between samples within [start_s, end_s], its edges included (the
+    span itself when no sample falls inside): the gyro wizard's check that no angular
+    acceleration of a turn was lost to a pause."""
+    t = np.asarray(t_s, float)
+    inside = t[(t >= start_s) & (t <= end_s)]
+    edges = np.concatenate(([start_s], inside, [end_s]))
+    return float(np.max(np.diff(edges)))
+
+
 def turn_extent(t_s, counts, t0, t1, k_sigma: float = 8.0, min_counts: float = 10.0):
     """``(start, end)`` (s) of the turn seen in one gyro axis after the still phase that
     starts at ``t0``, or None if none is seen.

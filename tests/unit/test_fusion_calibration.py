@@ -123,3 +123,31 @@ def test_plot_writes_a_png(tmp_path):
     p = tmp_path / "fig64.png"
     plot_gyro_calibration(t, counts, marks, p)
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _min_jerk_turn(gap_s: float, at: float, T: float = 0.6, cp: float = 5.3, off: float = 10.0):
+    """A 90° min-jerk turn over T s from 1 s, read as angular acceleration counts at 200 Hz,
+    with the samples of ``gap_s`` from ``at`` (share of the turn) lost."""
+    t = np.arange(0.0, 4.0, 0.005)
+    s = np.clip((t - 1.0) / T, 0.0, 1.0)
+    alpha = 90.0 * (60 * s - 180 * s ** 2 + 120 * s ** 3) / T ** 2 * ((t >= 1.0) & (t <= 1.0 + T))
+    g = alpha / cp + off
+    tg = 1.0 + at * T
+    keep = ~((t > tg) & (t < tg + gap_s))
+    return t[keep], g[keep]
+
+
+def test_a_pause_during_the_turn_costs_c_p_and_is_seen():
+    """The gyro wizard's gap check (calibrate --max-turn-gap-s): a 90 ms pause at the turn's
+    acceleration peak takes c_p several per cent off; 30 ms (the default) well under 1 %; the
+    largest gap is measured inside the turn's marks, their edges included."""
+    from robovie.calibration import largest_gap_s
+    errs = {}
+    for gap in (0.0, 0.03, 0.09):
+        t, g = _min_jerk_turn(gap, 0.05)
+        cp = gyro_axis_constants(t, g, 0.05, 0.98, 1.9, 3.9, 90.0).scale_deg_per_count_s2
+        errs[gap] = abs(cp / 5.3 - 1.0)
+        seen = largest_gap_s(t, 0.95, 1.65)
+        assert max(0.005, gap) - 1e-6 <= seen <= max(0.005, gap) + 0.005 + 1e-6, (gap, seen)
+    assert errs[0.0] < 0.001 and errs[0.03] < 0.01 and errs[0.09] > 0.05, errs
+    assert largest_gap_s([0.0, 1.0], 0.2, 0.5) == pytest.approx(0.3)     # nothing inside: the span

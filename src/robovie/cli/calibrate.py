@@ -58,6 +58,12 @@ def add_arguments(p) -> None:
     p.add_argument("--rotate-s", type=float, default=2.0, help="gyro: the 90° turn")
     p.add_argument("--after-s", type=float, default=1.5, help="gyro: still phase after the turn")
     p.add_argument("--retries", type=int, default=2, help="repeats of a phase rejected as moved")
+    # the gyro reads angular acceleration: samples lost while the PC pauses are lost turn, which
+    # the integral bridges with a straight line. A min-jerk 90° turn over 0.6 s, one gap placed
+    # anywhere in it: c_p off by up to 0.44 % at 30 ms, 1.0 % at 40 ms, 3.2 % at 60 ms, 11 % at 90 ms
+    # (a loaded CI machine gave 10 %); so 30 ms, and the phase is repeated
+    p.add_argument("--max-turn-gap-s", type=float, default=0.03,
+                   help="gyro: refuse (and repeat) a turn whose samples are further apart than this")
     p.add_argument("--no-shift-correction", action="store_true", help="gyro: the thesis' method exactly")
     p.add_argument("--plot", help="gyro plot path prefix (default: next to --out)")
     p.add_argument("--still-max-std-counts", type=float, default=25.0)
@@ -235,6 +241,9 @@ def run_gyro(args, session, feed, prev: C.Calibration, plot_prefix: str):
                 why = f"turned {t_start + args.still_s - t1:.2f} s before NOW"
             elif t2 > t3 - 0.3 * args.after_s:
                 why = "still turning at the end of the phase"
+            elif (gap := C.largest_gap_s(t, t1 - 0.05, t2 + 0.05)) > args.max_turn_gap_s:
+                why = (f"samples {gap * 1000:.0f} ms apart during the turn (over {args.max_turn_gap_s * 1000:.0f} ms: "
+                       f"the PC paused, and the angular acceleration in between is lost)")
             elif not (s1.ok and s2.ok and t[0] <= t0 + 0.1 and t[-1] >= t3 - 0.1):
                 why = s1.reason if not s1.ok else s2.reason if not s2.ok else "samples missing"
             else:
