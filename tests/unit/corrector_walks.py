@@ -1,6 +1,24 @@
-"""The corrector tests' synthetic walk (test_corrector_core, test_corrector_balance)."""
+"""The corrector tests' synthetic walk and a corrector on it (test_corrector_core, test_corrector_balance, test_corrector_fast_follow, test_corrector_roll_ratio)."""
+import functools
+
 from robovie import kinematics
 from robovie.robot_model import load_robot_model
+
+
+def corrector(walking=True, **gains):
+    """The shipped corrector config with these [gains] changed, on the synthetic walk (or none:
+    standing); the robot model and the walk are built once per process."""
+    from robovie.corrector import Corrector, load_corrector_config
+    cfg = load_corrector_config()
+    cfg["gains"].update(gains)
+    model, walk = _model_and_walk()
+    return Corrector(model, walk if walking else None, cfg)
+
+
+@functools.lru_cache(maxsize=1)
+def _model_and_walk():
+    model = load_robot_model()
+    return model, synthetic_walk(model)
 
 
 def synthetic_walk(model=None):

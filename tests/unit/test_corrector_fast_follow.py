@@ -7,21 +7,12 @@ from types import SimpleNamespace
 import pytest
 
 from robovie import frames
-from robovie.corrector import Corrector, load_corrector_config
-from robovie.robot_model import load_robot_model
+from robovie.corrector import load_corrector_config
 
-from corrector_walks import PRE_TUNE, synthetic_walk
+from corrector_walks import PRE_TUNE, corrector
 
-MODEL = load_robot_model()
-WALK = synthetic_walk(MODEL)
 DT = 0.02
 UP = frames.quat_from_roll_pitch(0.0, 0.0)
-
-
-def corrector(walking=True, **gains):
-    cfg = load_corrector_config()
-    cfg["gains"].update(gains)
-    return Corrector(MODEL, WALK if walking else None, cfg)
 
 
 def drivers(c, slope_pitch, n, t0=0.0, pose=(1, 0.1)):
