@@ -91,5 +91,9 @@ def key_role_of_topic(topic: str) -> tuple[str, str]:
     return topic, ROLE_JSON
 
 
+# json.dumps with these arguments builds this same encoder on every call
+_ENCODE = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False).encode
+
+
 def dumps(obj) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), ensure_ascii=False).encode()
+    return _ENCODE(obj).encode()

@@ -8,13 +8,19 @@ from __future__ import annotations
 
 import json
 import re
+import struct
+import zlib
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import Iterable, Iterator
 
 import msgpack
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from . import layout as L
 
@@ -95,14 +101,99 @@ def iter_messages(path_or_paths, roles: Iterable[str] | None = None,
         yield from _iter_file(path, roles, report)
 
 
+_RECORD_HEAD = struct.Struct("<BQ")        # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")     # channel, sequence, log time, publish time
+
+
+def _chunk_bytes(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed and checked against its CRC, as mcap's
+    ``stream_reader.get_chunk_data_stream`` does."""
+    if chunk.compression == "zstd":
+        import zstandard
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(chunk.data)
+    else:                       # as mcap's: any other name is taken as uncompressed
+        data = bytes(chunk.data)
+    if chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return data
+
+
+def _chunk_records(chunk: Chunk) -> list:
+    """The records of one chunk, parsed whole before any is used (a bad chunk yields nothing, as
+    with mcap's ``breakup_chunk``): a message as ``(channel, sequence, log, publish, start,
+    end)`` (its data is ``data[start:end]``, cut only if its role is read), a channel or schema
+    as mcap's record; other records are skipped. A record running past the chunk's end raises."""
+    data = _chunk_bytes(chunk)
+    out, pos, end = [], 0, len(data)
+    head, msg_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    while pos < end:
+        if pos + 9 > end:
+            raise EndOfFile()
+        opcode, length = head(data, pos)
+        pos += 9
+        stop = pos + length
+        if stop > end:
+            raise EndOfFile()
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise EndOfFile()
+            out.append((*msg_head(data, pos), pos + 22, stop))
+        elif opcode == Opcode.CHANNEL:
+            out.append(Channel.read(ReadDataStream(BytesIO(data[pos:stop]))))
+        elif opcode == Opcode.SCHEMA:
+            out.append(Schema.read(ReadDataStream(BytesIO(data[pos:stop]))))
+        pos = stop
+    out.append(data)
+    return out
+
+
 def _iter_file(path: Path, roles: set, report: ReadReport) -> Iterator[RecMessage]:
+    """One file's messages. Chunks are read as whole records by mcap's StreamReader (CRCs
+    checked) and broken up here (:func:`_chunk_records`): the same records as mcap's
+    ``breakup_chunk``, without a Python object per message of a role not asked for."""
     footer = False
     chan_info: dict[int, tuple[str, str, str]] = {}
+
+    def other(rec) -> None:
+        nonlocal footer
+        if isinstance(rec, Channel):
+            key, role = L.key_role_of_topic(rec.topic)
+            key = rec.metadata.get("key", key)
+            role = rec.metadata.get("role", role)
+            chan_info[rec.id] = (key, role, rec.topic)
+            report.channels[(str(path), rec.id)] = rec
+        elif isinstance(rec, Schema):
+            report.schemas[(str(path), rec.id)] = rec
+        elif isinstance(rec, Metadata):
+            report.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            report.attachments[rec.name] = bytes(rec.data)
+        elif isinstance(rec, Footer):
+            footer = True
+
     with open(path, "rb") as fh:
-        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30)
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30, emit_chunks=True)
         try:
             for rec in reader.records:
-                if isinstance(rec, Message):
+                if isinstance(rec, Chunk):
+                    entries = _chunk_records(rec)
+                    data = entries.pop()
+                    for e in entries:
+                        if type(e) is tuple:
+                            info = chan_info.get(e[0])
+                            if info is None:
+                                raise ValueError(f"message on unknown channel {e[0]}")
+                            key, role, topic = info
+                            if role in roles:
+                                yield RecMessage(key, role, topic, e[2], e[3], e[1], data[e[4]:e[5]])
+                        else:
+                            other(e)
+                elif isinstance(rec, Message):
                     info = chan_info.get(rec.channel_id)
                     if info is None:
                         raise ValueError(f"message on unknown channel {rec.channel_id}")
@@ -110,20 +201,8 @@ def _iter_file(path: Path, roles: set, report: ReadReport) -> Iterator[RecMessag
                     if role in roles:
                         yield RecMessage(key, role, topic, rec.log_time, rec.publish_time,
                                          rec.sequence, bytes(rec.data))
-                elif isinstance(rec, Channel):
-                    key, role = L.key_role_of_topic(rec.topic)
-                    key = rec.metadata.get("key", key)
-                    role = rec.metadata.get("role", role)
-                    chan_info[rec.id] = (key, role, rec.topic)
-                    report.channels[(str(path), rec.id)] = rec
-                elif isinstance(rec, Schema):
-                    report.schemas[(str(path), rec.id)] = rec
-                elif isinstance(rec, Metadata):
-                    report.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    report.attachments[rec.name] = bytes(rec.data)
-                elif isinstance(rec, Footer):
-                    footer = True
+                else:
+                    other(rec)
         except Exception as e:  # truncation shows up as EndOfFile, struct/lz4/CRC errors
             if report.files == [path] and not chan_info and not report.metadata:
                 # nothing readable at all: not a cut-short recording but a bad file

@@ -22,12 +22,17 @@ import errno
 import json
 import os
 import socket
+import struct
 import threading
 import time
+from itertools import chain
 from pathlib import Path
 from typing import BinaryIO, Callable, Mapping
 
 import robovie
+from mcap._chunk_builder import ChunkBuilder
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from robovie import bus
@@ -90,6 +95,75 @@ class _Stream:
 
     def close(self) -> None:
         self._fh.close()
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")     # opcode, record length, channel, sequence, log, publish
+_INDEX_HEAD = struct.Struct("<BQHI")         # opcode, record length, channel, entries' bytes
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex, written with two packs instead of two per entry: the same bytes."""
+
+    def write(self, stream) -> None:
+        recs = self.records
+        n = 16 * len(recs)
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + n, self.channel_id, n))
+        stream.write(struct.pack(f"<{2 * len(recs)}Q", *chain.from_iterable(recs)))
+
+
+class _ChunkBuilder(ChunkBuilder):
+    """mcap's ChunkBuilder with a message appended in one pack (no Message record object, no
+    placeholder length written and patched): the same bytes, the same index entries."""
+
+    def add_message(self, message) -> None:
+        self.add(message.channel_id, message.log_time, message.data, message.publish_time,
+                 message.sequence)
+
+    def add(self, channel_id: int, log_time: int, data, publish_time: int, sequence: int) -> None:
+        if self.num_messages == 0:
+            self.message_start_time = log_time
+        elif log_time < self.message_start_time:
+            self.message_start_time = log_time
+        if log_time > self.message_end_time:
+            self.message_end_time = log_time
+        buf = self.record_writer._buffer
+        index = self.message_indices.get(channel_id)
+        if index is None:
+            index = self.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, buf.tell()))
+        self.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
+                                     log_time, publish_time))
+        buf.write(data)
+
+
+class _Writer(Writer):
+    """mcap's Writer (chunked) with a cheaper :meth:`add_message`: the statistics and the
+    chunk's bytes are those of the stock writer, byte for byte
+    (tests/unit/test_recorder_fast_writer.py writes the same calls through both); chunks are
+    closed at the same sizes, compressed and indexed by the stock code."""
+
+    def __init__(self, output, *, chunk_size: int, compression) -> None:
+        super().__init__(output, chunk_size=chunk_size, compression=compression)
+        self._cb = self._Writer__chunk_builder = _ChunkBuilder()
+        self._stats = self._Writer__statistics
+        self._limit = chunk_size
+
+    def add_message(self, channel_id: int, log_time: int, data, publish_time: int,
+                    sequence: int = 0) -> None:
+        st = self._stats
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        elif log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._cb
+        cb.add(channel_id, log_time, data, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
 
 
 def _open_unbuffered(path: Path) -> BinaryIO:
@@ -210,12 +284,13 @@ class McapRecorder:
         except OSError as e:
             raise self._fail("cannot open the file", e)
         self._channels: dict[tuple[str, str], int] = {}
+        self._key_channels: dict[str, tuple[int, int]] = {}     # key → (json, raw) channel ids
         self._schemas: dict[str, int] = {}
         self._file_first_ns: int | None = None
         self._chunk_open_ns: int | None = None
         with self._guard():
-            w = Writer(self._stream, chunk_size=self.chunk_size,
-                       compression=_COMPRESSION[self.compression])
+            w = _Writer(self._stream, chunk_size=self.chunk_size,
+                        compression=_COMPRESSION[self.compression])
             w.start(profile=PROFILE, library=LIBRARY)
             self._writer = w
             w.add_metadata(L.META_ROBOVIE, {
@@ -338,14 +413,16 @@ class McapRecorder:
                 self.tracker.observe_invalid(key, log_time_ns)
                 self.invalid += 1
             else:
-                schema = bus.schema_for(key)
+                cids = self._key_channels.get(key)
+                if cids is None:
+                    schema = bus.schema_for(key)
+                    cids = self._key_channels[key] = (self._channel(key, L.ROLE_JSON, schema),
+                                                      self._channel(key, L.ROLE_RAW, schema))
                 pub = int(round(msg["t"] * 1e9)) if publish_time_ns is None \
                     else int(publish_time_ns)
                 seq32 = msg["seq"] & 0xFFFFFFFF
-                w.add_message(self._channel(key, L.ROLE_JSON, schema), log_time_ns,
-                              L.dumps(msg), pub, seq32)
-                w.add_message(self._channel(key, L.ROLE_RAW, schema), log_time_ns,
-                              payload, pub, seq32)
+                w.add_message(cids[0], log_time_ns, L.dumps(msg), pub, seq32)
+                w.add_message(cids[1], log_time_ns, payload, pub, seq32)
                 self.tracker.observe(key, msg["seq"], log_time_ns, msg.get("pub_id"), msg.get("pub"))
                 self.stored += 1
             if self._file_first_ns is None:
