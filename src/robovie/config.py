@@ -8,6 +8,7 @@ Errors name the offending key, so a typo fails at start, not an hour into a run.
 from __future__ import annotations
 
 import copy
+import functools
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -20,17 +21,28 @@ class ConfigError(ValueError):
         self.key = key
 
 
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str) -> dict:
+    return tomllib.loads(text)
+
+
+def _loads(text: str) -> dict:
+    """``tomllib.loads(text)``, parsed once per distinct text (building the in-process
+    pipeline read the same few files ~70 times); every caller gets its own copy."""
+    return copy.deepcopy(_parsed(text))
+
+
 def common_defaults() -> dict:
     """Keys every process has (Zenoh session, logging)."""
     text = resources.files("robovie").joinpath("config/common.toml").read_text()
-    return tomllib.loads(text)
+    return _loads(text)
 
 
 def load_toml(path: str | Path) -> dict:
     p = Path(path)
     try:
         with p.open("rb") as f:
-            return tomllib.load(f)
+            return _loads(f.read().decode())      # as tomllib.load: the file's bytes as UTF-8
     except FileNotFoundError:
         raise ConfigError(str(p), "file not found") from None
     except tomllib.TOMLDecodeError as e:

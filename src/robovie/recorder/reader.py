@@ -152,6 +152,17 @@ def _chunk_records(chunk: Chunk) -> list:
     return out
 
 
+class _StreamReader(StreamReader):
+    """mcap's StreamReader without parsing the message indexes (an entry per message, in
+    Python), which this reader never used: their bytes are read past as the record's padding
+    (still counted in the data section's CRC)."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            return None
+        return super()._read_record(opcode, length)
+
+
 def _iter_file(path: Path, roles: set, report: ReadReport) -> Iterator[RecMessage]:
     """One file's messages. Chunks are read as whole records by mcap's StreamReader (CRCs
     checked) and broken up here (:func:`_chunk_records`): the same records as mcap's
@@ -177,7 +188,7 @@ def _iter_file(path: Path, roles: set, report: ReadReport) -> Iterator[RecMessag
             footer = True
 
     with open(path, "rb") as fh:
-        reader = StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30, emit_chunks=True)
+        reader = _StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30, emit_chunks=True)
         try:
             for rec in reader.records:
                 if isinstance(rec, Chunk):

@@ -394,7 +394,8 @@ class McapRecorder:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise ValueError(f"log_time_ns must be ≥ 0, got {log_time_ns}")
-        self._maybe_split(log_time_ns)
+        if self.split_seconds is not None:
+            self._maybe_split(log_time_ns)
         if decoded is not None:
             msg = decoded
         else:
@@ -402,7 +403,7 @@ class McapRecorder:
                 msg = bus.decode(key, payload)
             except bus.DecodeError as e:
                 msg, reason = None, e.reason
-        with self._guard():
+        try:                # an OSError stops the recording, naming it (as _guard())
             w = self._writer
             if msg is None:
                 cid = self._channel(key, L.ROLE_INVALID, None)
@@ -430,6 +431,8 @@ class McapRecorder:
             self._poll_locked()
             if self.split_bytes is not None and self._stream.bytes_written >= self.split_bytes:
                 self._rotate()
+        except OSError as e:
+            raise self._fail("write failed", e) from e
         return msg is not None
 
     def poll(self) -> None:
