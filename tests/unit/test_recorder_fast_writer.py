@@ -1,5 +1,5 @@
-"""The recorder's cheaper mcap Writer (``writer._Writer``: a message appended in one pack, the
-message index written in two) produces the stock ``mcap.writer.Writer``'s file byte for byte,
+"""The recorder's cheaper mcap Writer (``writer._Writer``: a message appended in one pack, a
+sample's JSON and msgpack records in one call, the message index written in two) produces the stock ``mcap.writer.Writer``'s file byte for byte,
 so the recorder's format, chunking, indexes and statistics are unchanged."""
 import io
 import random
@@ -36,6 +36,10 @@ def _script(seed: int):
             size = rng.choice((0, 1, 30, 200, 5000))
             ops.append(("message", rng.randrange(1, n_channels + 1), t, rng.randbytes(size),
                         t - rng.randrange(0, 10**6), rng.choice((0, 1, i, 2**32 - 1))))
+            if rng.random() < 0.5:                 # the recorder's pair: a sample's JSON and msgpack
+                ops.append(("pair", rng.randrange(1, n_channels + 1), rng.randbytes(rng.choice((3, 300))),
+                            rng.randrange(1, n_channels + 1), rng.randbytes(rng.choice((2, 90))),
+                            t + rng.randrange(-10**6, 10**6), t, rng.choice((0, i, 2**32 - 1))))
     return ops
 
 
@@ -49,6 +53,13 @@ def _run(writer, ops) -> None:
             writer.register_channel(op[1], "json", op[2], {"key": op[1]})
         elif kind == "message":
             writer.add_message(op[1], op[2], op[3], op[4], op[5])
+        elif kind == "pair":
+            _, ca, da, cb, db, log, pub, seq = op
+            if isinstance(writer, _Writer):
+                writer.add_pair(ca, da, cb, db, log, pub, seq)
+            else:
+                writer.add_message(ca, log, da, pub, seq)
+                writer.add_message(cb, log, db, pub, seq)
         elif kind == "flush":
             writer.flush()
         elif kind == "metadata":
@@ -67,7 +78,7 @@ def test_the_fast_writer_writes_the_stock_writers_bytes(compression, chunk_size)
     _run(_Writer(fast, chunk_size=chunk_size, compression=compression), ops)
     assert fast.getvalue() == stock.getvalue()
     # and mcap's own indexed reader finds every message through the chunk and message indexes
-    n = sum(1 for op in ops if op[0] == "message")
+    n = sum({"message": 1, "pair": 2}.get(op[0], 0) for op in ops)
     reader = make_reader(io.BytesIO(fast.getvalue()))
     assert reader.get_summary().statistics.message_count == n
     assert sum(1 for _ in reader.iter_messages(log_time_order=False)) == n

@@ -165,6 +165,27 @@ class _Writer(Writer):
         if cb.record_writer._buffer.tell() > self._limit:
             self._Writer__finalize_chunk()
 
+    def add_pair(self, channel_a: int, data_a, channel_b: int, data_b, log_time: int, publish_time: int,
+                 sequence: int) -> None:
+        """``add_message(channel_a, ...)`` then ``add_message(channel_b, ...)`` with the same times
+        and sequence (a sample's JSON and msgpack records): the same bytes, the same chunk ends."""
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        counts = st.channel_message_counts
+        counts[channel_a] += 1
+        counts[channel_b] += 1
+        st.message_count += 2
+        cb = self._cb
+        cb.add(channel_a, log_time, data_a, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
+        cb.add(channel_b, log_time, data_b, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
+
 
 def _open_unbuffered(path: Path) -> BinaryIO:
     return open(path, "xb", buffering=0)
@@ -422,8 +443,7 @@ class McapRecorder:
                 pub = int(round(msg["t"] * 1e9)) if publish_time_ns is None \
                     else int(publish_time_ns)
                 seq32 = msg["seq"] & 0xFFFFFFFF
-                w.add_message(cids[0], log_time_ns, L.dumps(msg), pub, seq32)
-                w.add_message(cids[1], log_time_ns, payload, pub, seq32)
+                w.add_pair(cids[0], L.dumps(msg), cids[1], payload, log_time_ns, pub, seq32)
                 self.tracker.observe(key, msg["seq"], log_time_ns, msg.get("pub_id"), msg.get("pub"))
                 self.stored += 1
             if self._file_first_ns is None:
