@@ -481,7 +481,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3 + STEP4 + STEP5
+    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY
     return "\n".join(L)
 
 
@@ -709,6 +709,79 @@ STEP5 = [
     "",
 ]
 
+
+STEP_REPLAY = [
+    "## Replay-pipeline: the recorder's reading and writing cut, the one event loop kept", "",
+    "Figures from `bench/replay_speed.py --base eb2cca9 --rounds 3 --reps 2` (bench/results/replay_speed.md, "
+    ".json): main before this step (`eb2cca9`) and this tree alternating in child processes, best of 3 rounds × "
+    "2 runs, CPU seconds of the replay in a process that has the stages imported (as bench/speed.py's replay "
+    "line). Load average 4.9–6 on the 2 cores during the run (another helper's physics runs and this session's): "
+    "the ratios are what to read, and they moved by ±15 % between runs of the same trees.", "",
+    "| input | recorded s | messages out | before CPU s | after CPU s | before × | after × | speed-up |",
+    "|---|---|---|---|---|---|---|---|",
+    "| the walk's raw IMU (tests/golden, the input of the replay line above) | 8.0 | 10400 | 0.660 | 0.582 | 12.1× | 13.7× | 1.13× |",
+    "| `robovie up --record-dir` for 28 s (the simulated robot standing, then walking; every service's topics) | 21.7 | 29554 | 2.049 | 1.715 | 10.6× | 12.6× | 1.19× |",
+    "| the same with bad input (dropouts, a 0.6 s gap, the bridge restarting with a new pub_id and seq from 0, a duplicate, two samples swapped, a forged future t, a stale t, ADC-rail and all-zero reads, an undecodable payload, a truth gap) | 21.7 | 27604 | 1.939 | 1.460 | 11.2× | 14.8× | 1.33× |",
+    "",
+    "`robovie replay-pipeline IN -o OUT` as a command (a fresh process, its whole CPU time): 5.6–6.2× → 6.7–7.7× "
+    "real time on the 21.7 s recordings, 3.7 → 4.2× on the 8 s walk: the start (Python, numba loading the cores' "
+    "cached kernels — `robovie.fusion.core_kernel` alone 2.5 s wall at import in `-X importtime` — and the "
+    "configs) is ~2 s CPU, as much as the replay of 20 s itself.", "",
+    "What was cut (src/robovie/recorder/, src/robovie/config.py; the stages, the event loop and the bus contract "
+    "are unchanged):",
+    "- MCAP writing: mcap's Writer built a `Message` record object per message and wrote its header as five "
+    "struct packs into a placeholder it then patched (`RecordBuilder.start_record`/`finish_record`), and a "
+    "chunk's message index as two packs per entry. `writer._Writer` / `_ChunkBuilder` / `_MessageIndex` write the "
+    "same bytes with one pack per message and two per index, and a sample's JSON and msgpack records in one "
+    "call (`add_pair`); chunks are closed at the same sizes, and compressed, indexed and summarised by mcap's "
+    "own code. `McapRecorder.record` looks a key's two channel ids up once, builds the JSON encoder once "
+    "(`json.dumps` with arguments builds a `JSONEncoder` per call), and has no guard object per message. "
+    "The recorder's format, its chunk closing by age (`flush_seconds`), the unbuffered writes, the refusal to "
+    "overwrite and the stop on a disk error are unchanged (tests/unit/test_recorder_writer.py, "
+    "test_recorder_crash.py, tests/integration/test_recorder_service.py pass as they were). "
+    "Writer alone (bench: 14 251 messages of the `robovie up` recording through `McapRecorder.record`): "
+    "35–40 → 20 µs per message, 10 µs of it the JSON channel's `json.dumps` (float repr), which stays.",
+    "- Reading: the reader let mcap's StreamReader break every chunk into `Message` objects (the JSON channels "
+    "too, which replay-pipeline does not read) and parse every message index. It now takes the chunks whole "
+    "and breaks them up itself (`reader._chunk_records`: one unpack per record, the data cut only for the roles "
+    "asked for), the message indexes read past as padding. Same records, same CRC checks, same `cut_short` "
+    "verdicts.",
+    "- Configs: building the offline pipeline parsed the same few TOML files ~70 times (~0.1 s); each text is now "
+    "parsed once per process and every caller gets a deep copy (`robovie.config._loads`).",
+    "",
+    "Equal results:",
+    "- The output of replay-pipeline before (main's tree) and after, on the three inputs above, with the "
+    "publisher id fixed (it is drawn per process): every message — topic, log time, publish time, sequence, "
+    "payload bytes, every channel (JSON, msgpack, invalid) — read with the repo's reader is the same, and the "
+    "report (inputs, outputs, dropped per stage and reason, refused) too; the bench checks it in every run of both "
+    "trees (a sha-256 over the messages). mcap's own indexed reader (`make_reader(...).iter_messages`) reads "
+    "every message of the new files. tests/golden pass unregenerated.",
+    "- tests/unit/test_recorder_fast_writer.py: 3000-operation writer sessions (messages and pairs on many "
+    "channels, log times going back, empty and 5 kB payloads, sequence 2³²−1, schemas and channels registered "
+    "midway, flushes, metadata, an attachment) through the stock `mcap.writer.Writer` and `_Writer`, with no "
+    "compression, zstd and lz4 and chunk sizes 1 B, 4 kB, 256 kB: the same file, byte for byte.",
+    "- tests/unit/test_recorder_fast_reader.py: recordings (zstd, lz4, none; invalid payloads, flushes) read whole "
+    "and cut at ~60 byte offsets each, and one with a corrupted chunk: the same messages (topic, times, "
+    "sequence, bytes) and the same cut-short verdict as mcap's `breakup_chunk` path. Left different on purpose: "
+    "a record inside a CRC-valid chunk that runs past the chunk's end raises (cut short) where mcap's reader "
+    "returned the short data.",
+    "",
+    "Not done, and why:",
+    "- A batch replay path (arrays through `FusionCore.process_batch`, `SlopeEstimator.update_batch`). The "
+    "loop is closed: the slope estimator's FK needs the offsets the corrector published a bus hop earlier, the "
+    "corrector's tick runs on the recording's clock, every subscriber's input gate refuses by arrival time "
+    "(stale, future, a second publisher after a restart: 140 samples per stage in the bad input above), and the "
+    "fusion stage switches its bias mode per sample. A batch path equal message for message needs the corrector "
+    "compiled (another helper's area today) and the gates and bus hops inside the batch; it was not started.",
+    "- Where the time goes now (cProfile, the `robovie up` recording, shares of the profiled replay): the "
+    "recorder's writing ~24 % (a third of it the JSON text), the corrector's tick ~17 %, the slope stage ~11 %, "
+    "the fusion stage ~8 %, the bus contract per message (encode ~7 %, the input gates ~6 %, decoding the "
+    "input ~5 %), the event queue ~7 %, reading ~5 %, configs ~2 %. Per raw sample (200 Hz) that is ~300 µs "
+    "of Python spread over ~6 messages; 300× real time leaves ~17 µs per raw sample, so the target needs the "
+    "whole fusion → slope → corrector chain as one compiled batch and the recording written in bulk (the JSON "
+    "channel's float text alone is ~10 µs per message), not cheaper per-message Python.",
+    "",
+]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
