@@ -8,6 +8,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+import robovie.recorder.writer as W
 from robovie.recorder.writer import _Writer
 
 
@@ -93,3 +94,15 @@ def test_a_message_the_stock_writer_refuses_is_refused_too():
             with pytest.raises(Exception) as e:
                 w.add_message(**args)
             assert type(e.value).__name__ == "error"        # struct.error from the same pack
+
+
+def test_the_recorder_uses_the_fast_writer_only_where_it_writes_the_stock_bytes(monkeypatch):
+    """It leans on mcap's private Writer attributes (mcap 1.x): another mcap whose internals differ
+    (here: a pair written in the wrong order, or an attribute gone) gets the stock writer."""
+    assert W.WRITER_CLASS is _Writer
+    monkeypatch.setattr(_Writer, "add_pair", lambda self, ca, da, cb, db, log, pub, seq: (
+        _Writer.add_message(self, cb, log, db, pub, seq), _Writer.add_message(self, ca, log, da, pub, seq)))
+    assert W._writer_class() is W._StockWriter
+    monkeypatch.undo()
+    monkeypatch.setattr(_Writer, "__init__", lambda self, *a, **k: (_ for _ in ()).throw(AttributeError("gone")))
+    assert W._writer_class() is W._StockWriter

@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
 
 import robovie.recorder.reader as R
 import robovie.recorder.writer as W
@@ -19,17 +18,6 @@ from robovie.recorder import McapRecorder, replay_pipeline
 from robovie.stages.pipeline import offline_pipeline
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
-
-
-class _StockWriter(Writer):
-    """mcap's own Writer, with the pair call spelled as its two add_message calls."""
-
-    def __init__(self, output, *, chunk_size, compression):
-        super().__init__(output, chunk_size=chunk_size, compression=compression)
-
-    def add_pair(self, ca, da, cb, db, log_time, publish_time, sequence):
-        self.add_message(ca, log_time, da, publish_time, sequence)
-        self.add_message(cb, log_time, db, publish_time, sequence)
 
 
 def _stock_chunk_records(chunk):
@@ -109,7 +97,8 @@ def test_replay_output_is_the_same_over_the_fast_and_the_stock_recorder_paths(tm
         return rep, _messages(out)
 
     fast = run(tmp_path / "fast.mcap")
-    monkeypatch.setattr(W, "_Writer", _StockWriter)
+    assert W.WRITER_CLASS is W._Writer            # the fast writer is in use with this mcap
+    monkeypatch.setattr(W, "WRITER_CLASS", W._StockWriter)
     monkeypatch.setattr(R, "_chunk_records", _stock_chunk_records)
     stock = run(tmp_path / "stock.mcap")
     assert fast[0] == stock[0]

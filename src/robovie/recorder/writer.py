@@ -187,6 +187,43 @@ class _Writer(Writer):
             self._Writer__finalize_chunk()
 
 
+class _StockWriter(Writer):
+    """mcap's Writer as it is, with :meth:`_Writer.add_pair` as its two add_message calls."""
+
+    def __init__(self, output, *, chunk_size: int, compression) -> None:
+        super().__init__(output, chunk_size=chunk_size, compression=compression)
+
+    def add_pair(self, channel_a, data_a, channel_b, data_b, log_time, publish_time, sequence) -> None:
+        self.add_message(channel_a, log_time, data_a, publish_time, sequence)
+        self.add_message(channel_b, log_time, data_b, publish_time, sequence)
+
+
+def _writer_class() -> type:
+    """:class:`_Writer` where it writes what mcap's Writer writes (it leans on the Writer's private
+    attributes, as in mcap 1.x); otherwise (another mcap) the stock writer. Checked once, at import,
+    on a small session: chunks closing between the records of a pair, an index over two channels."""
+    import io
+
+    def session(cls) -> bytes:
+        out = io.BytesIO()
+        w = cls(out, chunk_size=64, compression=CompressionType.NONE)
+        w.start(profile=PROFILE, library="check")
+        s = w.register_schema("s", "jsonschema", b"{}")
+        a, b = w.register_channel("a", "json", s, {}), w.register_channel("b", "msgpack", s, {})
+        for i in range(6):
+            w.add_pair(a, b"x" * (i * 7), b, b"y" * i, 10**18 - i * 3, 10**18 + i, 2**32 - 1 - i)
+            w.add_message(b, 5 + i, b"z", 6, i)
+        w.finish()
+        return out.getvalue()
+    try:
+        return _Writer if session(_Writer) == session(_StockWriter) else _StockWriter
+    except Exception:           # noqa: BLE001 - another mcap's internals: the stock writer
+        return _StockWriter
+
+
+WRITER_CLASS = _writer_class()
+
+
 def _open_unbuffered(path: Path) -> BinaryIO:
     return open(path, "xb", buffering=0)
 
@@ -310,8 +347,8 @@ class McapRecorder:
         self._file_first_ns: int | None = None
         self._chunk_open_ns: int | None = None
         with self._guard():
-            w = _Writer(self._stream, chunk_size=self.chunk_size,
-                        compression=_COMPRESSION[self.compression])
+            w = WRITER_CLASS(self._stream, chunk_size=self.chunk_size,
+                             compression=_COMPRESSION[self.compression])
             w.start(profile=PROFILE, library=LIBRARY)
             self._writer = w
             w.add_metadata(L.META_ROBOVIE, {
