@@ -22,12 +22,17 @@ import errno
 import json
 import os
 import socket
+import struct
 import threading
 import time
+from itertools import chain
 from pathlib import Path
 from typing import BinaryIO, Callable, Mapping
 
 import robovie
+from mcap._chunk_builder import ChunkBuilder
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from robovie import bus
@@ -90,6 +95,133 @@ class _Stream:
 
     def close(self) -> None:
         self._fh.close()
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")     # opcode, record length, channel, sequence, log, publish
+_INDEX_HEAD = struct.Struct("<BQHI")         # opcode, record length, channel, entries' bytes
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex, written with two packs instead of two per entry: the same bytes."""
+
+    def write(self, stream) -> None:
+        recs = self.records
+        n = 16 * len(recs)
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + n, self.channel_id, n))
+        stream.write(struct.pack(f"<{2 * len(recs)}Q", *chain.from_iterable(recs)))
+
+
+class _ChunkBuilder(ChunkBuilder):
+    """mcap's ChunkBuilder with a message appended in one pack (no Message record object, no
+    placeholder length written and patched): the same bytes, the same index entries."""
+
+    def add_message(self, message) -> None:
+        self.add(message.channel_id, message.log_time, message.data, message.publish_time,
+                 message.sequence)
+
+    def add(self, channel_id: int, log_time: int, data, publish_time: int, sequence: int) -> None:
+        if self.num_messages == 0:
+            self.message_start_time = log_time
+        elif log_time < self.message_start_time:
+            self.message_start_time = log_time
+        if log_time > self.message_end_time:
+            self.message_end_time = log_time
+        buf = self.record_writer._buffer
+        index = self.message_indices.get(channel_id)
+        if index is None:
+            index = self.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, buf.tell()))
+        self.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
+                                     log_time, publish_time))
+        buf.write(data)
+
+
+class _Writer(Writer):
+    """mcap's Writer (chunked) with a cheaper :meth:`add_message`: the statistics and the
+    chunk's bytes are those of the stock writer, byte for byte
+    (tests/unit/test_recorder_fast_writer.py writes the same calls through both); chunks are
+    closed at the same sizes, compressed and indexed by the stock code."""
+
+    def __init__(self, output, *, chunk_size: int, compression) -> None:
+        super().__init__(output, chunk_size=chunk_size, compression=compression)
+        self._cb = self._Writer__chunk_builder = _ChunkBuilder()
+        self._stats = self._Writer__statistics
+        self._limit = chunk_size
+
+    def add_message(self, channel_id: int, log_time: int, data, publish_time: int,
+                    sequence: int = 0) -> None:
+        st = self._stats
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        elif log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._cb
+        cb.add(channel_id, log_time, data, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
+
+    def add_pair(self, channel_a: int, data_a, channel_b: int, data_b, log_time: int, publish_time: int,
+                 sequence: int) -> None:
+        """``add_message(channel_a, ...)`` then ``add_message(channel_b, ...)`` with the same times
+        and sequence (a sample's JSON and msgpack records): the same bytes, the same chunk ends."""
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        counts = st.channel_message_counts
+        counts[channel_a] += 1
+        counts[channel_b] += 1
+        st.message_count += 2
+        cb = self._cb
+        cb.add(channel_a, log_time, data_a, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
+        cb.add(channel_b, log_time, data_b, publish_time, sequence)
+        if cb.record_writer._buffer.tell() > self._limit:
+            self._Writer__finalize_chunk()
+
+
+class _StockWriter(Writer):
+    """mcap's Writer as it is, with :meth:`_Writer.add_pair` as its two add_message calls."""
+
+    def __init__(self, output, *, chunk_size: int, compression) -> None:
+        super().__init__(output, chunk_size=chunk_size, compression=compression)
+
+    def add_pair(self, channel_a, data_a, channel_b, data_b, log_time, publish_time, sequence) -> None:
+        self.add_message(channel_a, log_time, data_a, publish_time, sequence)
+        self.add_message(channel_b, log_time, data_b, publish_time, sequence)
+
+
+def _writer_class() -> type:
+    """:class:`_Writer` where it writes what mcap's Writer writes (it leans on the Writer's private
+    attributes, as in mcap 1.x); otherwise (another mcap) the stock writer. Checked once, at import,
+    on a small session: chunks closing between the records of a pair, an index over two channels."""
+    import io
+
+    def session(cls) -> bytes:
+        out = io.BytesIO()
+        w = cls(out, chunk_size=64, compression=CompressionType.NONE)
+        w.start(profile=PROFILE, library="check")
+        s = w.register_schema("s", "jsonschema", b"{}")
+        a, b = w.register_channel("a", "json", s, {}), w.register_channel("b", "msgpack", s, {})
+        for i in range(6):
+            w.add_pair(a, b"x" * (i * 7), b, b"y" * i, 10**18 - i * 3, 10**18 + i, 2**32 - 1 - i)
+            w.add_message(b, 5 + i, b"z", 6, i)
+        w.finish()
+        return out.getvalue()
+    try:
+        return _Writer if session(_Writer) == session(_StockWriter) else _StockWriter
+    except Exception:           # noqa: BLE001 - another mcap's internals: the stock writer
+        return _StockWriter
+
+
+WRITER_CLASS = _writer_class()
 
 
 def _open_unbuffered(path: Path) -> BinaryIO:
@@ -210,12 +342,13 @@ class McapRecorder:
         except OSError as e:
             raise self._fail("cannot open the file", e)
         self._channels: dict[tuple[str, str], int] = {}
+        self._key_channels: dict[str, tuple[int, int]] = {}     # key → (json, raw) channel ids
         self._schemas: dict[str, int] = {}
         self._file_first_ns: int | None = None
         self._chunk_open_ns: int | None = None
         with self._guard():
-            w = Writer(self._stream, chunk_size=self.chunk_size,
-                       compression=_COMPRESSION[self.compression])
+            w = WRITER_CLASS(self._stream, chunk_size=self.chunk_size,
+                             compression=_COMPRESSION[self.compression])
             w.start(profile=PROFILE, library=LIBRARY)
             self._writer = w
             w.add_metadata(L.META_ROBOVIE, {
@@ -319,7 +452,8 @@ class McapRecorder:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise ValueError(f"log_time_ns must be ≥ 0, got {log_time_ns}")
-        self._maybe_split(log_time_ns)
+        if self.split_seconds is not None:
+            self._maybe_split(log_time_ns)
         if decoded is not None:
             msg = decoded
         else:
@@ -327,7 +461,7 @@ class McapRecorder:
                 msg = bus.decode(key, payload)
             except bus.DecodeError as e:
                 msg, reason = None, e.reason
-        with self._guard():
+        try:                # an OSError stops the recording, naming it (as _guard())
             w = self._writer
             if msg is None:
                 cid = self._channel(key, L.ROLE_INVALID, None)
@@ -338,14 +472,15 @@ class McapRecorder:
                 self.tracker.observe_invalid(key, log_time_ns)
                 self.invalid += 1
             else:
-                schema = bus.schema_for(key)
+                cids = self._key_channels.get(key)
+                if cids is None:
+                    schema = bus.schema_for(key)
+                    cids = self._key_channels[key] = (self._channel(key, L.ROLE_JSON, schema),
+                                                      self._channel(key, L.ROLE_RAW, schema))
                 pub = int(round(msg["t"] * 1e9)) if publish_time_ns is None \
                     else int(publish_time_ns)
                 seq32 = msg["seq"] & 0xFFFFFFFF
-                w.add_message(self._channel(key, L.ROLE_JSON, schema), log_time_ns,
-                              L.dumps(msg), pub, seq32)
-                w.add_message(self._channel(key, L.ROLE_RAW, schema), log_time_ns,
-                              payload, pub, seq32)
+                w.add_pair(cids[0], L.dumps(msg), cids[1], payload, log_time_ns, pub, seq32)
                 self.tracker.observe(key, msg["seq"], log_time_ns, msg.get("pub_id"), msg.get("pub"))
                 self.stored += 1
             if self._file_first_ns is None:
@@ -353,6 +488,8 @@ class McapRecorder:
             self._poll_locked()
             if self.split_bytes is not None and self._stream.bytes_written >= self.split_bytes:
                 self._rotate()
+        except OSError as e:
+            raise self._fail("write failed", e) from e
         return msg is not None
 
     def poll(self) -> None:
