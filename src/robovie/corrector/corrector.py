@@ -61,7 +61,7 @@ from robovie.corrector.laws import (Smoother, arm_pitch_deg, arm_roll_left_deg,
 
 SIDES = ("left", "right")
 BEFORE_SLOPE_READY = ("wait", "orientation")   # the thesis | stand up from the orientation (issue 19)
-NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_roll_ratio", "c_walking_fast", "c_walking_band_deg",
+NUMERIC_PARAMS = ("c_b", "c_r", "c", "c_walking", "c_walking_roll_ratio", "c_walking_arms_ratio", "c_walking_fast", "c_walking_band_deg",
             "walking_slope_rate_deg_s",
             "c_before_slope", "foot_follow_pitch",
             "max_slope_roll_deg", "max_slope_pitch_deg", "max_offset_deg", "rate_limit_deg_per_tick", "max_age_s", "ramp_s", "ramp_in_s", "fall_tilt_deg",
@@ -216,6 +216,9 @@ class Corrector:
                              f"got {p.get('before_slope_ready')!r}")
         if p["c_walking"] * p["c_walking_roll_ratio"] > 1.0:
             raise ValueError(f"c_walking_roll_ratio: {p['c_walking_roll_ratio']} × c_walking ({p['c_walking']}) must be "
+                             f"≤ 1 (eq. 7.6's c)")
+        if p["c_walking"] * p["c_walking_arms_ratio"] > 1.0:
+            raise ValueError(f"c_walking_arms_ratio: {p['c_walking_arms_ratio']} × c_walking ({p['c_walking']}) must be "
                              f"≤ 1 (eq. 7.6's c)")
         if p["c_walking"] + p["c_walking_fast"] > 1.0:
             raise ValueError(f"c_walking_fast: {p['c_walking_fast']} + c_walking ({p['c_walking']}) must be ≤ 1 "
@@ -510,6 +513,7 @@ class Corrector:
             gait = pose is not None and self.walk is not None and len(self.walk.poses) > 1
             self._smooth.c = p["c_walking"] if gait else p["c_before_slope"] if placing else p["c"]
             slope_rate = p["walking_slope_rate_deg_s"]
+            y_th, y_ph, x_th, x_ph = self._smooth.y[2], self._smooth.y[3], theta, phi
             if gait and slope_rate > 0.0:
                 # issue 19, a faster answer to a tilting plane: walking, the slope drivers follow
                 # the (already filtered, walking_cycle) estimate at up to this rate instead of
@@ -542,6 +546,15 @@ class Corrector:
                     sp += fast * dead_band(x_sp - y_sp, band)
                     sr += fast * dead_band(x_sr - y_sr, band)
                     self._smooth.y[0], self._smooth.y[1] = sp, sr
+            arms_ratio = p["c_walking_arms_ratio"]
+            if gait and arms_ratio != 1.0:
+                # issue 19: the arms' drivers (eq. 7.2–7.4, the torso's pitch and roll) at their
+                # own share of c_walking: a fast slope pitch driver answers a tilting plane, while
+                # arms following the gait's own torso sway that fast shake a steep sideways walk
+                ca = p["c_walking"] * arms_ratio
+                theta = (1.0 - ca) * y_th + ca * x_th
+                phi = (1.0 - ca) * y_ph + ca * x_ph
+                self._smooth.y[2], self._smooth.y[3] = theta, phi
             try:
                 # phase modulation: the legs play the walk lag s late (frames pitch + = forward,
                 # so −pitch is the backward tip); standing, the lag is repaid at once
