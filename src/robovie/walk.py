@@ -91,6 +91,10 @@ class PeriodicCubicSpline:
         ], axis=1)                                         # (n, 4, columns)
         self._starts = [float(v) for v in x]
         self.period_s = float(period_s)
+        # the same coefficients per segment as plain floats, (a, b, c, d) per column: values_at's
+        # Horner in float arithmetic is numpy's elementwise one, operation for operation (IEEE,
+        # no FMA), without numpy's dispatch on 17 values (issue 18 step 6: 18 → ~5 µs per call)
+        self._rows = [list(zip(*(self._coef[i, k].tolist() for k in range(4)))) for i in range(n)]
 
     def segment(self, t_s: float) -> tuple[int, float]:
         """(segment index, time since its start) of ``t_s`` taken modulo the period."""
@@ -101,6 +105,11 @@ class PeriodicCubicSpline:
             t = 0.0
         i = bisect.bisect_right(self._starts, t) - 1
         return i, t - self._starts[i]
+
+    def values_at(self, t_s: float) -> list[float]:
+        """Every column's value at ``t_s`` as a list of floats: ``self(t_s).tolist()``, bit for bit."""
+        i, u = self.segment(t_s)
+        return [((a * u + b) * u + c) * u + d for a, b, c, d in self._rows[i]]
 
     def __call__(self, t_s: float, column: int | None = None, nu: int = 0) -> np.ndarray:
         """Value (``nu = 0``) or ``nu``-th derivative (1, 2, 3) at ``t_s``."""
@@ -149,7 +158,7 @@ class Walk:
     # -- commanded joints ---------------------------------------------------------------
     def joints_deg_at(self, t_s: float) -> dict[str, float]:
         """Commanded motor angles (deg) of all joints at walk time ``t_s`` (periodic)."""
-        return dict(zip(self.joint_names, self.spline(t_s).tolist()))
+        return dict(zip(self.joint_names, self.spline.values_at(t_s)))
 
     def joint_deg_at(self, name: str, t_s: float) -> float:
         try:

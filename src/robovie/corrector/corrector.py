@@ -48,7 +48,7 @@ offset stays inside the joint's limits.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -255,17 +255,35 @@ class Corrector:
             q, t = orient[0], orient[1]
             if len(orient) not in (2, 3):
                 raise ValueError
-            q = np.asarray(q, dtype=float)
+            if type(q) in (list, tuple) and len(q) == 4 and all(type(v) is float for v in q):
+                # four floats (the bus message's list): the same operations below in plain float
+                # math, not numpy's on a 4-vector (issue 18 step 6); q @ q is numpy's dot, summed
+                # in order (pinned by tests/unit/test_corrector_fast.py)
+                fast = True
+            else:
+                fast = False
+                q = np.asarray(q, dtype=float)
             t = float(t)
         except (TypeError, ValueError, IndexError):
             return None, math.nan, "orientation invalid"
-        if q.shape != (4,) or not np.all(np.isfinite(q)):
-            return None, t, "orientation invalid"
-        m = float(np.max(np.abs(q)))
-        if not m > 0:
-            return None, t, "orientation invalid"
-        q = q / m  # pre-scale so huge components cannot overflow the norm
-        q = q / math.sqrt(float(q @ q))
+        if fast:
+            w, x, y, z = q
+            if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                return None, t, "orientation invalid"
+            m = max(abs(w), abs(x), abs(y), abs(z))
+            if not m > 0:
+                return None, t, "orientation invalid"
+            w, x, y, z = w / m, x / m, y / m, z / m  # pre-scale so huge components cannot overflow the norm
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            q = [w / n, x / n, y / n, z / n]
+        else:
+            if q.shape != (4,) or not np.all(np.isfinite(q)):
+                return None, t, "orientation invalid"
+            m = float(np.max(np.abs(q)))
+            if not m > 0:
+                return None, t, "orientation invalid"
+            q = q / m  # pre-scale so huge components cannot overflow the norm
+            q = q / math.sqrt(float(q @ q))
         if not math.isfinite(t) or not math.isfinite(now_s):
             return q, t, "orientation time invalid"
         age = now_s - t
@@ -311,7 +329,7 @@ class Corrector:
             cmd = {n: float(raw.get(n, self.erect_deg[n])) for n in self.names}
         except Exception:  # noqa: BLE001 - any bad pose must not stop the safety layer
             return self._last_cmd, "pose invalid"
-        if not all(math.isfinite(v) for v in cmd.values()):
+        if not all(map(math.isfinite, cmd.values())):
             return self._last_cmd, "pose invalid"
         self._walk_t = t
         return cmd, ""
@@ -375,7 +393,7 @@ class Corrector:
             dz = raise_m - foot.dx_m * follow
             if dz == 0.0:
                 continue
-            target = replace(foot, dz_m=foot.dz_m + dz)
+            target = kin.FootPose(foot.dx_m, foot.dy_m, foot.dz_m + dz, foot.alpha_rad, foot.beta_rad)
             try:
                 q = kin.leg_ik(self.model.leg, s, target)
             except kin.UnreachableError:
@@ -552,7 +570,7 @@ class Corrector:
                 if played is not cmd:
                     for n in self.names:
                         raw[n] += played[n] - cmd[n]
-                if not all(math.isfinite(v) for v in raw.values()):
+                if not all(map(math.isfinite, raw.values())):
                     raise ValueError("non-finite offsets")
             except Exception as e:  # noqa: BLE001 - kinematics failure: stop correcting
                 reasons.append(f"correction failed ({e.__class__.__name__})")
@@ -586,13 +604,23 @@ class Corrector:
         self._rate_budget -= k
         cap, rate, env = p["max_offset_deg"], p["rate_limit_deg_per_tick"] * k, self._envelope
         out, limited = {}, []
+        held, prev_out, limits, ncap, nrate = self._held, self._out, self._limits, -cap, -rate
+        # max(a, min(b, x)) written as the comparisons builtins min and max make (min(b, x) is x
+        # only when x < b, max(a, v) is v only when v > a: the same value, NaN and -0.0 included)
         for n in self.names:
-            target = max(-cap, min(cap, env * (self._held[n] + bal.get(n, 0.0))))
-            prev = self._out[n]
-            y = prev + max(-rate, min(rate, target - prev))
-            lo, hi = self._limits[n]
+            v = env * (held[n] + bal.get(n, 0.0)) if bal else env * (held[n] + 0.0)
+            v = v if v < cap else cap
+            target = v if v > ncap else ncap
+            prev = prev_out[n]
+            d = target - prev
+            d = d if d < rate else rate
+            y = prev + (d if d > nrate else nrate)
+            lo, hi = limits[n]
             c = cmd[n]
-            y = max(lo - c, min(hi - c, y))
+            v = hi - c
+            y = y if y < v else v
+            v = lo - c
+            y = y if y > v else v
             if abs(y - target) > 1e-9:
                 limited.append(n)
             out[n] = y

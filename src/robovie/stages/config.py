@@ -58,10 +58,11 @@ def service_defaults(name: str) -> dict:
     if name not in SERVICES:
         raise ConfigError(name, f"unknown service; one of {list(SERVICES)}")
     base = common_defaults()
+    common = set(base)           # the common file's sections, parsed once (not once per key: issue 18 step 6)
     for layer in (_core_defaults(name), _own_defaults(name)):
         for k, v in layer.items():
             # a service may add sections and keys to its core's, not redefine the common ones
-            base = merge(base, {k: v}) if k in common_defaults() else deep_merge(base, {k: v})
+            base = merge(base, {k: v}) if k in common else deep_merge(base, {k: v})
     return base
 
 

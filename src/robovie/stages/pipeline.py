@@ -141,6 +141,7 @@ class Pipeline:
         self.taps: list[Callable] = []
         self.rewrite: dict[str, Callable[[dict], dict]] = {}        # diagnosis: replace a key's messages
         self.seq: dict[str, int] = {}
+        self._pub_names: dict[str, str] = {}     # source → bus.publisher_name(source), made once per stage
         self.refused: dict[str, dict] = {}
         self.dropped: dict[str, int] = {}
         self.published: dict[str, int] = {}
@@ -175,7 +176,9 @@ class Pipeline:
             msg = self.rewrite[key](msg)
         msg["seq"] = self.seq.get(key, 0)
         # each stage is its own publisher, as each service is live (one id per stage)
-        pub = bus.publisher_name(source or "pipeline")
+        pub = self._pub_names.get(source)
+        if pub is None:
+            pub = self._pub_names[source] = bus.publisher_name(source or "pipeline")
         msg["pub"], msg["pub_id"] = pub, bus.derived_id(pub)
         payload = None
         if self.encode:
