@@ -42,6 +42,7 @@ class SlopeStage:
         self.offsets_t: float | None = None
         self.offsets_delay_s = float(s.get("offsets_delay_s", 0.0))
         self._hist: collections.deque = collections.deque(maxlen=64)   # (t, offsets), t increasing
+        self._hist_t: collections.deque = collections.deque(maxlen=64)  # its times, for the bisect
         self.last = None
         self.was_ready = False
 
@@ -82,15 +83,17 @@ class SlopeStage:
         t = msg["t"]
         if self._hist and t < self._hist[-1][0]:
             self._hist.clear()              # the corrector restarted with another clock
+            self._hist_t.clear()
         self.offsets_deg, self.offsets_t = dict(msg["offsets_deg"]), t
         self._hist.append((t, self.offsets_deg))
+        self._hist_t.append(t)
 
     def offsets_in_force(self, now: float, t_s: float | None = None) -> dict:
         """Offsets acting on the body at ``t_s`` (default ``now``), see the module docstring."""
         if self.offsets_t is None or now - self.offsets_t > self.cfg["offsets_in_force_s"]:
             return {}
         t = (now if t_s is None else t_s) - self.offsets_delay_s
-        i = bisect.bisect_right([h[0] for h in self._hist], t)
+        i = bisect.bisect_right(self._hist_t, t)       # the times kept beside, not a list per sample
         if i == 0:
             # nothing that old kept: the oldest known (or none yet applied if the first
             # offsets message is newer than the sample)
