@@ -381,6 +381,12 @@ class PhysicsBody:
         return a if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous \
             else np.ascontiguousarray(a, dtype=float)
     # --- the Body interface ---------------------------------------------------------------
+    def command_due(self, t_s: float) -> bool:
+        """Whether :meth:`step` at ``t_s`` reads its command: the 50 Hz servo update (zero-order
+        hold) below, the same test. The simulated board builds the command only then (issue 18
+        step 6: the walk's spline and the offsets at every board step, read one step in four)."""
+        return self._next_servo_t is None or float(t_s) >= self._next_servo_t - 1e-9
+
     def step(self, t_s: float, commanded_joints_deg: dict) -> None:
         t_s = float(t_s)
         if self.t_s is not None and t_s <= self.t_s:

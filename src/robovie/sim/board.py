@@ -15,12 +15,15 @@ Board behaviour the thesis implies but does not spell out (documented choices):
 """
 from __future__ import annotations
 
+from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
 
 from robovie import protocol as proto
 from robovie.sim.clock import Clock, MonotonicClock
+
+_NOT_READ = MappingProxyType({})     # the command a body that is not due to read it gets (_step_body)
 
 
 class Motion(Protocol):
@@ -153,7 +156,10 @@ class SimBoard:
         return joints
 
     def _step_body(self, t_s: float) -> None:
-        self.body.step(t_s, self.commanded_joints_deg(t_s))
+        # a body that says when it reads its command (PhysicsBody.command_due: its servo update)
+        # gets it built only then; an empty map otherwise, which it does not read
+        due = getattr(self.body, "command_due", None)
+        self.body.step(t_s, self.commanded_joints_deg(t_s) if due is None or due(t_s) else _NOT_READ)
         self._t_body_s = t_s
 
     def truth(self) -> dict:
