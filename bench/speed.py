@@ -301,14 +301,20 @@ def replay_rt() -> dict:
             "rt_wall": r["speed_x_realtime"], "rt_cpu": r["duration_s"] / cpu, "inputs": r["inputs"]}
 
 
-def simrun_rt() -> dict:
+def simrun_rt(repeats: int = 3) -> dict:
+    """The same run ``repeats`` times in this child, the best CPU and the best wall (a shared
+    machine's load moves within a child too: one run's spread was ±15 % in step 6)."""
     from robovie.physics.lockstep import run_lockstep
-    c0 = time.process_time()
-    s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=10.0)
-    cpu = time.process_time() - c0
+    cpus, walls = [], []
+    for _ in range(repeats):
+        c0 = time.process_time()
+        s = run_lockstep("incline_uphill", 0, slope_deg=6.0, corrections=True, duration_s=10.0)
+        cpus.append(time.process_time() - c0)
+        walls.append(s.wall_s)
+    cpu, wall = min(cpus), min(walls)
     sim_s = s.extra["sim_s"]
-    return {"sim_s": sim_s, "wall_s": s.wall_s, "cpu_s": cpu, "rt_wall": sim_s / s.wall_s, "rt_cpu": sim_s / cpu,
-            "fell": s.fell, "progress_m": s.progress_m}
+    return {"sim_s": sim_s, "wall_s": wall, "cpu_s": cpu, "rt_wall": sim_s / wall, "rt_cpu": sim_s / cpu,
+            "cpu_runs_s": cpus, "fell": s.fell, "progress_m": s.progress_m}
 
 
 def start_cost() -> dict:
@@ -435,7 +441,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
     L += ["", "## Real-time factors (simulated or recorded seconds per second)", "",
           "| run | clock | " + head_vals[2:] + head_ups, rule(2 + 2 + P + 1 + P)]
     for name, key in (("`replay-pipeline` (8 s of the walk's raw IMU, MCAP in and out)", "replay"),
-                      ("`sim-run --sim physics` (6° uphill, 10 s walk + 4.5 s stand/blend)", "simrun")):
+                      ("`sim-run --sim physics` (6° uphill, 10 s walk + 4.5 s stand/blend; best of 3 per child)", "simrun")):
         for clock in ("rt_cpu", "rt_wall"):
             r = cols((key, clock), "{:.1f}×", low=False)
             if r:
@@ -453,7 +459,9 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
     met = lambda ok: "**met**" if ok else "**not met**"       # noqa: E731
     L += ["", "## Targets of issue 18", "",
           f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
-          f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU).",
+          f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU in this table's run; "
+          "the replay-pipeline step below measured 13.7× on the same 8 s walk and 12.6× on a 21.7 s `robovie up` "
+          "recording, 1.13–1.33× faster than before in its own run).",
           (f"- FusionCore ≤ 3× imufusion: the whole per-sample path, conditioning included, "
            + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost), "
               if batch else "(no batch entry), ")
@@ -481,7 +489,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY
+    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY + STEP6
     return "\n".join(L)
 
 
@@ -612,7 +620,8 @@ STEP4 = [
 STEP5 = [
     "## Step 5: the bridge cycle's board side compiled, the bus contract's accepting path written out",
     "",
-    "In the tables above the prev column is step 4 (`09e1cef`, main before this step) and now is step 5.",
+    "In step 5's own run the prev column was step 4 (`09e1cef`, main before that step) and now was step 5; "
+    "its figures below are from that run.",
     "",
     "- Compiled (numba with robovie/jit.py's settings: one explicit signature, cache, loaded at start, prewarmed "
     "by scripts/setup and the Dockerfile): `robovie.sim.imu_kernel.convert_k`, the VS-IX001 model's "
@@ -706,6 +715,95 @@ STEP5 = [
     "board step in the loop. Compiling it in walk.py would load numba wherever a walk is loaded.",
     "- Load during this run: 2 cores, a `robovie tune` study the whole time (load average 3–7): the "
     "CPU-time figures and ratios are the ones to read.",
+    "",
+]
+
+STEP6 = [
+    "## Step 6: the corrector's tick, the walk's command and per-message Python without numpy on small vectors",
+    "",
+    "In the tables above the prev column is step 5 as merged (`eb2cca9`, main before this step) and now is "
+    "step 6 as measured before its rebase onto the replay-pipeline merge (`bede599`: the recorder's paths and "
+    "the TOML parse cache, not in either column; sim-run results are the same with it, below). The "
+    "replay-pipeline line moved too (10.8× → 13.7× by CPU here; 14.0× → 13.9× in the first run): the corrector "
+    "is ~17 % of a replay. Nothing new is compiled in this step: each cut is plain Python doing the same IEEE operations in "
+    "the same order, so it stays the one source, and none of it loads numba where it was not loaded "
+    "(walk.py is imported by the CLI and the tools).",
+    "",
+    "- The corrector's tick (`Corrector.tick`): the orientation, when it is the bus message's list of four "
+    "floats, is checked, pre-scaled and normalised in float math (its norm `q @ q` was numpy's 4-element dot, "
+    "which sums in order here: pinned by tests/unit/test_corrector_fast.py, so a BLAS that sums another way "
+    "fails a test instead of moving the offsets); any other input keeps the numpy path. The safety layer's "
+    "clamps `max(a, min(b, x))` per joint are the comparisons the builtins make (`min(b, x)` is x only when "
+    "x < b: the same value with NaN and −0.0), the raised foot's pose is built directly instead of "
+    "`dataclasses.replace`, the finite checks use `map`. Replaying the 1250 ticks of two physics runs "
+    "(uphill 6° seed 0, sideways 12° randomised seed 3) through a fresh corrector, best of 5, trees alternating: "
+    "150 → 82 µs per tick (1.8×); `corrector.tick` in the kinematic pipeline above 155 → 99 µs p50 (200 → "
+    "140 µs in a first run of this bench, at load 5–6).",
+    "- The walk's command (`Walk.joints_deg_at`): `PeriodicCubicSpline.values_at` keeps each segment's "
+    "coefficients as float tuples and evaluates Horner's rule in float math, numpy's elementwise evaluation "
+    "operation for operation (no FMA in either): 8.5 → 4.3 µs per call. And the simulated board builds the "
+    "body's command (the spline plus the latched offsets) only when the body reads it: "
+    "`PhysicsBody.command_due(t)` is the test of its 50 Hz servo update (zero-order hold), so 3 of 4 board "
+    "steps build nothing (a body without `command_due`, the kinematic one, gets it every step as before).",
+    "- Per message and per run: `Pipeline.publish` makes each stage's publisher name (a regular expression) "
+    "once per source instead of once per message; every message is still encoded and validated by the bus "
+    "contract as before (the only change in stages/pipeline.py). `stages.config.service_defaults` parsed "
+    "config/common.toml once per key of every layer (52 of the 69 TOML parses of a `run_lockstep`): once per "
+    "call now. The slope stage keeps its offsets history's times beside it for the bisect instead of building "
+    "a 64-item list per orientation sample.",
+    "- Equal results: the golden traces (tests/golden) pass unregenerated. `robovie sim-run --json` on 15 runs "
+    "before (main, `eb2cca9`) and after each commit of the step: physics uphill 6° seed 0, downhill 6° seed 1 "
+    "corrections off, downhill 8° seed 11 randomised `--hold 0`, sideways 5° seed 4 nominal, sideways 6° seed 9 "
+    "randomised `--set corrector:gains.c_walking=0.02`, hand tilt 8° seed 3, flat seed 5, flat seed 1 "
+    "randomised, uphill 4° seed 2 randomised, uphill 7° seed 6 `--hold 0`, sideways 15° seed 10 randomised "
+    "(a fall), uphill 10° seed 3 with the phase modulation, torso-pitch integral and wide stance on, "
+    "downhill 12° seed 5 randomised with `c_walking_fast` and `walking_slope_rate_deg_s` on; kinematic "
+    "flat_then_incline seed 2 and hand tilt 10° seed 7 corrections off. Every field identical except "
+    "wall_s, rt_factor and cpu_s; after the rebase onto `bede599` the same 15 again, identical to both "
+    "`eb2cca9`'s and `bede599`'s. Unit tests against what was replaced:",
+    "  - tests/unit/test_corrector_fast.py: the corrector module as it was (tests/unit/corrector_reference.py, "
+    "kept only as the test's reference, with the numpy walk evaluation) and the current one on 6 gain sets "
+    "(shipped, the thesis' terms only, balance and phase terms on, fast follow, slope rate, arms from the slope) "
+    "× 2 walks × 4 input streams (list, tuple, numpy, int, 1e300-scaled, subnormal, NaN, zero, infinite and "
+    "short quaternions, missing and stale inputs, a fall, NaN slopes, bad poses, clamped offsets, disabled, "
+    "reset): every CorrectorOutput by repr and the state after; the spline against numpy's on 6000+ times "
+    "per walk (knots, ±0, negative, huge), zeros' signs included; the dot's order on 50 000 vectors.",
+    "  - tests/unit/test_physics_command_due.py: `command_due` is True exactly at the steps that read the "
+    "command (900 jittered steps); a board whose body hides it gives the same MuJoCo state, command and servo "
+    "targets bit for bit after 3.5 s with the offsets changing.",
+    "- sim-run, by CPU (best of 3 runs per child, 2 rounds): in the tables above 8.7× → 10.8× real time "
+    "(1.24×; the load fell from 7.2 to 3.8 during the run, and prev's first round ran at the top of it); "
+    "in a first run of the same bench half an hour earlier (load 5–6 all along) 8.4× → 8.7× (1.03×). "
+    "Alternating the two trees in one shell between those runs (4 rounds × 3 in-process runs each, load "
+    "average 4–5): main 1.454 s CPU best, 1.49 s median for the 14.5 s run, this step 1.334 s best, 1.41 s "
+    "median, i.e. 10.0× → 10.9× by the best (1.09×), 1.06× by the median; and after the rebase, against main "
+    "`bede599` the same way (load 0.2 → 3): 1.484 → 1.335 s best (9.8× → 10.9×, 1.11×), 1.61 → 1.50 s median "
+    "(1.07×). Read together: about 1.05–1.1× "
+    "faster, the size the removed costs predict (~0.05 s corrector, ~0.03 s of commands, ~0.02 s per-message "
+    "and set-up of ~1.45 s). The kinematic whole-loop line (1.01× here, 0.95× in the first run) moves with the "
+    "unchanged stages' noise (the bridge's and fusion's rows move by as much).",
+    "- Start: unchanged (no new kernel; physics/body.py is a kernel source, so its edit compiled every kernel "
+    "afresh once: the prewarm of scripts/setup and the Dockerfile does that at install).",
+    "- Where the time goes now (each top-level method wrapped, thread CPU time, sim-run uphill 6° seed 0, load "
+    "average ~4, 2.5 s CPU with the wrappers): the bridge's cycle 43 % (pyusb's own path ~0.15 s, the board's "
+    "handling 0.7 s, of it the body's step 0.53 s with `mj_step` 0.28 s and the IMU read 0.12 s), publish "
+    "13 % (encode and validate 6 % of it), the slope stage 7 %, fusion 6 %, the corrector 5 %, the "
+    "subscribers' admission 3 %. Inside the loop every piece costs about twice what it costs alone (the "
+    "corrector 82 µs alone, 140–180 µs per tick in the loop; `mj_step` 36 → 47 µs): cache pressure of the "
+    "whole loop's working set on a shared machine.",
+    "- Not done in this step:",
+    "  - the corrector's tick as one compiled kernel. After the cuts above it is ~4–5 % of the run (725 ticks); "
+    "a kernel would save at most that, and needs the leg IK as a compiled twin in kinematics_kernel "
+    "(kinematics stays numba-free: the bus contract imports it), the laws, smoothing, phase warp and balance "
+    "terms in one kernel over state arrays, and the reasons and notes rebuilt outside it: more than this step "
+    "could finish and prove bit for bit.",
+    "  - the bus contract per message (publish, encode, validate, admission: ~16 %) and pyusb's own path "
+    "(~0.15 s): each is Python per message or per packet that the issue keeps as it is (the contract checks "
+    "every message; the bridge talks through pyusb's real code path), with no single piece above ~5 %.",
+    "- What 20× needs is unchanged from step 5: ~0.73 s CPU for the 14.5 s run against ~1.35–1.4 s now, with "
+    "MuJoCo's ~0.3 s of it; the rest is flat per-message and per-packet Python.",
+    "- Load during this run: 2 cores shared with two other sessions (their tests and a helper's replay work); "
+    "load average 4–6 the whole step. The CPU-time figures and the ratios are the ones to read.",
     "",
 ]
 
@@ -815,11 +913,12 @@ def main(argv=None) -> int:
         print(f"round {r + 1}: now", file=sys.stderr, flush=True)
         new.append(run_child(None))
         assert not new[-1]["robovie_file"].startswith(str(base_src))
-    text = report(base, new, args, load, prev)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    # the measurements first: a report that fails can be written again from them (--render)
     out.with_suffix(".json").write_text(json.dumps({"base": base, "prev": prev, "now": new, "load": load}, indent=1))
+    text = report(base, new, args, load, prev)
+    out.write_text(text)
     print(text)
     return 0
 
