@@ -21,6 +21,7 @@ from __future__ import annotations
 import errno
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -283,30 +284,44 @@ class BridgeCore:
         self.reconnect_interval_s = reconnect_interval_s
         self.clock = clock
         self._last_attempt_s: float | None = None
-        self.counters = {"cycles": 0, "timeouts": 0, "disconnects": 0, "writes": 0}
+        self._prev_step_s: float | None = None
+        self.counters = {"cycles": 0, "timeouts": 0, "disconnects": 0, "writes": 0,
+                         "connect_attempts": 0, "connect_failures": 0}
+        # the latest connect attempts, oldest first, in this clock: when (t), whether the link
+        # came up (ok), how long after the previous attempt (waited_s) and after the previous
+        # cycle (cycle_gap_s; a retry late by more than a cycle is a stalled process)
+        self.attempts: deque = deque(maxlen=8)
 
     def submit(self, offsets_deg: dict, t_s: float | None = None) -> None:
         """Offsets from the corrector. While disconnected they are dropped (never written later)."""
         if self.link.connected:
             self.writer.submit(offsets_deg, self.clock() if t_s is None else t_s)
 
-    def _ensure_connected(self, now: float) -> bool:
+    def _ensure_connected(self, now: float, prev_step: float | None) -> bool:
         if self.link.connected:
             return True
         if self._last_attempt_s is not None and now - self._last_attempt_s < self.reconnect_interval_s:
             return False
+        attempt = {"t": now, "ok": False,
+                   "waited_s": None if self._last_attempt_s is None else now - self._last_attempt_s,
+                   "cycle_gap_s": None if prev_step is None else now - prev_step}
+        self.attempts.append(attempt)
+        self.counters["connect_attempts"] += 1
         self._last_attempt_s = now
         try:
             self.link.connect()
         except Disconnected:
+            self.counters["connect_failures"] += 1
             return False
+        attempt["ok"] = True
         self.writer.forget()
         return True
 
     def step(self) -> Cycle:
         self.counters["cycles"] += 1
         now = self.clock()
-        if not self._ensure_connected(now):
+        prev, self._prev_step_s = self._prev_step_s, now
+        if not self._ensure_connected(now, prev):
             return Cycle(connected=False, error="disconnected")
         cycle = Cycle()
         try:

@@ -153,27 +153,50 @@ def test_watchdog_ramps_the_offset_to_zero_after_offsets_stop(procs, probe, tmp_
     timeout_s, ramp_s = cfg["offset_timeout_s"], cfg["offset_ramp_s"]
     sender = OffsetsSender(probe)
     deg = 8.0
+    sent = []
     for _ in range(10):                                # a corrector publishing, then dying
-        t_last = sender.send({JOINT: deg})
+        sent.append(sender.send({JOINT: deg}))
         time.sleep(0.02)
     wait_for(lambda: board_var(probe, VAR) == units(deg), 1, 0.005, "the offset written")
-    trace = []
-    while time.time() < t_last + timeout_s + ramp_s + 0.3:
-        trace.append((time.time() - t_last, board_var(probe, VAR)))
-        time.sleep(0.005)
-    v = np.array(trace)
+    writes0 = bridge_status(probe)["extra"]["core"]["writes"]
     full = units(deg)
-    # held until the timeout, zero by timeout + ramp (+ one write slot and the query time)
-    assert np.all(v[v[:, 0] < timeout_s - 0.02, 1] == full)
-    assert np.all(v[v[:, 0] > timeout_s + ramp_s + 0.06, 1] == 0)
-    # a ramp, not a step: several intermediate values, never increasing
-    middle = v[(v[:, 1] != 0) & (v[:, 1] != full)]
-    assert len(np.unique(middle[:, 1])) >= 3, trace
-    assert np.all(np.diff(v[:, 1]) <= 0)
-    t_zero = v[v[:, 1] == 0][0, 0]
-    print(f"\n[watchdog] last offsets → first ramp value {middle[0, 0] * 1e3:.0f} ms, zero at {t_zero * 1e3:.0f} ms "
-          f"(timeout {timeout_s * 1e3:.0f} + ramp {ramp_s * 1e3:.0f} ms)")
-    assert bridge_status(probe)["extra"]["watchdog_ramps"] == 1
+    trace = []                                         # (query sent, reply back, board value)
+    t_zero_seen = None
+    while t_zero_seen is None or time.time() < t_zero_seen + 0.2:    # and a while after: it stays zero
+        a = time.time()
+        v = board_var(probe, VAR)
+        trace.append((a, time.time(), v))
+        if v == 0 and t_zero_seen is None:
+            t_zero_seen = trace[-1][1]
+        assert a < sent[-1] + timeout_s + ramp_s + 10, "the offset never reached zero"   # a hang guard
+        time.sleep(0.005)
+    st = bridge_status(probe)
+    wd = st["extra"]["watchdog"]
+    # Judged in the bridge's own clock (its status), so a pause of either process cannot break
+    # it: the ramp runs from the newest offsets the bridge accepted (a pause may have made the
+    # last ones stale before it read them); it held them on every cycle up to offset_timeout_s
+    # after their t and started on the first cycle past it; it was above zero on every cycle
+    # before offset_ramp_s and wrote zero on the first one after.
+    assert wd is not None and wd["zero_t"] is not None, wd
+    assert wd["offsets_t"] in sent, wd
+    assert wd["held_t"] is None or wd["held_t"] - wd["offsets_t"] <= timeout_s, wd
+    assert wd["start_t"] - wd["offsets_t"] > timeout_s, wd
+    assert wd["ramping_t"] - wd["start_t"] < ramp_s <= wd["zero_t"] - wd["start_t"], wd
+    # the board: full until the ramp started (a read that came back before start_t was made
+    # before it), then never increasing, down to zero and kept there
+    v = np.array([x[2] for x in trace])
+    assert np.all(v[[x[1] < wd["start_t"] for x in trace]] == full), trace
+    assert np.all(np.diff(v) <= 0) and v[-1] == 0 and np.all(v[np.argmax(v == 0):] == 0), trace
+    # a ramp, not a step: the bridge wrote the variable several times on the way down (it
+    # writes a variable only when its value changes)
+    ramp_writes = st["extra"]["core"]["writes"] - writes0
+    assert ramp_writes >= 3, ramp_writes
+    seen = [x for x in trace if 0 < x[2] < full]
+    print(f"\n[watchdog] bridge clock: last offsets → ramp start {(wd['start_t'] - wd['offsets_t']) * 1e3:.0f} ms "
+          f"(timeout {timeout_s * 1e3:.0f}), ramp → zero {(wd['zero_t'] - wd['start_t']) * 1e3:.0f} ms "
+          f"(ramp {ramp_s * 1e3:.0f}), {ramp_writes} writes; board seen at {len(set(x[2] for x in seen))} "
+          f"intermediate values, zero {(trace[np.argmax(v == 0)][1] - wd['offsets_t']) * 1e3:.0f} ms after the last offsets")
+    assert st["extra"]["watchdog_ramps"] == 1
 
 
 def test_sigterm_zeroes_every_offset_variable(procs, probe, tmp_path):
@@ -222,17 +245,29 @@ def test_unplug_replug_cycle(procs, probe, tmp_path):
     t = np.array([m["t"] for m in msgs])
     before, after = t[t < t_unplugged], t[t > t_unplugged]
     assert len(before) > 20 and len(after) > 20
-    # nothing was read while the cable was out (a sample in flight at the unplug aside)
-    assert not np.any((t > t_unplugged + 0.01) & (t < t_replug))
+    # nothing was read while the cable was out: at most the one read in flight as the unplug
+    # was acknowledged (the bridge reads one at a time; a sample's t is when its reply came back)
+    assert np.count_nonzero((t > t_unplugged) & (t < t_replug)) <= 1, t[(t > t_unplugged) & (t < t_replug)]
     gap = after[0] - before[-1]
     unplugged = t_replugged - t_unplug
-    print(f"\n[unplug] cable out {unplugged * 1e3:.0f} ms, sample gap {gap * 1e3:.0f} ms "
-          f"(first sample {(after[0] - t_replugged) * 1e3:.0f} ms after replug; retry every {retry_s} s)")
-    # back within one reconnect interval of the replug (plus a machine pause's worth, ~130 ms
-    # here, of slack): a bridge that waits for anything else misses it by a whole interval
-    assert gap <= unplugged + retry_s + 0.3
-    assert np.all(np.diff([m["seq"] for m in msgs]) == 1)   # seq counts publications: no hole
     st = bridge_status(probe)
+    since = [a for a in st["extra"]["reconnect_attempts"] if a["t"] > t_unplug]
+    print(f"\n[unplug] cable out {unplugged * 1e3:.0f} ms, sample gap {gap * 1e3:.0f} ms "
+          f"(first sample {(after[0] - t_replugged) * 1e3:.0f} ms after replug; retry every {retry_s} s); attempts "
+          + ", ".join(f"{(a['t'] - t_unplug) * 1e3:.0f} ms {'ok' if a['ok'] else 'failed'}" for a in since))
+    # The bridge retries the link every reconnect_interval_s and comes back on the first retry
+    # after the replug, judged in its own clock (its record of the attempts), which a pause
+    # cannot break: it failed only while the cable was out (an attempt is dated before its
+    # connect; the replug lands between the command and its reply), the attempt after the
+    # last failure brought the link up, and
+    # every retry waited reconnect_interval_s and came on the first cycle it was due (the
+    # cycle before it was not yet due). A bridge that waited for anything else, or retried
+    # more slowly, fails one of these.
+    assert len(since) >= 2 and [a["ok"] for a in since] == [False] * (len(since) - 1) + [True], since
+    assert all(a["t"] < t_replugged for a in since[:-1]), since
+    assert all(a["waited_s"] >= retry_s for a in since), since
+    assert all(a["waited_s"] - a["cycle_gap_s"] < retry_s for a in since[1:]), since
+    assert np.all(np.diff([m["seq"] for m in msgs]) == 1)   # seq counts publications: no hole
     assert st["extra"]["link"]["connects"] == 2 and st["extra"]["disconnected_cycles"] > 0
     sender = OffsetsSender(probe)                      # a fresh offset after replug is written
     send_until_written(sender, probe, {JOINT: 1.5}, {VAR: units(1.5)}, "the fresh offset")

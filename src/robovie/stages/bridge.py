@@ -58,6 +58,11 @@ class BridgeStage:
         self.last_offsets_deg: dict = {}
         self._decay_from: dict | None = None          # offsets at the start of a watchdog ramp
         self._decay_start: float | None = None
+        self._held_t: float | None = None             # the last cycle that held the offsets (fresh enough)
+        # the latest watchdog ramp, in this clock: the offsets' own t it ramps from, the last
+        # cycle that still held them, the cycle that started the ramp, the last cycle with the
+        # ramp above zero, and the cycle that wrote zero (None until then)
+        self.watchdog: dict | None = None
         self.counters = {"offsets_accepted": 0, "offsets_stale": 0, "offsets_unknown_joint": 0,
                          "offsets_while_disconnected": 0,
                          "watchdog_ramps": 0, "disconnected_cycles": 0, "read_errors": 0}
@@ -169,7 +174,7 @@ class BridgeStage:
             raise bus.Dropped("unknown_joint", f"offsets for unknown joint(s) {unknown[:3]}")
         self._submit(offsets, now)
         self.last_offsets_t, self.last_offsets_deg = msg["t"], dict(offsets)
-        self._decay_from = self._decay_start = None
+        self._decay_from = self._decay_start = self._held_t = None
         self.counters["offsets_accepted"] += 1
         return True
 
@@ -193,14 +198,20 @@ class BridgeStage:
         if self.last_offsets_t is None or not self.last_offsets_deg:
             return
         if now - self.last_offsets_t <= self.cfg["offset_timeout_s"]:
+            self._held_t = now
             return
         if self._decay_start is None:
             self._decay_from, self._decay_start = dict(self.last_offsets_deg), now
             self.counters["watchdog_ramps"] += 1
+            self.watchdog = {"offsets_t": self.last_offsets_t, "held_t": self._held_t, "start_t": now,
+                             "ramping_t": None, "zero_t": None}
         k = max(0.0, 1.0 - (now - self._decay_start) / self.cfg["offset_ramp_s"])
         self._submit({n: v * k for n, v in self._decay_from.items()}, now)
         if k == 0.0:
             self.last_offsets_deg = {}
+            self.watchdog["zero_t"] = now
+        else:
+            self.watchdog["ramping_t"] = now
 
     # -- one cycle ------------------------------------------------------------------------
     def cycle(self) -> dict | None:
@@ -236,4 +247,6 @@ class BridgeStage:
                 **self.shadow_status(),
                 "core": dict(self.core.counters), "link": dict(self.core.link.counters),
                 "clamped_by_joint": dict(w.clamped_counts),
+                "watchdog": None if self.watchdog is None else dict(self.watchdog),
+                "reconnect_attempts": [dict(a) for a in self.core.attempts],
                 "offsets_age_s": None if age is None or not math.isfinite(age) else round(age, 4)}
