@@ -181,6 +181,7 @@ def test_watchdog_ramps_the_offset_to_zero_after_offsets_stop(procs, probe, tmp_
     assert wd["offsets_t"] in sent, wd
     assert wd["held_t"] is None or wd["held_t"] - wd["offsets_t"] <= timeout_s, wd
     assert wd["start_t"] - wd["offsets_t"] > timeout_s, wd
+    assert wd["ramping_t"] is not None, f"a step to zero, not a ramp: {wd}"
     assert wd["ramping_t"] - wd["start_t"] < ramp_s <= wd["zero_t"] - wd["start_t"], wd
     # the board: full until the ramp started (a read that came back before start_t was made
     # before it), then never increasing, down to zero and kept there

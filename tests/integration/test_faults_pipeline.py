@@ -137,15 +137,50 @@ def _outage(tape: Tape, key: str, t_fault: float) -> float:
     return a["t"] - a["seq"] / rate - last["t"]
 
 
-def _ramp_and_resume(tape: Tape, t_fault: float) -> tuple[float, float]:
-    """Seconds from the fault until the offsets are all back at zero, and until they are
-    active and non-zero again."""
-    offs = tape.of(bus.OFFSETS, t_fault)
-    t_zero = next(r for r, m in offs if _max_abs(m) < 1e-3)
-    # ramped down because its inputs went stale or missing, not for another reason
-    reasons = " ".join(m["reason"] for r, m in offs if r <= t_zero)
-    assert "stale" in reasons or "no orientation" in reasons or "no slope" in reasons, reasons[:300]
-    t_back = next(r for r, m in offs if r > t_zero and m["active"] and _max_abs(m) > 0.2)
+INPUT_GONE = ("stale", "no orientation", "no slope", "not ready")
+
+
+def _ramp_and_resume(tape: Tape, t_fault: float, probe) -> tuple[float, float]:
+    """Judge the corrector's ramp to zero after a fault from its own offsets messages (their
+    ``t``, ``active``, ``reason``, ``orient_t``: the corrector's clock, which a paused process
+    cannot bend), and return the seconds (the test's clock, recorded, not judged) from the
+    fault until the offsets are all back at zero, and until they are active and non-zero again.
+
+    The ramp is the run of inactive ticks that ends in the first all-zero message after the
+    fault, after the last active tick ``a``:
+    * every tick of it is inactive because an input is stale or missing (not another reason);
+    * the offsets only go down from its first tick (ramped, not held, not jumping back; the
+      balance terms, which ``a`` may carry either way, are dropped on that first tick);
+    * the envelope falls by elapsed time over ramp_s, so every tick before ramp_s after ``a``
+      is still above zero and zero comes at ramp_s after it (at once if it was still ramping in;
+      one tick of slack for the rate limit, or for a lost message);
+    * when it is the orientation that went stale: ``a`` had an orientation within max_age_s,
+      the next tick's was older than that (stale judged on the first tick past max_age_s).
+    """
+    st = probe.status("corrector")
+    ramp_s, max_age_s = st["extra"]["params"]["ramp_s"], st["extra"]["params"]["max_age_s"]
+    tick_s = 1.0 / st["config"]["stage"]["rate_hz"]
+    rows = tape.of(bus.OFFSETS, t_fault - 2.0)
+    i_z = next((i for i, (r, m) in enumerate(rows) if r >= t_fault and _max_abs(m) < 1e-3), None)
+    assert i_z is not None, "the offsets never reached zero after the fault (held?)"
+    i_a = max(i for i, (_r, m) in enumerate(rows[:i_z]) if m["active"])
+    a, ramp, z = rows[i_a][1], [m for _r, m in rows[i_a + 1:i_z + 1]], rows[i_z][1]
+    bad = [m["reason"] for m in ramp if m["active"] or not any(w in m["reason"] for w in INPUT_GONE)]
+    assert not bad, f"offsets ramped to zero for another reason: {bad[:3]}"
+    mx = [_max_abs(m) for m in ramp]      # from the first inactive tick (a's balance terms go at once)
+    assert all(y <= x + 1e-6 for x, y in zip(mx, mx[1:])), f"offsets rose on the way down: {mx}"
+    last_nonzero_t = ramp[-2]["t"] if len(ramp) > 1 else a["t"]
+    shape = [(round(m["t"] - a["t"], 3), round(_max_abs(m), 3)) for m in [a] + ramp]
+    assert last_nonzero_t - a["t"] < ramp_s + tick_s, (ramp_s, shape)
+    if "ramping in" not in a["reason"]:          # envelope 1 at a: a ramp over ramp_s, not a drop
+        assert z["t"] - a["t"] >= ramp_s - tick_s, (ramp_s, shape)
+    first = ramp[0]
+    if first["reason"].startswith("orientation stale") and "orient_t" in a and "orient_t" in first:
+        assert a["t"] - a["orient_t"] <= max_age_s < first["t"] - first["orient_t"], (a, first)
+    t_zero = rows[i_z][0]
+    t_back = next(r for r, m in tape.of(bus.OFFSETS, t_zero) if r > t_zero and m["active"] and _max_abs(m) > 0.2)
+    print(f"\n[corrector ramp] its clock: last active tick → zero {(z['t'] - a['t']) * 1e3:.0f} ms "
+          f"(ramp_s {ramp_s * 1e3:.0f}{', from mid ramp-in' if 'ramping in' in a['reason'] else ''}), {len(ramp)} ticks, first reason {first['reason'][:60]!r}")
     return t_zero - t_fault, t_back - t_fault
 
 
@@ -177,8 +212,7 @@ def test_kill_each_service_mid_walk_the_launcher_restarts_it(pipeline, service):
     detail = f"restarted (new pid answering) after {t_status:.2f} s; {lost}"
     if service in ("usb-bridge", "fusion", "slope-estimator"):  # the corrector's inputs gone
         wait_for(lambda: correcting(tape, t_kill), 30, 0.2, "the corrector correcting again")
-        t_zero, t_back = _ramp_and_resume(tape, t_kill)
-        assert t_zero < 2.5, f"offsets took {t_zero:.2f} s to ramp to zero"
+        t_zero, t_back = _ramp_and_resume(tape, t_kill, probe)    # judged in the corrector's clock
         detail += f"; corrector offsets at zero {t_zero:.2f} s after the kill, correcting again after {t_back:.2f} s"
     if service == "corrector":  # no offsets at all: the bridge's watchdog ramps the robot's to zero
         wait_for(lambda: probe.status("usb-bridge")["extra"]["watchdog_ramps"] > watchdog0, 5, 0.1,
@@ -198,16 +232,23 @@ def test_unplug_the_robot_mid_walk_and_replug(pipeline):
     t_seen = time.time() - t_unplug
     time.sleep(2.0)
     assert not tape.of(bus.IMU_RAW, t_unplug + 0.5), "imu/raw while unplugged"
-    assert probe.command("sim", "replug")["ok"]
     t_replug = time.time()
+    assert probe.command("sim", "replug")["ok"]
+    t_replug_done = time.time()
     wait_for(lambda: tape.of(bus.IMU_RAW, t_replug), 10, 0.02, "imu/raw again after the replug")
     t_data = tape.of(bus.IMU_RAW, t_replug)[0][0] - t_replug
     wait_for(lambda: correcting(tape, t_replug), 30, 0.2, "the corrector correcting again")
-    t_zero, _ = _ramp_and_resume(tape, t_unplug)
+    t_zero, _ = _ramp_and_resume(tape, t_unplug, probe)       # judged in the corrector's clock
     t_back = next(r for r, m in tape.of(bus.OFFSETS, t_replug) if m["active"] and _max_abs(m) > 0.2) - t_replug
     raw = tape.of(bus.IMU_RAW, t_unplug - 1.0)
     gap = max(b[0] - a[0] for a, b in zip(raw, raw[1:]))
-    assert t_data < 3.0 and t_zero < 2.5
+    # the bridge came back on its first retry after the replug, in its own clock (its record
+    # of the connect attempts; test_bridge_sim judges the retry interval): it failed only
+    # while the cable was out, and the attempt after the last failure brought the link up
+    st = probe.status("usb-bridge")
+    since = [x for x in st["extra"]["reconnect_attempts"] if x["t"] > t_unplug]
+    assert since and [x["ok"] for x in since] == [False] * (len(since) - 1) + [True], since
+    assert all(x["t"] < t_replug_done for x in since[:-1]), since
     record("unplug/replug the simulated robot",
            f"bridge reported `disconnected` {t_seen:.2f} s after the unplug; imu/raw gap {gap:.2f} s "
            f"(≈ {round(gap * 200)} reads lost, 2 s unplugged); data again {t_data:.2f} s after the replug; "
