@@ -66,9 +66,12 @@ def _max_abs(msg: dict) -> float:
     return max((abs(v) for v in msg["offsets_deg"].values()), default=0.0)
 
 
-def correcting(tape: Tape, since: float) -> bool:
+def correcting(tape: Tape, since: float, ramped_in: bool = False) -> bool:
+    """The corrector's last 5 ticks active and correcting (and, ``ramped_in``, not ramping in:
+    its envelope at 1, so a ramp to zero after a fault is judged over the whole ramp_s)."""
     offs = tape.of(bus.OFFSETS, since)
-    return len(offs) >= 5 and all(m["active"] and _max_abs(m) > 0.2 for _r, m in offs[-5:])
+    return len(offs) >= 5 and all(m["active"] and _max_abs(m) > 0.2
+                                  and not (ramped_in and "ramping in" in m["reason"]) for _r, m in offs[-5:])
 
 
 @pytest.fixture(scope="module")
@@ -187,7 +190,8 @@ def _ramp_and_resume(tape: Tape, t_fault: float, probe) -> tuple[float, float]:
 @pytest.mark.parametrize("service", STAGES)
 def test_kill_each_service_mid_walk_the_launcher_restarts_it(pipeline, service):
     probe, tape, up = pipeline["probe"], pipeline["tape"], pipeline["up"]
-    wait_for(lambda: correcting(tape, time.time() - 1.0), 25, 0.2, "the corrector correcting before the kill")
+    wait_for(lambda: correcting(tape, time.time() - 1.0, ramped_in=True), 25, 0.2,
+             "the corrector correcting (ramped in) before the kill")
     old = probe.status(service)
     watchdog0 = probe.status("usb-bridge")["extra"]["watchdog_ramps"]
     t_kill = time.time()
@@ -225,7 +229,7 @@ def test_kill_each_service_mid_walk_the_launcher_restarts_it(pipeline, service):
 
 def test_unplug_the_robot_mid_walk_and_replug(pipeline):
     probe, tape = pipeline["probe"], pipeline["tape"]
-    wait_for(lambda: correcting(tape, time.time() - 1.0), 25, 0.2, "the corrector correcting")
+    wait_for(lambda: correcting(tape, time.time() - 1.0, ramped_in=True), 25, 0.2, "the corrector correcting (ramped in)")
     assert probe.command("sim", "unplug")["ok"]
     t_unplug = time.time()
     wait_for(lambda: probe.status("usb-bridge")["state"] == "disconnected", 5, 0.05, "the bridge disconnected")
