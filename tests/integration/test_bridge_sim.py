@@ -95,20 +95,48 @@ def bridge_status(probe) -> dict:
 
 # ----------------------------------------------------------------------------- rate
 
+def schedule_runs(off: np.ndarray, width: float) -> list[np.ndarray]:
+    """``off`` cut greedily into the fewest consecutive runs each spanning at most ``width``."""
+    runs, start, lo, hi = [], 0, off[0], off[0]
+    for i, x in enumerate(off):
+        if max(hi, x) - min(lo, x) > width:
+            runs.append(off[start:i])
+            start, lo, hi = i, x, x
+        lo, hi = min(lo, x), max(hi, x)
+    return runs + [off[start:]]
+
+
 def test_bridge_publishes_consecutive_samples_at_200_hz(procs, probe, tmp_path):
     start_rig(procs, probe, tmp_path)
+    st0 = bridge_status(probe)
+    period = 1.0 / st0["config"]["bridge"]["rate_hz"]
+    catchup = st0["config"]["runtime"]["max_catchup_ticks"]
     probe.drain(bus.IMU_RAW)
     msgs = probe.collect(bus.IMU_RAW, 1100, timeout=30)
+    resyncs = bridge_status(probe)["counters"]["tick_resyncs"] - st0["counters"]["tick_resyncs"]
     seq = np.array([m["seq"] for m in msgs])
     assert np.all(np.diff(seq) == 1), f"seq gaps at {np.nonzero(np.diff(seq) != 1)[0][:5]}"
     t = np.array([m["t"] for m in msgs])
     dt_ms = np.diff(t) * 1e3
+    # The loop's pacing, judged so that a stall cannot break it: the bridge reads on a fixed
+    # schedule (rate_hz) and a stall only makes reads late; a read late by at most
+    # max_catchup_ticks is caught up (the schedule holds), a later one starts a new schedule,
+    # which the service counts (tick_resyncs). So each sample's t minus its place on the
+    # schedule (seq × period) stays within one band per schedule: (max_catchup_ticks + 1)
+    # periods of lateness plus 10 ms of reply time. A loop 1.5 % off rate_hz either way drifts
+    # out of that band over these 5.5 s with no resync to explain it; one that runs fast drifts
+    # earlier, which no stall can do. (The rate, its jitter and the machine's stalls as
+    # numbers: bench/protocol_bridge_rate.py.)
+    off = t - (seq - seq[0]) * period
+    runs = schedule_runs(off, (catchup + 1) * period + 0.010)
     print(f"\n[rate] {len(msgs)} samples: by sample t {(len(t) - 1) / (t[-1] - t[0]):.2f} Hz (interval p50 "
-          f"{np.percentile(dt_ms, 50):.2f} p99 {np.percentile(dt_ms, 99):.2f} max {dt_ms.max():.2f} ms)")
-    # the loop's pacing: the typical interval between the bridge's own read times is the
-    # 200 Hz period (a loop at another rate misses it by a millisecond or more). The rate over
-    # a run, its jitter and the machine's stalls are bench/protocol_bridge_rate.py's
-    assert 4.5 <= np.percentile(dt_ms, 50) <= 5.5
+          f"{np.percentile(dt_ms, 50):.2f} p99 {np.percentile(dt_ms, 99):.2f} max {dt_ms.max():.2f} ms); "
+          f"{resyncs} schedule resyncs, {len(runs)} run(s) on schedule, lateness spread "
+          f"{(off.max() - off.min()) * 1e3:.1f} ms")
+    n_runs = len(runs)
+    assert n_runs <= resyncs + 1, [(round(r.min() - off[0], 4), len(r)) for r in runs]
+    mins = [r.min() for r in runs]
+    assert all(b > a - 1e-3 for a, b in zip(mins, mins[1:])), "a schedule started earlier than the one before"
     assert np.all(dt_ms > 0)                             # read times only move forward
     assert all(m["source"] == "usb" for m in msgs)
 

@@ -126,7 +126,9 @@ class Service:
         self._started = time.time()
         self.state = "starting"
         self.state_detail = ""
-        self.counters = collections.Counter(received=0, published=0, dropped=0, errors=0)
+        # tick_resyncs: a periodic task late by more than runtime.max_catchup_ticks skipped its
+        # missed ticks and started a new schedule (a stall of the process, seen from inside)
+        self.counters = collections.Counter(received=0, published=0, dropped=0, errors=0, tick_resyncs=0)
         self.drop_reasons: collections.Counter = collections.Counter()
         self.key_stats: dict[str, _KeyStats] = collections.defaultdict(_KeyStats)
         self.status_extra: Callable[[], dict] | None = None
@@ -386,6 +388,7 @@ class Service:
                         # holds; after a long one the missed ticks are skipped, not burst.
                         if now_m - t[1] > self.cfg["runtime"]["max_catchup_ticks"] * t[0]:
                             t[1] = now_m + t[0]
+                            self.counters["tick_resyncs"] += 1
                         try:
                             t[2](time.time())
                         except Exception as e:
