@@ -122,13 +122,14 @@ def test_bridge_publishes_consecutive_samples_at_200_hz(procs, probe, tmp_path):
     # schedule (rate_hz) and a stall only makes reads late; a read late by at most
     # max_catchup_ticks is caught up (the schedule holds), a later one starts a new schedule,
     # which the service counts (tick_resyncs). So each sample's t minus its place on the
-    # schedule (seq × period) stays within one band per schedule: (max_catchup_ticks + 1)
-    # periods of lateness plus 10 ms of reply time. A loop 1.5 % off rate_hz either way drifts
+    # schedule (seq × period) stays within one band per schedule: (max_catchup_ticks + 2)
+    # periods of lateness (a read late by that much makes the next one start a new schedule)
+    # plus 10 ms of reply time. A loop 1.5 % off rate_hz either way drifts
     # out of that band over these 5.5 s with no resync to explain it; one that runs fast drifts
     # earlier, which no stall can do. (The rate, its jitter and the machine's stalls as
     # numbers: bench/protocol_bridge_rate.py.)
     off = t - (seq - seq[0]) * period
-    runs = schedule_runs(off, (catchup + 1) * period + 0.010)
+    runs = schedule_runs(off, (catchup + 2) * period + 0.010)
     print(f"\n[rate] {len(msgs)} samples: by sample t {(len(t) - 1) / (t[-1] - t[0]):.2f} Hz (interval p50 "
           f"{np.percentile(dt_ms, 50):.2f} p99 {np.percentile(dt_ms, 99):.2f} max {dt_ms.max():.2f} ms); "
           f"{resyncs} schedule resyncs, {len(runs)} run(s) on schedule, lateness spread "
