@@ -187,3 +187,23 @@ def test_enqueue_points_parse_against_the_space():
                        ("fusion:filter.tilt_beta_walking", "expected"), ("", "no key")):
         with pytest.raises(ValueError, match=word):
             parse_point(text, space)
+
+
+def test_a_resumed_study_draws_new_points(tmp_path):
+    """The sampler is seeded by the trials the study holds: a second process on the same journal
+    does not draw the first one's start-up points again (it did with one fixed seed: study s5's
+    trials 7-8 were trials 1-2), and a fresh study with the same seed draws the same points."""
+    from robovie.tune.study import Study
+    cfg = load_tune_config(_write(tmp_path, '[sampler]\nenqueue_shipped = false\nn_startup_trials = 20\n'
+                                            '[[param]]\nkey = "corrector:gains.c"\nlow = 0.01\nhigh = 0.2\n'
+                                            '[[param]]\nkey = "corrector:gains.c_walking"\nlow = 0.003\nhigh = 0.2\n'))
+
+    def run(journal, n):
+        with Study(journal, cfg, [0], log=lambda _msg: None) as st:
+            st.study.optimize(lambda t: st._objective(t, _FakeRunner(flat_ok=True)), n_trials=n)
+            return [tuple(sorted(t.params.items())) for t in st.study.get_trials(deepcopy=False)]
+
+    first = run(tmp_path / "a.journal", 2)
+    both = run(tmp_path / "a.journal", 2)               # resumed: two more
+    assert both[:2] == first and len(set(both)) == 4
+    assert run(tmp_path / "b.journal", 2) == first      # reproducible from the seed

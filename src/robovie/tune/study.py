@@ -202,6 +202,7 @@ class Study:
         sampler = optuna.samplers.TPESampler(seed=int(s["seed"]), n_startup_trials=int(s["n_startup_trials"]))
         self.study = optuna.create_study(study_name=STUDY_NAME, storage=self.storage, sampler=sampler,
                                          direction="maximize", load_if_exists=True)
+        held = len(self.study.get_trials(deepcopy=False))     # before this process queues any
         attrs = self.study.user_attrs
         if "fingerprint" not in attrs:
             self._new()
@@ -211,6 +212,12 @@ class Study:
                             f"overrides: fingerprint {attrs['fingerprint']}, now {self.fingerprint}): its trials "
                             f"are not comparable; use a new --study file")
         self._requeue_cut_off()
+        # The sampler's random start-up (and TPE's own draws) come from this seed. Seeded the same
+        # in every process, a resumed study drew the first run's points again (study s5 repeated
+        # trials 1-2 as 7-8); seeded by the trials it already holds, a study is still reproducible
+        # from its journal and a resume draws new points (a new study: the seed as given).
+        self.study.sampler = optuna.samplers.TPESampler(seed=int(s["seed"]) + held,
+                                                        n_startup_trials=int(s["n_startup_trials"]))
         self._current = None
 
     def _new(self) -> None:
