@@ -42,6 +42,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from speed import unpack_base     # bench/speed.py: the same git-archive unpacking of a tree
+
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 GOLDEN = REPO / "tests" / "golden"
@@ -168,17 +170,6 @@ def child(out_json: str, inputs: dict, reps: int) -> int:
 
 
 # -- parent ---------------------------------------------------------------------------------------
-def unpack(commit: str) -> Path:
-    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", commit], check=True,
-                         capture_output=True, text=True).stdout.strip()
-    d = Path(tempfile.gettempdir()) / f"robovie-replay-speed-{sha}"
-    if not (d / "src" / "robovie").exists():
-        d.mkdir(parents=True, exist_ok=True)
-        arch = subprocess.run(["git", "-C", str(REPO), "archive", sha, "src"], check=True, capture_output=True)
-        subprocess.run(["tar", "-x", "-C", str(d)], input=arch.stdout, check=True)
-    return d / "src"
-
-
 def run_child(src: Path | None, inputs: dict, reps: int) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(src if src is not None else REPO / "src") + os.pathsep + env.get("PYTHONPATH", "")
@@ -233,7 +224,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="robovie-replay-speed-"))
     up = Path(args.up) if args.up else up_recording(work / "up", args.up_seconds)
     inputs = {"walk": walk_recording(work / "walk.mcap"), "up": up, "awkward": awkward(up, work / "awkward.mcap")}
-    base_src = unpack(args.base)
+    base_src = unpack_base(args.base)
     base_sha = base_src.parent.name.rsplit("-", 1)[-1]
     base, now = [], []
     for r in range(args.rounds):

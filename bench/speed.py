@@ -338,10 +338,14 @@ def child(out_path: str) -> int:
 
 # -- parent: both trees, the report ----------------------------------------------------------
 def unpack_base(commit: str) -> Path:
-    d = Path(tempfile.gettempdir()) / f"robovie-speed-base-{commit}"
+    """``commit``'s src tree, unpacked once per commit (keyed by its hash, so a branch name
+    that has moved is not served an old tree); bench/replay_speed.py uses it too."""
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", commit], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    d = Path(tempfile.gettempdir()) / f"robovie-speed-base-{sha}"
     if not (d / "src" / "robovie").exists():
         d.mkdir(parents=True, exist_ok=True)
-        arch = subprocess.run(["git", "-C", str(REPO), "archive", commit, "src"], check=True, capture_output=True)
+        arch = subprocess.run(["git", "-C", str(REPO), "archive", sha, "src"], check=True, capture_output=True)
         subprocess.run(["tar", "-x", "-C", str(d)], input=arch.stdout, check=True)
     return d / "src"
 
