@@ -137,7 +137,17 @@ class _ChunkBuilder(ChunkBuilder):
         buf.write(data)
 
 
-class _Writer(Writer):
+class _StockWriter(Writer):
+    """mcap's Writer as it is, with :meth:`add_pair`."""
+
+    def add_pair(self, channel_a, data_a, channel_b, data_b, log_time, publish_time, sequence) -> None:
+        """``add_message(channel_a, ...)`` then ``add_message(channel_b, ...)`` with the same times
+        and sequence (a sample's JSON and msgpack records)."""
+        self.add_message(channel_a, log_time, data_a, publish_time, sequence)
+        self.add_message(channel_b, log_time, data_b, publish_time, sequence)
+
+
+class _Writer(_StockWriter):
     """mcap's Writer (chunked) with a cheaper :meth:`add_message`: the statistics and the
     chunk's bytes are those of the stock writer, byte for byte
     (tests/unit/test_recorder_fast_writer.py writes the same calls through both); chunks are
@@ -164,38 +174,6 @@ class _Writer(Writer):
         cb.add(channel_id, log_time, data, publish_time, sequence)
         if cb.record_writer._buffer.tell() > self._limit:
             self._Writer__finalize_chunk()
-
-    def add_pair(self, channel_a: int, data_a, channel_b: int, data_b, log_time: int, publish_time: int,
-                 sequence: int) -> None:
-        """``add_message(channel_a, ...)`` then ``add_message(channel_b, ...)`` with the same times
-        and sequence (a sample's JSON and msgpack records): the same bytes, the same chunk ends."""
-        st = self._stats
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        counts = st.channel_message_counts
-        counts[channel_a] += 1
-        counts[channel_b] += 1
-        st.message_count += 2
-        cb = self._cb
-        cb.add(channel_a, log_time, data_a, publish_time, sequence)
-        if cb.record_writer._buffer.tell() > self._limit:
-            self._Writer__finalize_chunk()
-        cb.add(channel_b, log_time, data_b, publish_time, sequence)
-        if cb.record_writer._buffer.tell() > self._limit:
-            self._Writer__finalize_chunk()
-
-
-class _StockWriter(Writer):
-    """mcap's Writer as it is, with :meth:`_Writer.add_pair` as its two add_message calls."""
-
-    def __init__(self, output, *, chunk_size: int, compression) -> None:
-        super().__init__(output, chunk_size=chunk_size, compression=compression)
-
-    def add_pair(self, channel_a, data_a, channel_b, data_b, log_time, publish_time, sequence) -> None:
-        self.add_message(channel_a, log_time, data_a, publish_time, sequence)
-        self.add_message(channel_b, log_time, data_b, publish_time, sequence)
 
 
 def _writer_class() -> type:
