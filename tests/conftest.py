@@ -115,7 +115,8 @@ LONG_FILES_S = {
     "tests/integration/test_security_acl.py": 25, "tests/integration/test_runtime_services.py": 21,
     "tests/unit/test_stages_loop.py": 19, "tests/integration/test_pipeline_launcher.py": 17,
     "tests/integration/test_recorder_service.py": 16, "tests/integration/test_fusion_sim.py": 15,
-    "tests/integration/test_shadow_mode.py": 15, "tests/integration/test_calibrate_servo.py": 12,
+    "tests/integration/test_shadow_mode.py": 15, "tests/unit/test_terms_physics.py": 14,
+    "tests/integration/test_calibrate_servo.py": 12,
     "tests/golden/test_golden_traces.py": 10,
 }
 
