@@ -80,6 +80,23 @@ def _job(args):
     return d
 
 
+KEPT_BEGIN, KEPT_END = "<!-- kept by bench/slopes/run.py: begin -->", "<!-- kept by bench/slopes/run.py: end -->"
+
+
+def kept_head(md: Path) -> list[str]:
+    """The hand-written block of an earlier ``<out>.md`` between KEPT_BEGIN and KEPT_END (the
+    targets table of bench/results/slopes.md and what it says about them), markers included,
+    so a re-run regenerates the measured table below it without losing it; [] if there is none."""
+    try:
+        text = md.read_text()
+    except OSError:
+        return []
+    a, b = text.find(KEPT_BEGIN), text.find(KEPT_END)
+    if a < 0 or b < a:
+        return []
+    return text[a:b + len(KEPT_END)].split("\n") + [""]
+
+
 class Search:
     """Bisection over integer levels for the 'half', then the '75 %', then the 'all'
     threshold; with ``grid`` (levels), those levels only."""
@@ -339,7 +356,7 @@ def write_outputs(args, cfg, run_cfg, searches, runs, cache, step, seeds, wall):
     Path(f"{out}.json").write_text(json.dumps(data, indent=1, default=float))
 
     modes = [m for m in ("off", "on", "oracle") if any(m in v for v in table.values())]
-    lines = ["# Slope benchmark (physics)", "",
+    lines = ["# Slope benchmark (physics)", "", *kept_head(Path(f"{out}.md")),
              f"Command: `{' '.join(['.venv/bin/python', 'bench/slopes/run.py'] + (sys.argv[1:]))}` "
              f"— {len(runs)} runs, {wall / 60:.1f} min on {cfg['run']['workers']} processes.", "",
              f"MuJoCo model `robovie.physics` (defaults.toml), the services' stages in the one event loop "

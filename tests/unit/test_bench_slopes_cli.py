@@ -105,3 +105,19 @@ def test_a_slope_grid_evaluates_only_its_slopes(bench):
     s = bench.Search("incline_uphill", "on", max_level=32, grid=[4, 8])    # a pass above a failure is not counted
     _drive(s, lambda k: {0: 1.0, 4: 0.25, 8: 1.0}[k])
     assert s.done == {"half": 0, "q75": 0, "all": 0}
+
+
+def test_a_rerun_keeps_the_hand_written_head_of_its_md(bench, tmp_path):
+    """slopes.md's targets table is written by hand between the kept markers: a re-run of the
+    bench writing the same <out>.md puts that block back above the regenerated table (and a
+    file without the markers, or none, gives nothing to keep)."""
+    md = tmp_path / "slopes.md"
+    assert bench.kept_head(md) == []
+    md.write_text("# old\n\nintro\n" + bench.KEPT_BEGIN + "\n| target | met |\n" + bench.KEPT_END + "\nold table\n")
+    head = bench.kept_head(md)
+    assert head[0] == bench.KEPT_BEGIN and head[-2] == bench.KEPT_END and "| target | met |" in head
+    assert "old table" not in "\n".join(head) and "intro" not in "\n".join(head)
+    md.write_text("# old\n" + bench.KEPT_END + "\n" + bench.KEPT_BEGIN + "\n")      # out of order: nothing
+    assert bench.kept_head(md) == []
+    shipped = bench.kept_head(Path(bench.__file__).resolve().parents[2] / "bench/results/slopes.md")
+    assert any("Against issue 19's targets" in line for line in shipped)
