@@ -7,7 +7,7 @@ import pytest
 from robovie.cli.main import main
 from robovie.physics.lockstep import run_lockstep
 
-KEYS = {"fell", "fall_cause", "progress_m", "sim_s", "wall_s", "rt_factor", "torso_pitch_mean_deg",
+KEYS = {"fell", "fall_cause", "progress_m", "sim_s", "wall_s", "rt_factor", "build_s", "loop_rt_factor", "torso_pitch_mean_deg",
         "torso_pitch_max_deg", "torso_roll_mean_deg", "torso_roll_max_deg"}
 
 
@@ -28,6 +28,9 @@ def test_physics_json_summary_is_the_lockstep_run(capsys):
         assert d[k] == s[k], k                      # deterministic per seed: the same run
     assert d["sim_s"] == pytest.approx(4.0 + 0.5 + 1.0)   # stand + blend (config/sim.toml) + walk
     assert d["rt_factor"] == pytest.approx(d["sim_s"] / d["wall_s"])
+    assert 0.0 < d["build_s"] < d["wall_s"]           # the start, then the loop
+    assert d["loop_rt_factor"] == pytest.approx(d["sim_s"] / (d["wall_s"] - d["build_s"]))
+    assert d["loop_rt_factor"] > d["rt_factor"]
     assert d["fell"] is False and d["fall_cause"] is None and d["progress_m"] > 0.0
 
 

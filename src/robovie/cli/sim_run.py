@@ -89,7 +89,8 @@ def run(args) -> int:
           + f"; progress {_fmt(d['progress_m'], ' m')}; torso pitch mean {_fmt(d['torso_pitch_mean_deg'], '°')}"
           f" max {_fmt(d['torso_pitch_max_deg'], '°')}, roll mean {_fmt(d['torso_roll_mean_deg'], '°')}"
           f" max {_fmt(d['torso_roll_max_deg'], '°')}; {d['sim_s']:.1f} s simulated in {d['wall_s']:.2f} s"
-          f" ({d['rt_factor']:.1f}× real time); robot {_robot_line(d['robot'])}")
+          f" ({d['rt_factor']:.1f}× real time; {d['build_s']:.2f} s of it the start, the loop"
+          f" {d['loop_rt_factor']:.1f}×); robot {_robot_line(d['robot'])}")
     return 0
 
 

@@ -79,13 +79,19 @@ class RunSummary:
 
     def sim_run_summary(self) -> dict:
         """``robovie sim-run``'s one summary (issue 18): ``rt_factor`` = simulated seconds
-        (stand, blend and walk) per wall second, the board's and the stages' build included."""
+        (stand, blend and walk) per wall second, the board's and the stages' build included;
+        ``build_s`` = that build (the process's first run also loads the compiled kernels
+        here), ``loop_rt_factor`` = simulated seconds per wall second of the loop alone, what a
+        sweep of many runs in one process gets."""
         sim_s = float(self.extra.get("sim_s", math.nan))
+        build_s = float(self.extra.get("build_s", 0.0))
+        loop_s = self.wall_s - build_s
         return {"sim": self.body, "scenario": self.scenario, "seed": self.seed, "corrections": self.corrections,
                 "fell": self.fell, "fall_cause": self.fall_cause(), "fall_t_s": self.fall_t_s,
                 "progress_m": None if math.isnan(self.progress_m) else self.progress_m,
                 "sim_s": sim_s, "wall_s": self.wall_s,
                 "rt_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
+                "build_s": build_s, "loop_rt_factor": sim_s / loop_s if loop_s > 0 else math.inf,
                 "cpu_s": self.cpu_s,
                 "torso_pitch_mean_deg": self.torso_pitch_mean_deg, "torso_pitch_max_deg": self.torso_pitch_max_deg,
                 "torso_roll_mean_deg": self.torso_roll_mean_deg, "torso_roll_max_deg": self.torso_roll_max_deg,
@@ -145,6 +151,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     p.taps.extend(taps)
     p.every(1.0 / corrector.tick_hz, m.tick)
     t_end = p.t0_s + motion.walk_start_s + float(duration_s)
+    built_s = _time.perf_counter() - wall0    # the start: kernels loaded, MuJoCo model built, stages made
     p.run_until(t_end)
 
     tr = body.truth()
@@ -172,6 +179,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     summary.wall_s = _time.perf_counter() - wall0
     summary.cpu_s = _time.process_time() - cpu0
     summary.extra["sim_s"] = p.now() - p.t0_s
+    summary.extra["build_s"] = built_s
     summary.extra["dropped"] = dict(p.dropped)
     if plan is not None:
         summary.extra["stalls"] = {"pauses": sum(1 for a, _b in plan.windows if a < p.now()), "deferred": dict(p.stalled)}
