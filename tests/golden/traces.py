@@ -115,6 +115,7 @@ def physics_walk() -> dict:
     d = s.as_dict()
     d.pop("wall_s")
     d.pop("cpu_s")
+    d.pop("build_s")
     d.pop("robot")          # the report of which robot (issue 19), not computed: the spread's draw is in the run
     d["extra"] = {k: v for k, v in d["extra"].items() if k != "trace"}
     return {"messages": log, "summary": d}

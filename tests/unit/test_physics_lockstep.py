@@ -21,6 +21,7 @@ def test_lockstep_is_deterministic_per_seed():
     for d in (a, b, c):
         d.pop("wall_s")
         d.pop("cpu_s")
+        d.pop("build_s")
     assert a == b
     assert a != c
     assert a["max_offset_deg"] > 0.5    # the corrector ran and its offsets went through the board

@@ -203,6 +203,7 @@ def _run(seed, robot, **kw):
                      blend_s=0.3, **kw).as_dict()
     s.pop("wall_s")
     s.pop("cpu_s")
+    s.pop("build_s")
     return s
 
 

@@ -56,6 +56,7 @@ class RunSummary:
                                                 # (robovie.physics.randomisation.robot_report)
     wall_s: float = 0.0
     cpu_s: float = 0.0             # this process's CPU time over the run (a loaded machine's wall time is longer)
+    build_s: float = 0.0           # the start within wall_s: kernels loaded, the MuJoCo model and the stages built
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -84,7 +85,7 @@ class RunSummary:
         here), ``loop_rt_factor`` = simulated seconds per wall second of the loop alone, what a
         sweep of many runs in one process gets."""
         sim_s = float(self.extra.get("sim_s", math.nan))
-        build_s = float(self.extra.get("build_s", 0.0))
+        build_s = self.build_s
         loop_s = self.wall_s - build_s
         return {"sim": self.body, "scenario": self.scenario, "seed": self.seed, "corrections": self.corrections,
                 "fell": self.fell, "fall_cause": self.fall_cause(), "fall_t_s": self.fall_t_s,
@@ -179,7 +180,7 @@ def run_lockstep(scenario="flat", seed: int = 0, *, slope_deg: float | None = No
     summary.wall_s = _time.perf_counter() - wall0
     summary.cpu_s = _time.process_time() - cpu0
     summary.extra["sim_s"] = p.now() - p.t0_s
-    summary.extra["build_s"] = built_s
+    summary.build_s = built_s
     summary.extra["dropped"] = dict(p.dropped)
     if plan is not None:
         summary.extra["stalls"] = {"pauses": sum(1 for a, _b in plan.windows if a < p.now()), "deferred": dict(p.stalled)}
