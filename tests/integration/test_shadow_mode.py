@@ -47,6 +47,7 @@ def test_shadow_writes_zero_and_arming_brings_the_offsets_in(procs, probe, tmp_p
                             "--scenario", "fixed:pitch_deg=5", "--sim-set", "sim.stand_s=1.0",
                             "--without", "recorder", "--status-every", "1"])
     probe.listen(bus.OFFSETS)
+    probe.listen(bus.BRIDGE_ARMING)
     wait_for(lambda: (probe.status("usb-bridge", 0.5) or {}).get("state") == "running", 40, 0.2, "the bridge running")
 
     # shadow: the corrector's offsets grow on the bus, the board keeps zeros
@@ -54,6 +55,14 @@ def test_shadow_writes_zero_and_arming_brings_the_offsets_in(procs, probe, tmp_p
         off = bus_offsets(probe)
         return off if off and max(abs(v) for v in off.values()) > 1.0 else None
     off = wait_for(big_offsets, 40, 0.2, "offsets above 1° on the bus (5° plane)")
+    # what the bridge writes of them is on the bus, and the slope estimate stays on the plane: its
+    # FK reads the legs the board drives, not offsets the board never received (it wound up to
+    # 35° on a 5° plane in 10 s when it took the corrector's offsets as in force)
+    arming = probe.collect(bus.BRIDGE_ARMING, 1, timeout=5)[-1]
+    assert arming["gain_to"] == 0.0 and arming["max_offset_deg"] == LIMIT_DEG
+    slopes = [m for m in probe.collect(bus.SLOPE, 400, timeout=20) if m["ready"]]   # 2 s at 200 Hz
+    assert slopes and all(abs(abs(m["slope_pitch_deg"]) - 5.0) < 1.5 for m in slopes), \
+        [round(m["slope_pitch_deg"], 2) for m in slopes[::40]]
     for _ in range(3):
         assert set(board_offsets(probe).values()) == {0}
     st = probe.status("usb-bridge")["extra"]

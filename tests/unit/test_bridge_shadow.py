@@ -109,3 +109,60 @@ def test_bad_shadow_config_is_refused(bad):
     with pytest.raises(ConfigError) as e:
         BridgeStage.check_config(service_config("usb-bridge", [bad]))
     assert bad.split("=")[0] in str(e.value)
+
+
+# -- robovie/bridge/arming: what the bridge writes of the offsets, for the slope estimator ------
+def run_ticks(stage, clock, seconds: float, offsets: dict | None = None, dt: float = 0.005) -> list:
+    """As run_for, through the stage protocol's tick: every robovie/bridge/arming it returns."""
+    from robovie import bus
+    out, n = [], round(seconds / dt)
+    for k in range(n):
+        clock.advance(dt)
+        if offsets is not None and k % 4 == 0:
+            stage.on_offsets({"t": clock.now_s(), "offsets_deg": offsets})
+        out += [m for key, m in stage.tick(clock.now_s()) if key == bus.BRIDGE_ARMING]
+    return out
+
+
+def test_a_bridge_that_writes_the_offsets_whole_publishes_no_arming_state():
+    stage, board, model, clock = rig()
+    assert run_ticks(stage, clock, 3.0, {JOINT: 2.0}) == []
+
+
+def test_shadow_mode_publishes_its_state_repeatedly_and_each_change_of_it():
+    """Shadow: at the first tick and every arming_every_s; arm: at once, the ramp's ends in the
+    bridge's clock; the ramp's end: once more (gain 1, no limit), then nothing."""
+    from robovie import bus
+    stage, board, model, clock = rig("bridge.shadow=true", "bridge.arming_every_s=0.5", "bridge.arm_ramp_s=0.4")
+    first = run_ticks(stage, clock, 1.2, {JOINT: 2.0})
+    assert len(first) == 3 and [m["gain_to"] for m in first] == [0.0] * 3
+    assert first[1]["t"] - first[0]["t"] == pytest.approx(0.5, abs=0.006)    # the next 5 ms tick
+    for m in first:
+        bus.encode(bus.BRIDGE_ARMING, {**m, "seq": 0})        # what the bus contract takes
+        assert bus.arming_gain(m, m["t"]) == 0.0
+    t_arm = clock.now_s()
+    stage.arm()
+    during = run_ticks(stage, clock, 0.2, {JOINT: 2.0})
+    assert len(during) == 1
+    m = during[0]
+    assert (m["gain_from"], m["gain_to"]) == (0.0, 1.0)
+    assert m["ramp_start_t"] == pytest.approx(t_arm) and m["ramp_end_t"] == pytest.approx(t_arm + 0.4)
+    assert bus.arming_gain(m, t_arm + 0.1) == pytest.approx(0.25) and bus.arming_gain(m, t_arm + 1.0) == 1.0
+    after = run_ticks(stage, clock, 2.0, {JOINT: 2.0})
+    assert len(after) == 1 and bus.arming_gain(after[0], 0.0) == 1.0 and after[0]["max_offset_deg"] == 0.0
+
+
+def test_a_first_run_limit_is_published_with_the_state():
+    stage, board, model, clock = rig("bridge.max_offset_deg=1.5")
+    msgs = run_ticks(stage, clock, 1.1, {JOINT: 4.0})
+    assert len(msgs) == 2 and msgs[0]["max_offset_deg"] == 1.5 and bus_gain(msgs[0]) == 1.0
+
+
+def bus_gain(m):
+    from robovie import bus
+    return bus.arming_gain(m, m["t"])
+
+
+def test_arming_every_s_must_be_positive():
+    with pytest.raises(ConfigError, match="arming_every_s"):
+        rig("bridge.arming_every_s=0")

@@ -164,7 +164,9 @@ def valid_payload(key: str, seq=0, t=1000.0) -> bytes:
             bus.VGYRO: dict(quat_wxyz=[0.0, 1.0, 0.0, 0.0], std_rad=0.01, source="cam"),
             bus.SIM_TRUTH: dict(torso_quat_wxyz=[1.0, 0, 0, 0], torso_roll_deg=0.0, torso_pitch_deg=0.0,
                                 plane_pitch_deg=0.0, plane_roll_deg=0.0, joints_deg={"left_knee": 3.0},
-                                pose_index=-1, fallen=False)}
+                                pose_index=-1, fallen=False),
+            bus.BRIDGE_ARMING: dict(gain_from=0.0, gain_to=1.0, ramp_start_t=999.5, ramp_end_t=1000.0,
+                                    max_offset_deg=3.0)}
     body = base.get(key, dict(kind="fall", detail="x"))
     return bus.encode(key, dict(seq=seq, t=t, **body))
 

@@ -95,6 +95,49 @@ def test_offsets_history_restarts_when_the_corrector_clock_goes_back():
     assert s.offsets_in_force(50.1, 50.1)["left_knee"] == 3.0
 
 
+def test_offsets_in_force_are_what_the_bridge_writes_of_them():
+    """robovie/bridge/arming: shadow mode writes none of the corrector's offsets, a ramp a
+    share of each, the first-run limit clamps each; a state not repeated for arming_max_age_s
+    is forgotten (the bridge writes them whole again, which it does not announce)."""
+    from robovie import bus
+    s = _slope_stage(0.0)
+    for k in range(5):
+        s.on_offsets({"t": 100.0 + 0.02 * k, "offsets_deg": {"left_knee": 4.0, "right_ankle_roll": -2.0}})
+    assert s.offsets_in_force(100.08, 100.08) == {"left_knee": 4.0, "right_ankle_roll": -2.0}
+    shadow = dict(t=100.0, gain_from=0.0, gain_to=0.0, ramp_start_t=0.0, ramp_end_t=0.0, max_offset_deg=0.0)
+    s.on(bus.BRIDGE_ARMING, shadow, 100.0)
+    assert s.offsets_in_force(100.08, 100.08) == {"left_knee": 0.0, "right_ankle_roll": 0.0}
+    assert s.status()["offsets_written_share"] == 0.0
+    ramp = dict(t=100.08, gain_from=0.0, gain_to=1.0, ramp_start_t=100.0, ramp_end_t=100.4, max_offset_deg=3.0)
+    s.on(bus.BRIDGE_ARMING, ramp, 100.08)
+    got = s.offsets_in_force(100.1, 100.1)              # a quarter of the way, each clamped to ±3° first
+    assert got["left_knee"] == pytest.approx(0.25 * 3.0) and got["right_ankle_roll"] == pytest.approx(0.25 * -2.0)
+    assert s.offsets_in_force(100.5, 100.5) == {"left_knee": 3.0, "right_ankle_roll": -2.0}
+    gone = 100.08 + s.cfg["arming_max_age_s"] + 0.01
+    s.on_offsets({"t": gone, "offsets_deg": {"left_knee": 4.0}})
+    assert s.offsets_in_force(gone, gone) == {"left_knee": 4.0} and s.arming is None
+
+
+def test_shadow_mode_does_not_wind_the_slope_estimate_up():
+    """The bridge in shadow mode writes no offsets; the corrector still publishes them. On a
+    5° uphill (kinematic body, the services' stages in the one event loop) the estimate used
+    to follow the published offsets through the FK: −35° after 10 s, the corrector's ankle
+    offsets 21°. With what the bridge writes in force it stays on the plane, and the corrector
+    publishes what it would write armed."""
+    from robovie.physics.lockstep import run_lockstep
+
+    def run(shadow):
+        s = run_lockstep("incline_uphill", 0, slope_deg=5.0, duration_s=6.0, body="kinematic", trace=True,
+                         overrides=[f"usb-bridge:bridge.shadow={shadow}"])
+        rows = [r for r in s.extra["trace"] if r["t"] > 2.0 and r["est_pitch_deg"] == r["est_pitch_deg"]]
+        return rows
+    armed, shadow = run("false"), run("true")
+    assert max(abs(r["est_pitch_deg"] + 5.0) for r in shadow) < 1.0
+    assert max(abs(a["offsets"].get("left_ankle_pitch", 0.0) - b["offsets"].get("left_ankle_pitch", 0.0))
+               for a, b in zip(armed, shadow)) < 1.0
+    assert max(abs(r["offsets"].get("left_ankle_pitch", 0.0)) for r in shadow) > 3.0   # it still corrects
+
+
 def _walking_turn_fusion_error(keep_tilt_rate: bool, walking_leak_tau_s: float | None = 0.0) -> float:
     """Walking on 10° (every quirk on), the corrector switched on after 8 s turns the torso
     upright over ~3 s: fusion's largest 1 s mean pitch error during that turn.

@@ -49,6 +49,7 @@ SLOPE = "robovie/slope"
 OFFSETS = "robovie/offsets"
 VGYRO = "robovie/vgyro"
 SIM_TRUTH = "robovie/sim/truth"
+BRIDGE_ARMING = "robovie/bridge/arming"   # the share of robovie/offsets the bridge writes (shadow mode)
 EVENTS = "robovie/events"  # robovie/events/<service>: falls, resets, mode changes
 
 # Control keys: chunks starting with '@' are matched only verbatim, so robovie/** never
@@ -544,6 +545,19 @@ SCHEMAS: dict[str, Schema] = {s.key: s for s in (
        Field("reason", "str", "why inactive or limited ('' when active)", max_len=200),
        Field("orient_t", "float", "time of the orientation used, s", lo=0.0, hi=1e11,
              optional=True)),
+    _s(BRIDGE_ARMING, "robovie.BridgeArming",
+       "What the usb-bridge writes of robovie/offsets (issue 21's shadow mode and first-run "
+       "limit): each offset clamped to ±max_offset_deg (0: no limit), times a gain that goes "
+       "linearly from gain_from at ramp_start_t to gain_to at ramp_end_t (the bridge's clock). "
+       "Published on every change and every bridge.arming_every_s while the bridge writes "
+       "anything but the offsets as they are; never when it does (no message = all of them). "
+       "t = the bridge's time of this state.",
+       Field("gain_from", "float", "share written before the ramp", lo=0.0, hi=1.0),
+       Field("gain_to", "float", "share written after the ramp", lo=0.0, hi=1.0),
+       Field("ramp_start_t", "float", "the ramp's start, s", lo=0.0, hi=1e11),
+       Field("ramp_end_t", "float", "the ramp's end, s (= its start: no ramp)", lo=0.0, hi=1e11),
+       Field("max_offset_deg", "float", "first-run limit on every offset, deg (0: none)", lo=0.0,
+             hi=180.0)),
     _s(VGYRO, "robovie.VisualGyro",
        "Absolute torso orientation from a camera (SPEC §1, future work), < 20 Hz. "
        "t = capture time (not arrival time).",
@@ -570,6 +584,18 @@ EVENT_SCHEMA = _s(EVENTS, "robovie.Event", "Something a service reports once: a 
                   "reset, a mode change. Published on robovie/events/<service>.",
                   Field("kind", "str", "event kind", max_len=40),
                   Field("detail", "str", "human-readable detail", max_len=400))
+
+
+def arming_gain(msg: dict | None, t: float) -> float:
+    """The share of an offset a robovie/bridge/arming state writes at time ``t`` (1 without one)."""
+    if msg is None:
+        return 1.0
+    a, b = msg["ramp_start_t"], msg["ramp_end_t"]
+    if t >= b:
+        return msg["gain_to"]
+    if t <= a:
+        return msg["gain_from"]
+    return msg["gain_from"] + (msg["gain_to"] - msg["gain_from"]) * (t - a) / (b - a)
 
 
 def schema_for(key: str) -> Schema:

@@ -1,11 +1,11 @@
 """Offline pipeline: re-run the pipeline's stages over a recording, faster than real time.
 
-:func:`replay_pipeline` reads ``robovie/imu/raw`` (and ``robovie/sim/truth`` if present)
-in recorded order and injects every sample, at its recorded source time, into the one
+:func:`replay_pipeline` reads ``robovie/imu/raw`` (and ``robovie/sim/truth`` and the bridge's
+``robovie/bridge/arming``, what it wrote of the offsets in shadow mode, if present) in recorded order and injects every sample, at its recorded source time, into the one
 stage event loop (:class:`robovie.stages.pipeline.Pipeline`, built by the caller: for
 ``robovie replay-pipeline`` fusion → slope-estimator → corrector with the services'
 configs, bus hops and the corrector's own tick on the recording's clock). It writes a new
-recording with the original raw/truth samples (exact bytes, original times) plus every
+recording with the original raw/truth/arming samples (exact bytes, original times) plus every
 message the stages published. Orientation/slope/offsets already in the input are *not*
 copied: the output holds only what the stages computed now.
 
@@ -34,7 +34,7 @@ from . import layout as L
 from .reader import ReadReport, iter_messages
 from .writer import McapRecorder
 
-INPUT_KEYS = (bus.IMU_RAW, bus.SIM_TRUTH)
+INPUT_KEYS = (bus.IMU_RAW, bus.SIM_TRUTH, bus.BRIDGE_ARMING)
 
 
 def replay_pipeline(in_path, out_path, make_pipeline: Callable[..., object], *,

@@ -34,10 +34,13 @@ def make_backend(usb_cfg: dict):
     return None  # pyusb's default (libusb) backend: the real robot
 
 
+ARMING_ALL = (1.0, 1.0, None, 0.0)   # gain 1, no ramp, no first-run limit: the offsets as they are
+
+
 class BridgeStage:
     name = "usb-bridge"
     inputs = (bus.OFFSETS,)
-    outputs = (bus.IMU_RAW,)
+    outputs = (bus.IMU_RAW, bus.BRIDGE_ARMING)
     shutdown_note = "offsets zeroed"
 
     def __init__(self, cfg: dict, model=None, backend=None, clock=None):
@@ -73,6 +76,10 @@ class BridgeStage:
         self._gain_from = self._gain_to = 0.0 if b["shadow"] else 1.0
         self._gain_t0: float | None = None
         self.counters.update(arms=0, disarms=0, offsets_limited=0)
+        # robovie/bridge/arming last published: (gain_from, gain_to, ramp start, limit), and when;
+        # "all of the offsets as they are" is never published (no message means that)
+        self._arming_sent: tuple = ARMING_ALL
+        self._arming_sent_t = -math.inf
 
     @staticmethod
     def check_config(cfg: dict) -> None:
@@ -81,8 +88,10 @@ class BridgeStage:
         b = cfg["bridge"]
         if not b["arm_ramp_s"] > 0:
             raise ConfigError("bridge.arm_ramp_s", "must be > 0")
-        if not b["max_offset_deg"] >= 0:
-            raise ConfigError("bridge.max_offset_deg", "must be >= 0 (0: only the joint limits)")
+        if not 0 <= b["max_offset_deg"] <= 180:
+            raise ConfigError("bridge.max_offset_deg", "must be in [0, 180] (0: only the joint limits)")
+        if not b["arming_every_s"] > 0:
+            raise ConfigError("bridge.arming_every_s", "must be > 0")
 
     # -- shadow mode: arm / disarm, the gain, the first-run limit ----------------------------
     def gain(self, now: float | None = None) -> float:
@@ -147,6 +156,22 @@ class BridgeStage:
         if self._decay_start is None and self.last_offsets_deg:
             self._submit(self.last_offsets_deg, now)
 
+    def arming_outputs(self, now: float) -> list:
+        """robovie/bridge/arming when what is written of the offsets changed, and every
+        ``arming_every_s`` while it is not all of them as they are (shadow, a ramp, the
+        first-run limit): the slope estimator's FK must read what the legs really have, or in
+        shadow mode its estimate winds up by the offsets the corrector publishes and the board
+        never receives (a 5° plane read as 35°)."""
+        state = (self._gain_from, self._gain_to, self._gain_t0, float(self.cfg["max_offset_deg"]))
+        if state == self._arming_sent and (state == ARMING_ALL
+                                           or now - self._arming_sent_t < self.cfg["arming_every_s"]):
+            return []
+        self._arming_sent, self._arming_sent_t = state, now
+        g0, g1, t0, limit = state
+        ramp = (0.0, 0.0) if t0 is None else (t0, t0 + float(self.cfg["arm_ramp_s"]))
+        return [(bus.BRIDGE_ARMING, dict(t=now, gain_from=g0, gain_to=g1, ramp_start_t=ramp[0],
+                                         ramp_end_t=ramp[1], max_offset_deg=limit))]
+
     def commands(self) -> dict:
         """Run-time commands (robovie/@cmd/usb-bridge/<name>): handler(request dict) -> reply dict."""
         return {"arm": lambda _req: self.arm(), "disarm": lambda _req: self.disarm()}
@@ -186,7 +211,10 @@ class BridgeStage:
 
     def tick(self, now: float) -> list:
         msg = self.cycle()
-        return [] if msg is None else [(bus.IMU_RAW, msg)]
+        outs = self.arming_outputs(self.clock())
+        if msg is not None:
+            outs.append((bus.IMU_RAW, msg))
+        return outs
 
     def state(self):
         if self.connected:

@@ -8,6 +8,12 @@ using a newer message reads a move that has not happened yet as a change of slop
 the newest offsets are older than ``offsets_in_force_s`` the bridge's watchdog has taken
 them back to zero, and before any arrive none were applied (the bridge starts from zero),
 so ``{}`` is in force then.
+
+And only what the bridge writes of them is (robovie/bridge/arming): in shadow mode nothing,
+while arming a ramped share, with a first-run limit each one clamped. Taking the corrector's
+offsets as in force there winds the estimate up: the FK turns the feet by offsets the board
+never received, the estimate moves by them, the corrector follows it (a 5° plane read as 35°
+in 10 s), and arming would then write those offsets.
 """
 from __future__ import annotations
 
@@ -27,7 +33,7 @@ VAR_CAP_DEG2 = 1e6  # the bus's range for an unknown variance
 
 class SlopeStage:
     name = "slope-estimator"
-    inputs = (bus.ORIENT, bus.IMU_RAW, bus.OFFSETS)
+    inputs = (bus.ORIENT, bus.IMU_RAW, bus.OFFSETS, bus.BRIDGE_ARMING)
     outputs = (bus.SLOPE, bus.event_key("slope-estimator"))
     tick_hz = None
 
@@ -43,6 +49,7 @@ class SlopeStage:
         self.offsets_delay_s = float(s.get("offsets_delay_s", 0.0))
         self._hist: collections.deque = collections.deque(maxlen=64)   # (t, offsets), t increasing
         self._hist_t: collections.deque = collections.deque(maxlen=64)  # its times, for the bisect
+        self.arming: dict | None = None       # the bridge's latest robovie/bridge/arming (None: writes all)
         self.last = None
         self.was_ready = False
 
@@ -52,6 +59,8 @@ class SlopeStage:
             self.on_raw(msg)
         elif key == bus.OFFSETS:
             self.on_offsets(msg)
+        elif key == bus.BRIDGE_ARMING:
+            self.arming = msg
         elif key == bus.ORIENT:
             out = self.on_orient(msg, now)
             if out is None:
@@ -97,8 +106,17 @@ class SlopeStage:
         if i == 0:
             # nothing that old kept: the oldest known (or none yet applied if the first
             # offsets message is newer than the sample)
-            return {} if len(self._hist) < self._hist.maxlen else self._hist[0][1]
-        return self._hist[i - 1][1]
+            off = {} if len(self._hist) < self._hist.maxlen else self._hist[0][1]
+        else:
+            off = self._hist[i - 1][1]
+        a = self.arming
+        if a is None or not off:
+            return off
+        if now - a["t"] > self.cfg["arming_max_age_s"]:
+            self.arming = None                 # not repeated: the bridge writes them whole again
+            return off
+        g, m = bus.arming_gain(a, t), a["max_offset_deg"]   # the bridge: limit, then the gain
+        return {n: g * (max(-m, min(m, v)) if m > 0 else v) for n, v in off.items()}
 
     def on_orient(self, msg: dict, now: float) -> dict | None:
         """The robovie/slope message for this orientation (None while fusion initialises)."""
@@ -131,7 +149,9 @@ class SlopeStage:
                 "init_count": self.estimator.init.count,
                 "reason": "" if e is None else e.reason,
                 "pose": None if self.pose.pose_index is None else self.pose.pose_index,
-                "offsets_known": self.offsets_t is not None}
+                "offsets_known": self.offsets_t is not None,
+                "offsets_written_share": None if self.arming is None else round(
+                    bus.arming_gain(self.arming, self.arming["t"]), 3)}
 
 
 def slope_estimate_view(msg: dict) -> SimpleNamespace:
