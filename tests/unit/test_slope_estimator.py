@@ -128,6 +128,27 @@ def test_auto_mode_walking_when_pose_index_changes_and_noise_switches():
     assert est.kf.R[0, 0] == est.cfg["standing"]["r_deg2"]
 
 
+@pytest.mark.parametrize("first", [False, True])
+def test_walking_from_the_walks_first_pose(first):
+    """mode.walking_from_first_pose: the first walk pose seen after none (status 0, the walk not
+    started) is walking at once; without it walking starts at the first change of pose, so the
+    first pose went through the standing filter. A walk that stops (no pose) and starts again at
+    the pose it stopped on is walking again at once too."""
+    est = make(mode={"walking_from_first_pose": first})
+    _, t = feed_rest(est)
+    e = est.update(t, q_of(2, -3), now_s=t, pose=None, offsets_deg={})
+    assert e.mode == "standing"
+    e = est.update(t + 0.005, q_of(2, -3), now_s=t + 0.005, pose=(0, 0.0), offsets_deg={})
+    assert e.mode == ("walking" if first else "standing")
+    e = est.update(t + 0.01, q_of(2, -3), now_s=t + 0.01, pose=(1, 0.0), offsets_deg={})
+    assert e.mode == "walking"
+    t2 = t + 0.02 + est.cfg["mode"]["walking_hold_s"]
+    e = est.update(t2, q_of(2, -3), now_s=t2, pose=None, offsets_deg={})     # stopped
+    assert e.mode == "standing"
+    e = est.update(t2 + 0.005, q_of(2, -3), now_s=t2 + 0.005, pose=(1, 0.0), offsets_deg={})
+    assert e.mode == ("walking" if first else "standing")
+
+
 def test_walking_sway_averages_to_the_slope():
     est = make(mode={"mode": "walking"})
     _, t = feed_rest(est, roll=0.0, pitch=4.0)

@@ -149,7 +149,8 @@ class SlopeEstimator:
                             self._hold_s, q_st, r_st, q_wk, r_wk, 1.0 if self.cycle is not None else 0.0,
                             float(self.init.samples), float(self._npose), self._period,
                             1.0 if walk is not None else 0.0, 1.0 if standing_pose_deg is not None else 0.0,
-                            float(len(self._walk_names))])
+                            float(len(self._walk_names)),
+                            1.0 if self.cfg["mode"].get("walking_from_first_pose", False) else 0.0])
         self._CH = np.zeros((5, 12))
         self._J = np.zeros(len(self.joint_names))
         self._LEG = np.zeros(10)

@@ -53,8 +53,8 @@ S_SIZE = E_CY + CY_SIZE
 
 # EP: parameters
 (P_MODE_CFG, P_MAX_AGE, P_READY_TIMEOUT, P_HOLD, P_Q_STANDING, P_R_STANDING, P_Q_WALKING, P_R_WALKING,
- P_HAS_CYCLE, P_INIT_SAMPLES, P_NPOSE, P_PERIOD, P_HAS_WALK, P_HAS_STAND, P_NW) = range(15)
-EP_SIZE = 15
+ P_HAS_CYCLE, P_INIT_SAMPLES, P_NPOSE, P_PERIOD, P_HAS_WALK, P_HAS_STAND, P_NW, P_FIRST_POSE) = range(16)
+EP_SIZE = 16
 MODE_CFG = ("auto", "standing", "walking")
 
 # OUT: this sample's result
@@ -103,10 +103,13 @@ def cycle_add(C, o, RING, t_s, z0, z1):
 
 @njit(numba.void(_A1, _A1, _F8, _B, _F8))
 def _update_mode(S, EP, t_s, has_pose, pidx):
+    first = EP[P_FIRST_POSE] != 0.0
     if has_pose:
-        if S[E_HAS_PIDX] != 0.0 and pidx != S[E_PIDX]:
+        if (S[E_HAS_PIDX] != 0.0 and pidx != S[E_PIDX]) or (first and S[E_HAS_PIDX] == 0.0):
             S[E_HAS_PCH], S[E_PCH_T] = 1.0, t_s   # a changing pose index = walking
         S[E_HAS_PIDX], S[E_PIDX] = 1.0, pidx
+    elif first:
+        S[E_HAS_PIDX] = 0.0        # no walk pose (status 0, not started): the next one seen starts a walk
     cfg = EP[P_MODE_CFG]
     if cfg == 1.0:
         mode = 0.0
