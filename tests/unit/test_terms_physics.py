@@ -141,3 +141,29 @@ def test_physics_gait_slow_acts_only_once_the_torso_tips_back_past_its_dead_band
     first = past[0]
     assert all(diff(r1, r0, i) == 0.0 for i in range(max(first - 1, 0)))   # one tick: the trace's orientation
     assert max(diff(r1, r0, i) for i in range(first, n)) > 0.2
+
+
+# -- the slope estimator walking from the walk's first pose (slope-estimator:mode.walking_from_first_pose)
+@pytest.mark.parametrize("first", [False, True])
+def test_physics_walking_from_the_first_pose_switches_the_slope_filter_at_the_walks_start(first):
+    """The board's status is 0 until the walk plays its first pose. With the key the slope
+    estimate is in walking mode from that first pose; without it (shipped, the thesis' auto mode)
+    only from the second, one pose (0.125 s) later."""
+    from robovie import bus
+    from robovie.physics.lockstep import run_lockstep
+    log = []
+
+    def tap(t, key, msg, payload):
+        if key == bus.IMU_RAW:
+            log.append((t, "status", msg["pose_status"]))
+        elif key == bus.SLOPE:
+            log.append((t, "mode", msg["mode"]))
+    run_lockstep("incline_downhill", 0, slope_deg=6.0, robot="randomised", stand_s=2.0, duration_s=0.4,
+                 taps=(tap,), overrides=[f"slope-estimator:mode.walking_from_first_pose={str(first).lower()}"])
+    status = [(t, v) for t, kind, v in log if kind == "status"]
+    walking = [t for t, kind, v in log if kind == "mode" and v == "walking"]
+    first_t, first_pose = next((t, v) for t, v in status if v != 0)
+    second_t = next(t for t, v in status if t > first_t and v not in (0, first_pose))
+    assert walking and second_t - first_t > 0.1
+    start = first_t if first else second_t
+    assert start <= walking[0] < start + 0.02          # the next orientations, a bus hop later
