@@ -1,8 +1,9 @@
 """Offline pipeline: re-run the pipeline's stages over a recording, faster than real time.
 
 :func:`replay_pipeline` reads ``robovie/imu/raw`` (and ``robovie/sim/truth`` and the bridge's
-``robovie/bridge/arming``, what it wrote of the offsets in shadow mode, if present) in recorded order and injects every sample, at its recorded source time, into the one
-stage event loop (:class:`robovie.stages.pipeline.Pipeline`, built by the caller: for
+``robovie/bridge/arming``, what it wrote of the offsets in shadow mode, if present) in
+recorded order and injects every sample, at its recorded source time, into the one stage
+event loop (:class:`robovie.stages.pipeline.Pipeline`, built by the caller: for
 ``robovie replay-pipeline`` fusion → slope-estimator → corrector with the services'
 configs, bus hops and the corrector's own tick on the recording's clock). It writes a new
 recording with the original raw/truth/arming samples (exact bytes, original times) plus every
