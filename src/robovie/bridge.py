@@ -220,14 +220,17 @@ class OffsetWriter:
 
     def to_units(self, name: str, offset_deg: float) -> int:
         """Clamped servo units of an offset (deg) on joint ``name``; counts clamps."""
-        if name not in self.model.joints:
+        return self._units(self.model.joints.get(name), name, offset_deg)
+
+    def _units(self, joint, name: str, offset_deg: float) -> int:
+        if joint is None:
             raise ValueError(f"unknown joint {name!r}")
         if not isinstance(offset_deg, (int, float)) or not math.isfinite(offset_deg):
             raise ValueError(f"offset of {name} must be a finite number, got {offset_deg!r}")
         # The writer does not know the commanded angle, so it bounds the offset itself by
         # the joint's range; keeping command+offset inside it is the corrector's job.
-        clamped = self.model.clamp_deg(name, float(offset_deg))
-        units = round(clamped * self.model.joints[name].servo_units_per_deg)
+        clamped = joint.clamp_deg(float(offset_deg))
+        units = round(clamped * joint.servo_units_per_deg)
         units_c = max(proto.VALUE_MIN, min(proto.VALUE_MAX, units))
         if clamped != offset_deg or units_c != units:
             self.clamped_counts[name] = self.clamped_counts.get(name, 0) + 1
@@ -235,9 +238,11 @@ class OffsetWriter:
 
     def submit(self, offsets_deg: dict, t_s: float) -> None:
         """Latest offsets (deg) per joint name; older unwritten values are replaced."""
+        joints, pending, units_of = self.model.joints, self._pending, self._units
         for name, deg in offsets_deg.items():
-            units = self.to_units(name, deg)       # raises on an unknown joint or bad value
-            self._pending[self.model.offset_var_of(name)] = units
+            j = joints.get(name)
+            units = units_of(j, name, deg)       # raises on an unknown joint or bad value
+            pending[j.offset_var] = units
         self.submitted += 1
 
     def due_writes(self, now_s: float) -> list[tuple[int, int]]:

@@ -214,8 +214,17 @@ def read_imu_packet(packet_id: int = IMU_PACKET_ID) -> bytes:
 
 
 # --- replies (built by the simulated board, parsed by the bridge) -----------------------
+# the two replies as one struct each (issue 18 step 7): the same 64 bytes as the bytearray
+# building below, for plain ints in range; anything else takes that path and its checks
+_VAR_REPLY = struct.Struct("<6Bh56x")       # 00 55, 01 count, 02 03 code, 04 index·2, 05 code, 06 07 value
+_IMU_REPLY = struct.Struct("<4B5hB49x")     # 00..03, five words from 04, the id at 14, zeros to 63
+
+
 def var_reply_packet(index: int, value: int) -> bytes:
     """§4.2.2 answer to a read of ``index`` (byte 05 set to the request's 0x02)."""
+    if (type(index) is int and VAR_INDEX_MIN <= index <= ENCODABLE_INDEX_MAX
+            and type(value) is int and VALUE_MIN <= value <= VALUE_MAX):
+        return _VAR_REPLY.pack(HEADER, SINGLE_PACKET, VAR_CODE[0], VAR_CODE[1], index * 2, VAR_CODE[2], value)
     _check_encodable(index)
     pkt = _blank()
     _set_var_code(pkt)
@@ -227,6 +236,14 @@ def var_reply_packet(index: int, value: int) -> bytes:
 def imu_reply_packet(acc_x: int, acc_y: int, acc_z: int, gyro_x: int, gyro_y: int,
                      packet_id: int = IMU_PACKET_ID) -> bytes:
     """§4.2.3 answer: five signed words from byte 04, echoed id (ASSUMED at byte 14)."""
+    if (type(packet_id) is int and 0 <= packet_id <= 0xFF
+            and type(acc_x) is int and VALUE_MIN <= acc_x <= VALUE_MAX
+            and type(acc_y) is int and VALUE_MIN <= acc_y <= VALUE_MAX
+            and type(acc_z) is int and VALUE_MIN <= acc_z <= VALUE_MAX
+            and type(gyro_x) is int and VALUE_MIN <= gyro_x <= VALUE_MAX
+            and type(gyro_y) is int and VALUE_MIN <= gyro_y <= VALUE_MAX):
+        return _IMU_REPLY.pack(HEADER, SINGLE_PACKET, IMU_REPLY_CODE[0], IMU_REPLY_CODE[1],
+                               acc_x, acc_y, acc_z, gyro_x, gyro_y, packet_id)
     values = [_check_value(v) for v in (acc_x, acc_y, acc_z, gyro_x, gyro_y)]
     pkt = _blank()
     pkt[2], pkt[3] = IMU_REPLY_CODE
@@ -272,8 +289,28 @@ def parse_imu_reply(packet, packet_id: int = IMU_PACKET_ID) -> tuple[int, int, i
 
 
 # --- request decoding (the simulated board's side) --------------------------------------
+# parse_request is a function of the packet's bytes: what it returned for a packet is kept
+# (the bridge sends the same two requests every cycle, and a few hundred distinct writes);
+# bounded, emptied when full. Packets it refuses are not kept (they raise every time).
+_PARSED_REQUESTS: dict[bytes, tuple] = {}
+_PARSED_REQUESTS_MAX = 4096
+
+
 def parse_request(packet) -> tuple:
     """Classify a PC→board packet: ("write", index, value), ("read", index) or ("imu", id)."""
+    if type(packet) is bytes:
+        req = _PARSED_REQUESTS.get(packet)
+        if req is not None:
+            return req
+        req = _parse_request(packet)
+        if len(_PARSED_REQUESTS) >= _PARSED_REQUESTS_MAX:
+            _PARSED_REQUESTS.clear()
+        _PARSED_REQUESTS[packet] = req
+        return req
+    return _parse_request(packet)
+
+
+def _parse_request(packet) -> tuple:
     packet = _as_packet(packet)
     _check_single(packet)
     if (packet[2], packet[3], packet[5]) == VAR_CODE:

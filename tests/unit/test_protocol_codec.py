@@ -185,3 +185,71 @@ def test_requests_built_once_are_the_same_bytes_and_the_checks_still_refuse():
         p.read_var_packet(0)
     with pytest.raises(p.ProtocolError):
         p.read_imu_packet(256)
+
+
+def test_the_struct_replies_are_the_bytearray_built_ones_and_refuse_the_same():
+    """issue 18 step 7: var/imu replies for plain ints in range are one struct pack each; the
+    same 64 bytes as the bytearray path (which every other input still takes, with its errors)."""
+    import random
+    rng = random.Random(7)
+
+    def slow_var(index, value):
+        pkt = p._blank()
+        p._set_var_code(pkt)
+        pkt[p.VAR_REPLY_INDEX_BYTE] = index * 2
+        pkt[p.VAR_VALUE_BYTE:p.VAR_VALUE_BYTE + 2] = p._VALUE.pack(value)
+        return bytes(pkt)
+
+    def slow_imu(values, packet_id):
+        pkt = p._blank()
+        pkt[2], pkt[3] = p.IMU_REPLY_CODE
+        pkt[p.IMU_DATA_BYTE:p.IMU_DATA_BYTE + p._IMU_VALUES.size] = p._IMU_VALUES.pack(*values)
+        pkt[p.IMU_REPLY_ID_BYTE] = packet_id
+        return bytes(pkt)
+
+    edges = [p.VALUE_MIN, p.VALUE_MIN + 1, -1, 0, 1, p.VALUE_MAX - 1, p.VALUE_MAX]
+    for _ in range(3000):
+        index = rng.choice([1, 2, 66, 127, rng.randint(1, 127)])
+        value = rng.choice(edges + [rng.randint(p.VALUE_MIN, p.VALUE_MAX)])
+        got = p.var_reply_packet(index, value)
+        assert type(got) is bytes and got == slow_var(index, value)
+        values = [rng.choice(edges + [rng.randint(p.VALUE_MIN, p.VALUE_MAX)]) for _ in range(5)]
+        pid = rng.choice([0, 9, 255, rng.randint(0, 255)])
+        got = p.imu_reply_packet(*values, packet_id=pid)
+        assert type(got) is bytes and got == slow_imu(values, pid)
+    for bad in [(0, 1), (128, 1), (1, p.VALUE_MAX + 1), (1, p.VALUE_MIN - 1), (True, 1), (1, 1.0), (1, True)]:
+        with pytest.raises((p.ProtocolError, TypeError)):
+            p.var_reply_packet(*bad)
+    for bad in [(p.VALUE_MAX + 1, 0, 0, 0, 0), (0, 0, 0, 0, 1.0), (0, 0, 0, False, 0)]:
+        with pytest.raises((p.ProtocolError, TypeError)):
+            p.imu_reply_packet(*bad)
+    with pytest.raises(ValueError):
+        p.imu_reply_packet(0, 0, 0, 0, 0, packet_id=256)       # bytearray's own refusal, as before
+    assert p.imu_reply_packet(0, 0, 0, 0, 0, packet_id=True)[p.IMU_REPLY_ID_BYTE] == 1
+
+
+def test_parse_request_keeps_what_it_parsed_and_refuses_as_before():
+    """issue 18 step 7: a request's parse is kept per packet bytes (bounded); the same tuples,
+    and refused packets raise every time."""
+    p._PARSED_REQUESTS.clear()
+    pkts = [p.write_var_packet(i, v) for i in (66, 90, 127) for v in (-32768, -1, 0, 5, 32767)]
+    pkts += [p.read_var_packet(i) for i in (1, 66, 127)] + [p.read_imu_packet(), p.read_imu_packet(0x0A)]
+    first = [p._parse_request(x) for x in pkts]
+    for _ in range(2):
+        assert [p.parse_request(x) for x in pkts] == first
+        assert [p.parse_request(bytearray(x)) for x in pkts] == first
+    for bad in (p.imu_reply_packet(0, 0, 0, 0, 0), p.var_reply_packet(90, 1)[:32], b"\x00" * 64):
+        for _ in range(2):
+            with pytest.raises(p.ProtocolError):
+                p.parse_request(bad)
+            assert bad not in p._PARSED_REQUESTS
+    old = p._PARSED_REQUESTS_MAX
+    try:
+        p._PARSED_REQUESTS_MAX = 4
+        p._PARSED_REQUESTS.clear()
+        for x in pkts:
+            p.parse_request(x)
+            assert len(p._PARSED_REQUESTS) <= 4
+        assert [p.parse_request(x) for x in pkts] == first
+    finally:
+        p._PARSED_REQUESTS_MAX = old

@@ -716,7 +716,9 @@ class InputGate:
 
     def _seen(self, key: str, msg: dict, now: float) -> tuple[Any, PublisherSeen]:
         pid = msg.get("pub_id")                 # None: a version-1 publisher
-        table = self.publishers.setdefault(key, {})
+        table = self.publishers.get(key)
+        if table is None:
+            table = self.publishers[key] = {}
         p = table.get(pid)
         if p is None:
             others = [k for k in table if k != self.owner.get(key, _NOBODY)]

@@ -142,6 +142,7 @@ class Pipeline:
         self.rewrite: dict[str, Callable[[dict], dict]] = {}        # diagnosis: replace a key's messages
         self.seq: dict[str, int] = {}
         self._pub_names: dict[str, str] = {}     # source → bus.publisher_name(source), made once per stage
+        self._targets: dict[tuple, tuple] = {}   # (key, source) → the stages it is delivered to
         self.refused: dict[str, dict] = {}
         self.dropped: dict[str, int] = {}
         self.published: dict[str, int] = {}
@@ -198,10 +199,16 @@ class Pipeline:
         self.published[key] = self.published.get(key, 0) + 1
         for tap in self.taps:
             tap(t, key, msg, payload)
-        hop = self.hop
-        for s in self.subscribers.get(key, ()):
-            if s.name != source:
-                self._push(t + self.bus_delay_s if hop is None else hop(t, s.name, key), "deliver", s, key, msg)
+        targets = self._targets.get((key, source))
+        if targets is None:       # the key's subscribers but the publisher itself, in order, made once
+            targets = self._targets[(key, source)] = tuple(
+                s for s in self.subscribers.get(key, ()) if s.name != source)
+        if targets:
+            hop, heap, push = self.hop, self._heap, heapq.heappush
+            for s in targets:     # as _push: on the 1 ns grid, in publication order
+                push(heap, (round(t + self.bus_delay_s if hop is None else hop(t, s.name, key), 9),
+                            self._n, "deliver", s, key, msg))
+                self._n += 1
         return True
 
     def inject(self, key: str, msg: dict, t: float | None = None) -> None:
@@ -218,16 +225,17 @@ class Pipeline:
     # -- the loop ------------------------------------------------------------------------
     def run_until(self, t_end: float) -> None:
         """Run every event up to ``t_end`` (absolute time), then hold the clock there."""
-        heap = self._heap
-        while heap and heap[0][0] <= t_end + 1e-12:
-            t, _n, kind, a, b, c = heapq.heappop(heap)
-            if t - self.t0_s > self.clock.now_s():
-                self.clock.set(t - self.t0_s)
+        heap, pop, gates, clock, publish = self._heap, heapq.heappop, self.gates, self.clock, self.publish
+        t_last = t_end + 1e-12
+        while heap and heap[0][0] <= t_last:
+            t, _n, kind, a, b, c = pop(heap)
+            if t - self.t0_s > clock.now_s():
+                clock.set(t - self.t0_s)
             if self.stalls is not None and self._stalled(t, kind, a, b, c):
                 continue
             if kind == "deliver":
                 stage, key, msg = a, b, c
-                gate = self.gates[stage.name]
+                gate = gates[stage.name]
                 try:
                     gate.admit(key, msg, t)        # the same admission as a live service's
                     outs = stage.on(key, msg, t)
@@ -240,7 +248,9 @@ class Pipeline:
                 finally:
                     if gate.notices:
                         self.notices += [(stage.name, lvl, txt) for lvl, txt in gate.take_notices()]
-                self._emit(t, stage, outs, msg)
+                if outs:                           # as _emit
+                    for okey, omsg in outs:
+                        publish(t, okey, omsg, stage.name, msg)
             else:
                 what, period = a, b
                 # c: the time a stall made this tick late from (None: on time). As a live service's
