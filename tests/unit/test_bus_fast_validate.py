@@ -101,3 +101,45 @@ def test_the_accepting_path_is_one_function_per_schema_and_its_name_memo_stays_b
         assert _verdict(s.validate, msg)[0] == "ValueError"
     seen = [v for k, v in s._validate_plain.__globals__.items() if k.startswith("seen_")]
     assert seen and all(len(x) <= 256 for x in seen)
+
+
+@settings(max_examples=300, deadline=None)
+@given(key=st.sampled_from(sorted(VALID)), field=st.text(min_size=1, max_size=3) | st.sampled_from(
+    sorted({f.name for k in VALID for f in bus.schema_for(k).all_fields})), value=ANY, drop=st.booleans())
+def test_check_publication_is_encode_without_the_bytes(key, field, value, drop):
+    """issue 18 step 7: the in-process pipeline with no tap checks its messages with
+    check_publication; it must refuse what encode refuses, with the same error, and accept
+    what encode packs."""
+    import msgpack
+    msg = dict(VALID[key])
+    if drop:
+        msg.pop(field, None)
+    else:
+        msg[field] = value
+    enc, chk = _verdict(lambda m: bus.encode(key, m), msg), _verdict(lambda m: bus.check_publication(key, m), msg)
+    assert enc[0] == chk[0] or (enc[0] == "ok" and chk == ("ok", None))
+    if enc[0] == "ok":
+        assert chk == ("ok", None)
+        assert _same(msgpack.unpackb(enc[1], raw=False), bus._publishable(key, msg))
+    else:
+        assert enc == chk
+
+
+def test_the_publisher_id_is_drawn_once_per_process_and_again_in_a_forked_child():
+    """issue 18 step 7: the id is kept (no getpid per message) and a fork forgets it."""
+    import os
+    a = bus.identity()[1]
+    assert bus.identity()[1] == a and bus.derived_id("fusion") == bus.derived_id("fusion")
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:        # the child: report its id and leave at once
+        try:
+            os.write(w, bus.identity()[1].encode() + b" " + bus.derived_id("fusion").encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    got = os.read(r, 200).decode().split()
+    os.close(r)
+    os.waitpid(pid, 0)
+    assert len(got) == 2 and got[0] != a and len(got[0]) == 16 and got[1] != bus.derived_id("fusion")
+    assert bus.identity()[1] == a

@@ -336,12 +336,18 @@ class _Identity:
 
     @property
     def id(self) -> str:
-        if self._pid != os.getpid():
+        # drawn once per process: a forked child's is forgotten at the fork (below), so the
+        # in-process pipeline's publications do not ask the kernel for the pid each time
+        if self._pid is None:
             self._pid, self._id = os.getpid(), os.urandom(8).hex()
         return self._id
 
+    def _forked(self) -> None:
+        self._pid = None
+
 
 _IDENTITY = _Identity()
+os.register_at_fork(after_in_child=_IDENTITY._forked)
 
 
 def identify(name: str) -> None:
@@ -585,6 +591,17 @@ def schema_for(key: str) -> Schema:
 def encode(key: str, msg: dict) -> bytes:
     """Validate ``msg`` and pack it at this build's version; ``v``, and ``pub``/``pub_id``
     when absent, are filled in (this process's :func:`identity`). Raises EncodeError."""
+    return msgpack.packb(_publishable(key, msg), use_bin_type=True)
+
+
+def check_publication(key: str, msg: dict) -> None:
+    """What :func:`encode` checks, the same verdicts and errors, without packing the bytes:
+    the in-process pipeline, where no one reads the payload (issue 18 step 7)."""
+    _publishable(key, msg)
+
+
+def _publishable(key: str, msg: dict) -> dict:
+    """The message :func:`encode` packs (checked, normalised), or EncodeError."""
     schema = schema_for(key)
     msg = dict(msg)
     msg.setdefault("v", schema.version)
@@ -593,10 +610,9 @@ def encode(key: str, msg: dict) -> bytes:
         msg.setdefault("pub", name)
         msg.setdefault("pub_id", pid)
     try:
-        clean = schema.validate(msg)
+        return schema.validate(msg)
     except ValueError as e:
         raise EncodeError(f"{key}: {e}") from None
-    return msgpack.packb(clean, use_bin_type=True)
 
 
 def decode(key: str, payload: bytes) -> dict:
@@ -757,7 +773,7 @@ class InputGate:
                     self._source_now[sk] = t
                     reason = None
                 self._source_jump[sk] = t
-        elif ref - t > self.stale_bound(key):
+        elif ref - t > (self._stale_by_key.get(key) or self.stale_bound(key)):   # stale_bound, memoised
             reason = "stale"
         else:
             owner = self.owner.get(key, _NOBODY)

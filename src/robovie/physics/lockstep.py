@@ -212,9 +212,9 @@ class _Monitor:
         self.lifted = self.walk_ticks = 0
         self.max_off = 0.0
         self.fell_t = self.fall_pose = None
-        p.taps.append(self._seen)
+        p.observers.append(self._seen)       # before any tap, as the first tap it was
 
-    def _seen(self, t, key, msg, payload) -> None:
+    def _seen(self, t, key, msg) -> None:
         if key == bus.ORIENT:
             self.orient = msg
         elif key == bus.SLOPE:

@@ -96,7 +96,11 @@ class FusionStage:
         self._last_status = pose_status
         while self._pose_changes and t - self._pose_changes[0] > self.cfg["walking_hold_s"]:
             self._pose_changes.popleft()
-        self.core.set_bias_mode("walking" if len(self._pose_changes) >= 2 else "standing")
+        mode = "walking" if len(self._pose_changes) >= 2 else "standing"
+        # set when it changes: set_bias_mode again with the core's own mode writes the values
+        # it already holds (only set_bias_mode writes β, the roll ratio and the leak; issue 18 step 7)
+        if mode != self.core.bias_mode:
+            self.core.set_bias_mode(mode)
 
     # -- the stage protocol (robovie.stages.pipeline) ------------------------------------
     def on(self, key: str, msg: dict, now: float) -> list:

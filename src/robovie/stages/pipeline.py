@@ -137,8 +137,10 @@ class Pipeline:
         for s in self.stages:
             for key in s.inputs:
                 self.subscribers.setdefault(key, []).append(s)
-        # observers of every publication: tap(t, key, msg, payload bytes or None)
+        # observers of every publication: tap(t, key, msg, payload bytes or None); the payload is
+        # packed only while there is a tap. observers: obs(t, key, msg), before the taps, no payload
         self.taps: list[Callable] = []
+        self.observers: list[Callable] = []
         self.rewrite: dict[str, Callable[[dict], dict]] = {}        # diagnosis: replace a key's messages
         self.seq: dict[str, int] = {}
         self._pub_names: dict[str, str] = {}     # source → bus.publisher_name(source), made once per stage
@@ -184,7 +186,10 @@ class Pipeline:
         payload = None
         if self.encode:
             try:
-                payload = bus.encode(key, msg)
+                if self.taps:
+                    payload = bus.encode(key, msg)
+                else:                  # no one reads the bytes: the same checks, nothing packed
+                    bus.check_publication(key, msg)
             except bus.EncodeError as e:
                 why = (f"on seq={cause.get('seq')} t={cause.get('t')}" if cause is not None
                        else f"at t={t}") + f": {e}"
@@ -197,6 +202,8 @@ class Pipeline:
                 return False
         self.seq[key] = msg["seq"] + 1
         self.published[key] = self.published.get(key, 0) + 1
+        for obs in self.observers:
+            obs(t, key, msg)
         for tap in self.taps:
             tap(t, key, msg, payload)
         targets = self._targets.get((key, source))
