@@ -18,6 +18,7 @@ rate as §8.5 requires (two transactions per cycle instead of one).
 """
 from __future__ import annotations
 
+import array
 import errno
 import math
 import time
@@ -162,7 +163,9 @@ class UsbLink:
         if self.dev is None:
             raise Disconnected("not connected")
         try:
-            self.dev.write(self.ep_out, packet, self.write_timeout_ms)
+            # as an array('B'), the type pyusb hands its backend: the same bytes, without
+            # pyusb's conversion of bytes through a TypeError it catches (usb._interop.as_array)
+            self.dev.write(self.ep_out, array.array("B", packet), self.write_timeout_ms)
         except usb.core.USBError as e:   # a write that cannot go out: treat as unplugged
             raise self._lost(e) from e
 

@@ -750,7 +750,14 @@ class InputGate:
     def check(self, key: str, msg: dict, now: float) -> str | None:
         """The reason ``msg`` (decoded, on ``key``, received at ``now``) is refused, or
         None; the bookkeeping (publishers, owner, counts) is done either way."""
-        pid, p = self._seen(key, msg, now)
+        table = self.publishers.get(key)
+        p = None if table is None else table.get(msg.get("pub_id"))
+        if p is None:
+            pid, p = self._seen(key, msg, now)
+        else:                  # a publisher already in the table: _seen's bookkeeping, written here
+            pid = msg.get("pub_id")
+            p.received += 1
+            p.last_recv = now
         seq, t = msg["seq"], msg["t"]
         restarted = p.last_seq is not None and seq < p.last_seq
         p.last_seq = seq
