@@ -220,6 +220,7 @@ class OffsetWriter:
         self._last_write_s: float | None = None
         self.clamped_counts: dict[str, int] = {}
         self.submitted = 0
+        self._last_in: dict[str, tuple] = {}      # name → (deg, units, clamped, var) of its last float offset
 
     def to_units(self, name: str, offset_deg: float) -> int:
         """Clamped servo units of an offset (deg) on joint ``name``; counts clamps."""
@@ -241,11 +242,23 @@ class OffsetWriter:
 
     def submit(self, offsets_deg: dict, t_s: float) -> None:
         """Latest offsets (deg) per joint name; older unwritten values are replaced."""
-        joints, pending, units_of = self.model.joints, self._pending, self._units
+        joints, pending, units_of, last = self.model.joints, self._pending, self._units, self._last_in
         for name, deg in offsets_deg.items():
+            m = last.get(name)
+            if m is not None and type(deg) is float and m[0] == deg:
+                # the same float as this joint's previous offset: the same units (to_units is a
+                # function of the value), and its clamp counted again as to_units counts it
+                units = m[1]
+                if m[2]:
+                    self.clamped_counts[name] = self.clamped_counts.get(name, 0) + 1
+                pending[m[3]] = units
+                continue
             j = joints.get(name)
+            n_clamped = self.clamped_counts.get(name, 0)
             units = units_of(j, name, deg)       # raises on an unknown joint or bad value
             pending[j.offset_var] = units
+            if type(deg) is float:
+                last[name] = (deg, units, self.clamped_counts.get(name, 0) != n_clamped, j.offset_var)
         self.submitted += 1
 
     def due_writes(self, now_s: float) -> list[tuple[int, int]]:

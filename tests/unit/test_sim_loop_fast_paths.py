@@ -3,7 +3,9 @@
 * the pipeline packs a payload only while a tap takes one (observers take none): the same
   deliveries, the same refusals and errors with and without a tap;
 * the fusion stage sets the bias mode when it changes, not on every sample: the same outputs
-  and the same filter parameters as setting it on every sample.
+  and the same filter parameters as setting it on every sample;
+* the offset writer reuses a joint's units when its offset repeats, the slope estimator reads a
+  list of four floats directly: what the paths they skip gave.
 """
 import math
 
@@ -106,3 +108,63 @@ def test_the_bias_mode_set_on_change_gives_what_setting_it_every_sample_gave(mod
         assert np.array_equal(new.core._CP, old.core._CP)
         modes.add(new.core.bias_mode)
     assert modes == {"standing", "walking"}
+
+
+class _EveryTime(__import__("robovie.bridge", fromlist=["OffsetWriter"]).OffsetWriter):
+    """The offset writer as it was: every offset through to_units."""
+
+    def submit(self, offsets_deg, t_s):
+        for name, deg in offsets_deg.items():
+            units = self.to_units(name, deg)
+            self._pending[self.model.offset_var_of(name)] = units
+        self.submitted += 1
+
+
+def test_the_offset_writer_repeating_a_joints_float_gives_what_to_units_gave():
+    """issue 18 step 7: a joint's offset equal to its previous float reuses its units; the
+    pending writes, the clamp counts and the refusals are those of to_units on every offset."""
+    import random
+
+    from robovie.bridge import OffsetWriter
+    from robovie.robot_model import load_robot_model
+    model = load_robot_model()
+    names = list(model.joints)
+    rng = random.Random(3)
+    new, old = OffsetWriter(model, 50.0), _EveryTime(model, 50.0)
+    values = [0.0, -0.0, 1.5, -1.5, 400.0, -400.0, 1e9, 3, True, 0.1 + 0.2, 0.30000000000000004]
+    for k in range(3000):
+        offs = {n: (rng.choice(values) if rng.random() < 0.5 else rng.uniform(-200, 200))
+                for n in rng.sample(names, rng.randint(0, len(names)))}
+        if k % 50 == 7:
+            offs[rng.choice(names)] = rng.choice([math.nan, math.inf, "x", None])
+        if k % 97 == 5:
+            offs["no_such_joint"] = 1.0
+        res = []
+        for w in (new, old):
+            try:
+                w.submit(offs, 0.01 * k)
+                res.append("ok")
+            except ValueError as e:
+                res.append(str(e))
+        assert res[0] == res[1]
+        assert new._pending == old._pending and new.clamped_counts == old.clamped_counts
+        assert new.submitted == old.submitted
+        if k % 10 == 0:
+            w_new, w_old = new.due_writes(0.01 * k), old.due_writes(0.01 * k)
+            assert w_new == w_old
+            new.mark_written(w_new, 0.01 * k)
+            old.mark_written(w_old, 0.01 * k)
+    assert sum(new.clamped_counts.values()) > 100
+
+
+def test_the_slope_estimator_takes_a_list_of_four_floats_as_the_array_path_does():
+    """issue 18 step 7: _quat reads a list of four floats directly; anything else as before."""
+    from robovie.slope.estimator import SlopeEstimator
+    est = SlopeEstimator.__new__(SlopeEstimator)
+    for q in ([1.0, 0.0, 0.0, 0.0], [0.5, -0.5, 0.5, -0.5], [-0.0, 1e-300, 1e300, math.nan],
+              [1, 0.0, 0.0, 0.0], [True, 0.0, 0.0, 0.0], (1.0, 0.0, 0.0, 0.0), [1.0, 0.0, 0.0],
+              np.array([1.0, 0.0, 0.0, 0.0]), [np.float64(1.0), 0.0, 0.0, 0.0]):
+        a = np.asarray(q, dtype=float)
+        want = (True, *a.tolist()) if a.shape == (4,) else (False, 0.0, 0.0, 0.0, 0.0)
+        got = est._quat(q)
+        assert repr(got) == repr(want) and all(type(v) is type(w) for v, w in zip(got, want))

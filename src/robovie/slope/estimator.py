@@ -234,6 +234,10 @@ class SlopeEstimator:
         """(q_ok, w, x, y, z): four floats, or q_ok false (nan_orientation)."""
         if torso_quat is None:
             return False, 0.0, 0.0, 0.0, 0.0
+        if type(torso_quat) is list and len(torso_quat) == 4:     # the bus message's four floats
+            w, x, y, z = torso_quat
+            if type(w) is float and type(x) is float and type(y) is float and type(z) is float:
+                return True, w, x, y, z       # what the array's tolist gives back for them
         q = np.asarray(torso_quat, dtype=float)
         if q.shape != (4,):
             return False, 0.0, 0.0, 0.0, 0.0
