@@ -493,7 +493,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY + STEP6
+    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY + STEP6 + STEP7
     return "\n".join(L)
 
 
@@ -884,6 +884,94 @@ STEP_REPLAY = [
     "channel's float text alone is ~10 µs per message), not cheaper per-message Python.",
     "",
 ]
+
+STEP7 = [
+    "## Step 7: the in-process loop's per-message and per-packet Python (sim-run), nothing new compiled",
+    "",
+    "In the tables above prev is main before this step (`2f8b2db`) and now is step 7 (`02d94be`, branch "
+    "simfast2). sim-run by CPU 8.5× → 10.3× real time in that run (1.21× vs prev; 2.66× vs base; step 6's "
+    "own table had 10.8× for it at load 3.8, this run's prev is 8.5× at load 2.4–2.7 with another session's "
+    "tests on both cores: compare within one table). The kinematic whole-loop line (1.03×) and replay-pipeline "
+    "(1.02×) gain little: both keep a tap, so their payloads are packed as before. Nothing is "
+    "compiled and no kernel changed (no new numba cache, the start row is unchanged within its noise); the "
+    "bridge still talks to the simulated board through pyusb's own `Device.write`/`read`, the same packets go "
+    "over the wire, every message is still validated by the bus contract and admitted by each subscriber's "
+    "`InputGate` with the same verdicts. Four commits, each with its own tests:",
+    "",
+    "- 7a (`63235a8`) the board and the loop: the board's two replies (`var_reply_packet`, `imu_reply_packet`) "
+    "are one `struct` pack each for plain ints in range (anything else takes the bytearray path and its errors); "
+    "`parse_request` keeps what it parsed per packet bytes (bounded at 4096, emptied when full; refused packets "
+    "are not kept, they raise every time): the bridge sends the same two requests every cycle. The offset "
+    "writer looks each joint up once per offset (`model.joints.get`, the joint's own `clamp_deg` and "
+    "`offset_var`, as `RobotModel.clamp_deg`/`offset_var_of` did). `Pipeline` makes each (key, publisher) "
+    "pair's delivery targets once (the key's subscribers but the publisher, in order) and pushes them directly "
+    "(the same `round(t, 9)` grid and sequence numbers), and `run_until` hoists its lookups; the gate's "
+    "publisher table without a `setdefault({})` per message. tests/unit/test_protocol_codec.py: the struct "
+    "path against the bytearray path on 3000 random replies (edges, ids 0–255) and the refusals; the memo's "
+    "tuples, its bound and refusals not kept.",
+    "- 7b (`042717c`) per message: the in-process pipeline packs a payload only while a tap takes one. "
+    "`bus.check_publication` is `encode` without msgpack (the same `_publishable`: its checks, its "
+    "EncodeError messages); the lockstep's monitor became a payload-less observer (`Pipeline.observers`, "
+    "called before the taps, as the first tap it was), so a sim-run packs nothing; a run with taps (the golden "
+    "traces, the recorder) packs as before. The publisher id is drawn once per process and forgotten in a "
+    "forked child (`os.register_at_fork`) instead of an `os.getpid()` per message (`derived_id` asked for it "
+    "on every publication). The gate reads its stale-bound memo inline. The fusion stage calls "
+    "`FusionCore.set_bias_mode` when the mode changes: with the core's own mode it rewrote β, the tilt "
+    "filter's roll ratio and the gyro leak with the values they held (only set_bias_mode writes them; the "
+    "kernels only read them). Tests: check_publication against encode (hypothesis, 300 one-field changes of "
+    "valid messages: the same verdict and message, and encode's bytes unpack to what check_publication "
+    "checked), the id in a forked child (tests/unit/test_bus_fast_validate.py); a pipeline with and without "
+    "a tap (the same deliveries, refusals, seq, strict errors; observers before taps), the fusion stage "
+    "against setting the mode on every sample in tilt and full mode (every output, β, roll ratio, leak and "
+    "the kernel's parameter vector after each sample; tests/unit/test_sim_loop_fast_paths.py).",
+    "- 7c (`f926d9d`): the bridge hands pyusb its packet as `array('B')`, the type pyusb passes to its backend "
+    "(`usb._interop.as_array` returns an array as is; for bytes it went through `create_buffer(bytes)`, a "
+    "TypeError it catches, ~1 µs per transfer): the same bytes to the libusb and the simulated backends. "
+    "The gate's `check` keeps a known publisher's bookkeeping inline (`_seen` only for a new one).",
+    "- 7d (`02d94be`): the offset writer reuses a joint's servo units when its offset is the same float as its "
+    "previous one (34 % of the 12 308 offsets of the uphill run; its clamp counted again, as to_units counts "
+    "it; non-floats and refusals take to_units). The slope estimator reads the orientation message's list of "
+    "four floats as they are instead of through `np.asarray(...).tolist()` (what that gives back for them). "
+    "Tests: 3000 random submits (repeats, ±0, clamps at the joints' limits and at ±32767 units, NaN, inf, "
+    "strings, unknown joints) through this writer and one calling to_units every time: the same pending "
+    "writes, clamp counts, errors and due writes; `_quat` on lists, tuples, arrays, ints, bools and numpy "
+    "floats against the array path, types included.",
+    "- Equal results: the golden traces (tests/golden) pass unregenerated after each commit. "
+    "`robovie sim-run --json` (the CLI's main, all runs in one process) before (`2f8b2db`) and after each "
+    "commit on 13 runs: physics uphill 6° seed 0, downhill 6° seed 1 corrections off, downhill 8° seed 11 "
+    "randomised `--hold 0`, sideways 5° seed 4 nominal, sideways 6° seed 9 randomised "
+    "`--set corrector:gains.c_walking=0.02`, hand tilt 8° seed 3, flat seed 5, flat seed 1 randomised, uphill "
+    "4° seed 2 randomised, uphill 7° seed 6 `--hold 0`, sideways 15° seed 10 randomised; kinematic "
+    "flat_then_incline seed 2 and hand tilt 10° seed 7 corrections off: every field identical but wall_s, "
+    "cpu_s and rt_factor. And as separate `robovie sim-run --json` processes of both trees on 4 of them "
+    "(see the branch's last commit).",
+    "- Per step (tests/unit are not timed): the five trees (`2f8b2db`, 7a–7d) alternating in child processes, "
+    "6 rounds of 3 in-process runs each (the uphill 6° run, 14.5 s simulated, after a first run that loads the "
+    "kernels), best CPU per tree over the rounds: 1.481 → 1.328 (7a, 1.12×) → 1.221 (7b, 1.09×) → 1.203 "
+    "(7c, 1.01×) → 1.184 s (7d, 1.02×): 1.25× in all, 9.8× → 12.2× real time by that best. The medians of the "
+    "rounds' bests: 1.65 → 1.58 → 1.45 → 1.49 → 1.37 s (1.20×): the load went from 2 to 6 during the second "
+    "set of rounds (another session's tests on both cores), and 7c and 7d are each within the noise; the "
+    "bench table's 1.21× is between the two.",
+    "- Where the time goes now (signal-sampled CPU profile, ITIMER_PROF, 5 runs): MuJoCo's `mj_step` ~20 %; "
+    "pyusb's own code path ~8 % (its `synchronized` wrapper around every resource-manager call, "
+    "`setup_request`, `as_array`); the bus contract per message ~8 % (the accepting path of validate ~3 %, "
+    "the gates ~4 %, the rest of publish); the compiled kernels with their dispatch (fusion's process_k, the "
+    "slope's update_k, the IMU model, the servo and the fall check) ~10 %; the rest is Python spread over "
+    "~100 functions, none above ~2 % (the body's step and fall check, the board's handling, the fusion, "
+    "slope and corrector stages' dicts in and out, the monitor's truth, the offsets' path).",
+    "- What 20× needs: ~0.73 s CPU for the 14.5 s run against ~1.2 s at best now; MuJoCo and pyusb's path "
+    "alone are ~0.35 s of it. The remaining Python is per message (3.2 messages and 6.5 admissions per bridge "
+    "cycle) and per packet (5.4 transfers per cycle: 3.4 writes, 2 reads), each piece small; the next gains are structural: the "
+    "board's whole cycle (its update, the body's bookkeeping, the IMU conversion and the reply) and each "
+    "stage's message in and out behind one call each, or fewer dict round trips between the stages.",
+    "- Not done: the accepting path of validate rewritten with one dict lookup per field (measured within the "
+    "noise on this loaded machine), a cheaper truth for the monitor (~0.5 %), the body's per-step "
+    "accumulation in floats (~0.3 %): each below what this machine's noise lets one see.",
+    "- Load during this step: 2 cores shared with another helper and the main session's test runs; load "
+    "average 1.2–6. The CPU-time ratios from alternated runs are what to read.",
+    "",
+]
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
