@@ -18,6 +18,7 @@ rate as §8.5 requires (two transactions per cycle instead of one).
 """
 from __future__ import annotations
 
+import array
 import errno
 import math
 import time
@@ -162,7 +163,9 @@ class UsbLink:
         if self.dev is None:
             raise Disconnected("not connected")
         try:
-            self.dev.write(self.ep_out, packet, self.write_timeout_ms)
+            # as an array('B'), the type pyusb hands its backend: the same bytes, without
+            # pyusb's conversion of bytes through a TypeError it catches (usb._interop.as_array)
+            self.dev.write(self.ep_out, array.array("B", packet), self.write_timeout_ms)
         except usb.core.USBError as e:   # a write that cannot go out: treat as unplugged
             raise self._lost(e) from e
 
@@ -217,17 +220,21 @@ class OffsetWriter:
         self._last_write_s: float | None = None
         self.clamped_counts: dict[str, int] = {}
         self.submitted = 0
+        self._last_in: dict[str, tuple] = {}      # name → (deg, units, clamped, var) of its last float offset
 
     def to_units(self, name: str, offset_deg: float) -> int:
         """Clamped servo units of an offset (deg) on joint ``name``; counts clamps."""
-        if name not in self.model.joints:
+        return self._units(self.model.joints.get(name), name, offset_deg)
+
+    def _units(self, joint, name: str, offset_deg: float) -> int:
+        if joint is None:
             raise ValueError(f"unknown joint {name!r}")
         if not isinstance(offset_deg, (int, float)) or not math.isfinite(offset_deg):
             raise ValueError(f"offset of {name} must be a finite number, got {offset_deg!r}")
         # The writer does not know the commanded angle, so it bounds the offset itself by
         # the joint's range; keeping command+offset inside it is the corrector's job.
-        clamped = self.model.clamp_deg(name, float(offset_deg))
-        units = round(clamped * self.model.joints[name].servo_units_per_deg)
+        clamped = joint.clamp_deg(float(offset_deg))
+        units = round(clamped * joint.servo_units_per_deg)
         units_c = max(proto.VALUE_MIN, min(proto.VALUE_MAX, units))
         if clamped != offset_deg or units_c != units:
             self.clamped_counts[name] = self.clamped_counts.get(name, 0) + 1
@@ -235,9 +242,23 @@ class OffsetWriter:
 
     def submit(self, offsets_deg: dict, t_s: float) -> None:
         """Latest offsets (deg) per joint name; older unwritten values are replaced."""
+        joints, pending, units_of, last = self.model.joints, self._pending, self._units, self._last_in
         for name, deg in offsets_deg.items():
-            units = self.to_units(name, deg)       # raises on an unknown joint or bad value
-            self._pending[self.model.offset_var_of(name)] = units
+            m = last.get(name)
+            if m is not None and type(deg) is float and m[0] == deg:
+                # the same float as this joint's previous offset: the same units (to_units is a
+                # function of the value), and its clamp counted again as to_units counts it
+                units = m[1]
+                if m[2]:
+                    self.clamped_counts[name] = self.clamped_counts.get(name, 0) + 1
+                pending[m[3]] = units
+                continue
+            j = joints.get(name)
+            n_clamped = self.clamped_counts.get(name, 0)
+            units = units_of(j, name, deg)       # raises on an unknown joint or bad value
+            pending[j.offset_var] = units
+            if type(deg) is float:
+                last[name] = (deg, units, self.clamped_counts.get(name, 0) != n_clamped, j.offset_var)
         self.submitted += 1
 
     def due_writes(self, now_s: float) -> list[tuple[int, int]]:
