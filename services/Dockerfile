@@ -25,6 +25,6 @@ COPY services ./services
 # (<prefix>/share/robovie-stab/services, pyproject's data-files); nothing reads /build after this.
 RUN pip install --no-deps --no-build-isolation . && cd / && rm -rf /build \
     && python -c "import robovie.cli.up as l; assert (l.SERVICES_DIR / 'fusion' / 'main.py').is_file(), l.SERVICES_DIR" \
-    && python -c "import robovie.fusion.pipeline, robovie.slope, robovie.physics.body, robovie.sim.imu_kernel"   # numba's compiled kernels cached in the image (robovie/jit.py)
+    && python -c "import robovie.jit as jit; jit.warm()"   # every compiled kernel cached in the image (robovie/jit.py)
 WORKDIR /
 CMD ["robovie", "--help"]

@@ -12,6 +12,7 @@ import numba
 import numpy as np
 import pytest
 
+from robovie import jit
 from robovie.fusion import core_kernel, load_fusion_config
 from robovie.fusion.conditioning import mat3_vec, ring_fsum
 from robovie.fusion.pipeline import ACC_KEYS, GYRO_KEYS, QUALITIES, FusionCore
@@ -143,8 +144,9 @@ def test_ring_fsum_is_math_fsum():
 @pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
 def test_the_core_kernels_have_one_signature_and_running_compiles_nothing(sim_rows):
     kernels = (core_kernel.process_k, core_kernel.process_batch_k)
+    core = FusionCore(load_calibration_or_default(None))       # loads process_k (robovie/jit.py)
+    jit.load(core_kernel.process_batch_k)                      # offline: loaded at its first call
     assert [len(k.signatures) for k in kernels] == [1, 1]
-    core = FusionCore(load_calibration_or_default(None))
     rows = _perturbed(sim_rows[:600])
     for r in rows:
         core.process(dict(zip(KEYS, r.tolist())))

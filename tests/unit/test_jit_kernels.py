@@ -1,9 +1,12 @@
-"""The compiled kernels (robovie/jit.py, issue 18): compiled once, at import, never again.
+"""The compiled kernels (robovie/jit.py, issue 18): one declared signature, loaded once, never
+compiled for another.
 
-Each kernel has one explicit signature, so its machine code exists as soon as its module
-is imported (a service's start); running every filter mode over awkward input (gaps, no
-accelerometer, a zero sample, NaN gyro, a huge rate) must not add a second compilation —
-nothing is compiled on the real-time path — and the results stay finite unit quaternions.
+Each kernel declares one explicit signature and is loaded (from the cache, or compiled) when
+first needed — its class's constructor at a service's start, a caller's compilation, a call;
+running every filter mode over awkward input (gaps, no accelerometer, a zero sample, NaN gyro,
+a huge rate) must not add a second compilation — nothing is compiled on the real-time path —
+and the results stay finite unit quaternions. (tests/unit/test_no_compile_after_start.py: what
+each service loads at its start, and nothing after.)
 """
 import math
 
@@ -11,6 +14,7 @@ import numba
 import numpy as np
 import pytest
 
+from robovie import jit
 from robovie.fusion import madgwick, tilt, tilt_ekf
 from robovie.fusion.factory import make_filter
 from robovie.fusion.settings import FILTER_MODES, filter_settings
@@ -29,13 +33,19 @@ def _signatures():
 
 
 @pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
-def test_every_kernel_is_compiled_at_import_with_its_one_signature():
+def test_every_kernel_loads_its_one_signature_and_can_compile_no_other():
+    jit.load(*KERNELS.values())
     assert {n: len(s) for n, s in _signatures().items()} == {n: 1 for n in KERNELS}
+    assert [n for n, k in KERNELS.items() if k._can_compile] == []
+    with pytest.raises(TypeError):
+        tilt._rodrigues("not", "a", "float", "dt")
+    assert len(tilt._rodrigues.signatures) == 1
 
 
 @pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
 @pytest.mark.parametrize("mode", FILTER_MODES)
 def test_running_a_filter_compiles_nothing_more(mode):
+    jit.load(*KERNELS.values())
     before = _signatures()
     f = make_filter(filter_settings(mode=mode))
     rng = np.random.default_rng(3)

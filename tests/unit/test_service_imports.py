@@ -4,8 +4,8 @@ nothing it never calls.
 Every service is started as often as the suite and a lab start pipelines, and a start's CPU
 is mostly imports (bench/results/service_start.md): numba and a module's compiled kernels
 cost ~0.6 s and more. So a process that runs no kernel must not import numba, and a
-process that runs kernels must have them loaded before it reports ready (they are loaded
-at import: robovie/jit.py). Each case runs in a fresh interpreter what the process runs
+process that runs kernels must have them loaded before it reports ready — the entry points
+its Python calls, loaded by its stage's constructor, and no other (robovie/jit.py). Each case runs in a fresh interpreter what the process runs
 before its bus loop: its main module's imports and its stage built from its effective config.
 """
 from __future__ import annotations
@@ -40,7 +40,8 @@ else:
         mod, cls = sys.argv[3].split(":")
         cfg = service_config(name, ['usb.backend="sim"'] if name == "usb-bridge" else [])
         getattr(importlib.import_module(mod), cls)(cfg)
-print(json.dumps(sorted(sys.modules)))
+jit = sys.modules.get("robovie.jit")
+print(json.dumps([sorted(sys.modules), sorted(jit.LOADED) if jit else []]))
 """
 
 STAGES = {"usb-bridge": "robovie.stages.bridge:BridgeStage", "fusion": "robovie.stages.fusion:FusionStage",
@@ -64,12 +65,32 @@ EXPECT = {
 }
 
 
+# the kernels each process loads at its start: what its Python calls (tests/unit/test_no_compile_after_start.py)
+KERNELS = {
+    "fusion": ["robovie.fusion.conditioning.mavg_reset", "robovie.fusion.conditioning.rest_reset",
+               "robovie.fusion.conditioning.tilt_rate_reset", "robovie.fusion.core_kernel.process_k",
+               "robovie.fusion.madgwick.filter_quat", "robovie.fusion.madgwick.filter_reset",
+               "robovie.fusion.madgwick.filter_set_quat"],
+    "slope-estimator": ["robovie.slope.kalman.kf_reset", "robovie.slope.kernel.finish_k", "robovie.slope.kernel.update_k"],
+    "sim": ["robovie.sim.imu_kernel.convert_k", "robovie.sim.imu_kernel.finite6_k"],
+}
+
+_BUILT: dict[str, tuple[set[str], list[str]]] = {}
+
+
+def _built(name: str) -> tuple[set[str], list[str]]:
+    if name not in _BUILT:
+        env = dict(os.environ, PYTHONPATH=str(SRC))
+        argv = [sys.executable, "-c", _BUILD, name, str(REPO / "services" / name / "main.py"), STAGES[name]]
+        out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
+        assert out.returncode == 0, out.stderr[-2000:]
+        mods, kernels = json.loads(out.stdout.strip().splitlines()[-1])
+        _BUILT[name] = set(mods), kernels
+    return _BUILT[name]
+
+
 def _modules(name: str) -> set[str]:
-    env = dict(os.environ, PYTHONPATH=str(SRC))
-    argv = [sys.executable, "-c", _BUILD, name, str(REPO / "services" / name / "main.py"), STAGES[name]]
-    out = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+    return _built(name)[0]
 
 
 @pytest.mark.parametrize("name", list(EXPECT))
@@ -78,6 +99,12 @@ def test_a_process_loads_what_it_runs_and_not_what_it_never_calls(name):
     need, never = EXPECT[name]
     assert [m for m in need if m not in mods] == []
     assert [m for m in never if m in mods] == []
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
+@pytest.mark.parametrize("name", list(EXPECT))
+def test_a_process_loads_the_kernels_its_python_calls_and_no_helper(name):
+    assert _built(name)[1] == KERNELS.get(name, [])
 
 
 def test_numba_is_imported_without_scipy_linalg_and_scipy_still_imports():

@@ -32,6 +32,8 @@ import numpy as np
 
 from robovie.calibration import Calibration
 from robovie.frames import roll_pitch_from_quat
+from robovie import jit
+from robovie.fusion import conditioning, madgwick
 from robovie.fusion import core_kernel as K
 from robovie.fusion import load_fusion_config
 from robovie.fusion.conditioning import GyroIntegrator, MovingAverageBias, RestDetector, TiltRateReference, check_mapping
@@ -101,6 +103,10 @@ class FusionCore:
     """
 
     def __init__(self, calibration: Calibration, imu_to_torso=None, config: dict | None = None):
+        # what process() and reset() call from Python, loaded at the start (robovie/jit.py);
+        # process_batch's kernel at its first call (offline)
+        jit.load(K.process_k, madgwick.filter_quat, madgwick.filter_reset, conditioning.mavg_reset,
+                 conditioning.tilt_rate_reset, conditioning.rest_reset)
         self.config = config or load_fusion_config()
         _check_sections(self.config)      # strict: the defaults live in defaults.toml only
         self.settings = FilterSettings.from_config(self.config)

@@ -21,7 +21,8 @@ from collections import deque
 import numpy as np
 
 from robovie.frames import quat_conjugate, quat_multiply, quat_normalize, quat_to_matrix, remove_heading
-from robovie.fusion.madgwick import OrientationFilter
+from robovie import jit
+from robovie.fusion.madgwick import OrientationFilter, filter_quat, filter_set_quat
 
 
 def _rotvec_of(q):
@@ -51,6 +52,7 @@ class VisualGyroFilter:
 
     def __init__(self, filt: OrientationFilter, gain: float = 0.3, bias_gain: float = 0.05,
                  history_s: float = 0.5, max_bias_rad_s: float = 0.5):
+        jit.load(filter_quat, filter_set_quat)   # visual_update's, at the start (robovie/jit.py)
         self.filter = filt
         self.gain = float(gain)
         self.bias_gain = float(bias_gain)

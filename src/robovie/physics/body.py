@@ -32,6 +32,7 @@ import numpy as np
 
 from robovie import kinematics
 from robovie.frames import GRAVITY_M_S2, inclination_rad, matrix_to_quat, roll_pitch_from_quat
+from robovie.jit import load as load_kernels
 from robovie.jit import njit, numba
 from robovie.kinematics_kernel import matrix_to_quat_k, normalized4_k
 from robovie.physics.mjcf import Floor, build_mjcf, load_physics_config
@@ -161,6 +162,8 @@ class PhysicsBody:
     def __init__(self, model=None, cfg: dict | None = None, floor: Floor | None = None,
                  tilt_fn=None, perturb: dict | None = None, initial_joints_deg: dict | None = None,
                  hold_s: float = 0.0):
+        # what a step calls from Python, loaded at the start (robovie/jit.py)
+        load_kernels(servo_ctrl_k, height_k, fall_k, hand_k, imu_sense_k)
         if model is None:
             from robovie.robot_model import load_robot_model
             model = load_robot_model()

@@ -31,7 +31,9 @@ def _load_kernel():
     board's start), not at this module's import (the CLI imports it)."""
     global _K
     if _K is None:
+        from robovie.jit import load
         from robovie.sim import imu_kernel
+        load(imu_kernel.finite6_k, imu_kernel.convert_k)    # what convert() calls (robovie/jit.py)
         _K = imu_kernel
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robovie import jit
 from robovie.slope import kernel, load_slope_config
 from robovie.slope.kalman import RestInitializer, SlopeKalman, check_noise
 from robovie.slope.kernel import BAD_REASONS
@@ -102,6 +103,9 @@ class SlopeEstimator:
 
     def __init__(self, model=None, walk=None, config: dict | None = None, *, measure=None,
                  standing_pose_deg: dict | None = None):
+        # what update() calls from Python, loaded at the start (robovie/jit.py); the stand-in
+        # measurement's path its two halves; update_batch's kernels at its first call (offline)
+        jit.load(kernel.update_k, kernel.finish_k, *((kernel.pre_k, kernel.post_k) if measure is not None else ()))
         self.cfg = config if config is not None else load_slope_config()
         self.model = model
         self.walk = walk
