@@ -36,6 +36,7 @@ function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import re
 import sys
@@ -223,3 +224,16 @@ def fma(typingctx, a, b, c):
         fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
         return builder.call(fn, args)
     return sig, codegen
+
+
+if numba.config.DISABLE_JIT:       # the kernels run as Python: the same single rounding, exactly
+    def fma(a, b, c):  # noqa: F811
+        """``a * b + c`` rounded once (exact rationals, then one rounding to float)."""
+        from fractions import Fraction
+        if not all(map(math.isfinite, (a, b, c))):
+            return a * b + c
+        x = Fraction(a) * Fraction(b) + Fraction(c)
+        try:
+            return float(x)
+        except OverflowError:                       # beyond the largest float: IEEE's infinity
+            return math.inf if x > 0 else -math.inf

@@ -9,6 +9,7 @@ and the results stay finite unit quaternions. (tests/unit/test_no_compile_after_
 each service loads at its start, and nothing after.)
 """
 import math
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -63,3 +64,32 @@ def test_running_a_filter_compiles_nothing_more(mode):
         q = f.update(t, gyro, acc)
         assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-9
     assert _signatures() == before
+
+
+_FMA_CASES = [(0.1, 10.0, -1.0), (1e308, 10.0, 0.0), (-1e308, 10.0, 1.0), (1.0 / 3.0, 3.0, -1.0),
+              (2.0 ** -1074, 0.5, 0.0), (math.inf, 0.0, 1.0), (1.5, -2.25, math.nan)]
+
+
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="compares against the compiled fma")
+def test_fma_rounds_once_compiled_and_interpreted_alike():
+    """robovie.jit.fma is LLVM's fma in a kernel and exact rationals under NUMBA_DISABLE_JIT=1
+    (the kernels' one source runs interpreted): the same bits, not a * b + c rounded twice."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    @numba.njit
+    def compiled(a, b, c):
+        return jit.fma(a, b, c)
+
+    want = [repr(compiled(*c)) for c in _FMA_CASES]
+    assert want[0] != repr(0.1 * 10.0 - 1.0)            # the case tells one rounding from two
+    code = ("import json, math, sys\nfrom robovie.jit import fma\n"
+            f"print(json.dumps([repr(fma(*c)) for c in {_FMA_CASES!r}]))").replace("inf", "math.inf").replace(
+                "nan", "math.nan")
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=src))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout) == want
