@@ -31,7 +31,8 @@ function runs interpreted under ``NUMBA_DISABLE_JIT=1``). Settings, stated once:
   ``np.convolve`` may call BLAS, ~0.17 s of CPU at the start of every process that runs a
   kernel (bench/results/service_start.md). No kernel here calls those two (a unit test
   checks it); BLAS itself (``np.dot``, ``np.linalg``) still imports scipy when a kernel
-  uses it, and a process that imported scipy.linalg first keeps numba's probe.
+  uses it, and a process that imported scipy.linalg first keeps numba's probe. Nor does
+  numba's import load scipy (a version check) or yaml (its config file, when there is none).
 """
 from __future__ import annotations
 
@@ -44,15 +45,22 @@ from pathlib import Path
 
 
 def _import_numba_without_blas_probe() -> None:
-    if "scipy.linalg" in sys.modules:
-        import numba.np.arraymath  # noqa: F401
-        return
-    sys.modules["scipy.linalg"] = None    # `import scipy.linalg` fails while numba probes
+    # a module set to None in sys.modules fails to import: numba goes without it, then it is
+    # importable again. scipy.linalg: the BLAS probe above. scipy: numba only checks its
+    # version (>= 1.0; the project requires a newer one), ~25 ms. yaml: numba reads a
+    # `.numba_config.yaml` in the working directory with it, ~25 ms: skipped only when there
+    # is none (the NUMBA_* environment variables are read either way).
+    skip = [m for m in ("scipy.linalg", "scipy") if "scipy.linalg" not in sys.modules and m not in sys.modules]
+    if "yaml" not in sys.modules and not os.path.exists(".numba_config.yaml"):
+        skip.append("yaml")
+    for m in skip:
+        sys.modules[m] = None
     try:
         import numba.np.arraymath  # noqa: F401  (the probing module, loaded with numba)
     finally:
-        if "scipy.linalg" in sys.modules and sys.modules["scipy.linalg"] is None:
-            del sys.modules["scipy.linalg"]
+        for m in skip:
+            if m in sys.modules and sys.modules[m] is None:
+                del sys.modules[m]
 
 
 _import_numba_without_blas_probe()

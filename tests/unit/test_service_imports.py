@@ -110,8 +110,9 @@ def test_a_process_loads_the_kernels_its_python_calls_and_no_helper(name):
 def test_numba_is_imported_without_scipy_linalg_and_scipy_still_imports():
     code = ("import sys, robovie.jit, numba.np.arraymath as a\n"
             "assert 'scipy.linalg' not in sys.modules and a._HAVE_BLAS is False\n"
-            "import scipy.linalg\n"
-            "assert float(scipy.linalg.inv([[4.0]])[0][0]) == 0.25\n"
+            "assert [m for m in ('scipy', 'yaml') if m in sys.modules] == []   # numba's version check, config file\n"
+            "import scipy.linalg, yaml\n"
+            "assert float(scipy.linalg.inv([[4.0]])[0][0]) == 0.25 and yaml.safe_load('a: 1') == {'a': 1}\n"
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=str(SRC)),
                          capture_output=True, text=True, timeout=120)
