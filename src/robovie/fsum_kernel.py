@@ -2,9 +2,9 @@
 sum the fusion conditioning (robovie.fusion.conditioning: tilt-rate reference, rest detector)
 and the slope kernel (robovie.slope.kernel: the gait cycle's sums) both run per sample.
 
-A module of its own so that the slope estimator loads this one kernel at its start, not
-conditioning's dozen it never calls (numba loads every explicitly typed function of a module
-at import). tests/unit/test_fusion_kernel.py checks it against ``math.fsum``.
+A module of its own so that the slope estimator imports this one kernel, not conditioning's
+module (a kernel is loaded only when first needed, robovie/jit.py; it once loaded every
+kernel of the modules a process imported). tests/unit/test_fusion_kernel.py checks it against ``math.fsum``.
 """
 from __future__ import annotations
 

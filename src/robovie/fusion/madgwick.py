@@ -57,7 +57,7 @@ def swing_from_up(up):
     return _swing_k(float(up[0]), float(up[1]), float(up[2]))
 
 
-# The steps' arithmetic is compiled (robovie.jit: numba, at import, cached): the kernels
+# The steps' arithmetic is compiled (robovie.jit: numba, declared signature, cached): the kernels
 # below are the algorithm's only source; step_full / step_thesis adapt tuples and None.
 _F8 = numba.float64
 _Q = numba.types.UniTuple(_F8, 4)

@@ -1,6 +1,6 @@
 """The tilt EKF's arithmetic (mode ``tilt``; the model is described in robovie.fusion.tilt).
 
-Compiled (robovie.jit: numba, at import, cached); these functions are its only source.
+Compiled (robovie.jit: numba, declared signature, cached); these functions are its only source.
 They live apart from tilt.py so that the filter kernel (robovie.fusion.madgwick, which
 runs every mode as one compiled update) and the TiltFilter class (tilt.py, built on
 OrientationFilter) both import them without a cycle.
@@ -15,7 +15,7 @@ from robovie.jit import njit, numba
 
 _SQRT_3_4 = math.sqrt(0.75)
 
-# The EKF's arithmetic is compiled (robovie.jit: numba, at import, cached); these functions
+# The EKF's arithmetic is compiled (robovie.jit: numba, declared signature, cached); these functions
 # are its only source. State: g (unit, sensor frame) as three floats, ω_z, P a 4x4 array.
 _F8 = numba.float64
 _V3 = numba.types.UniTuple(_F8, 3)
