@@ -54,10 +54,12 @@ if what == "physics":
     imu = Vsix001Model(load_board_config()["imu"], np.random.default_rng(0))
     built = list(jit.LOADED)
     ev.register("numba:compile", Compiles())
+    samples = 0
     for k in range(1, 301):                      # 1.5 s: held, then free on a moving floor
         body.step(k * 0.005, walk.joints_deg_at(k * 0.005))
-        imu.convert(*body.imu_inputs())
+        samples += imu.convert(*body.imu_inputs()) is not None
     body.imu_height_m()
+    ran = {"imu_samples": samples}
 else:
     from robovie.stages.loop import ClosedLoop
     scenario, walk = {"standing": ("fixed:pitch_deg=8", "standing"),
@@ -65,11 +67,13 @@ else:
     loop = ClosedLoop(scenario=scenario, walk=walk)
     built = list(jit.LOADED)
     ev.register("numba:compile", Compiles())
-    loop.run(4.0)                                # initialisation, the estimate ready, corrections
+    rows = loop.run(5.0)                         # initialisation, the estimate ready, corrections
     loop.slope.commands()["reset"]({})           # `robovie slope reset`: initialised again
     loop.fusion.core.reset()
-    loop.run(3.0)
-print(json.dumps({"built": built, "after": list(jit.LOADED), "compiled": compiled}))
+    after = loop.run(3.0)
+    ran = {"ready": any(r.slope_ready for r in rows), "offsets": any(r.offsets_active for r in rows),
+           "reset": not after[0].slope_ready, "rows": len(rows) + len(after)}
+print(json.dumps({"built": built, "after": list(jit.LOADED), "compiled": compiled, "ran": ran}))
 """
 
 
@@ -96,6 +100,7 @@ ENTRY = {
 @pytest.mark.parametrize("what", ["standing", "walking"])
 def test_the_closed_loop_stages_load_their_entry_points_at_start_and_nothing_after(what):
     r = _drive(what)
+    assert r["ran"] == {"ready": True, "offsets": True, "reset": True, "rows": 1600}   # the path was driven
     assert r["compiled"] == []
     assert r["after"] == r["built"]                 # nothing loaded while running
     assert set(r["built"]) == ENTRY["fusion"] | ENTRY["slope"] | ENTRY["imu"]
@@ -103,6 +108,7 @@ def test_the_closed_loop_stages_load_their_entry_points_at_start_and_nothing_aft
 
 def test_the_physics_body_and_the_imu_load_their_kernels_at_start_and_nothing_after():
     r = _drive("physics")
+    assert r["ran"]["imu_samples"] >= 250
     assert r["compiled"] == []
     assert r["after"] == r["built"]
     assert set(r["built"]) == ENTRY["physics"] | ENTRY["imu"]
