@@ -1,16 +1,21 @@
-"""The compiled kernels (robovie/jit.py, issue 18): compiled once, at import, never again.
+"""The compiled kernels (robovie/jit.py, issue 18): one declared signature, loaded once, never
+compiled for another.
 
-Each kernel has one explicit signature, so its machine code exists as soon as its module
-is imported (a service's start); running every filter mode over awkward input (gaps, no
-accelerometer, a zero sample, NaN gyro, a huge rate) must not add a second compilation —
-nothing is compiled on the real-time path — and the results stay finite unit quaternions.
+Each kernel declares one explicit signature and is loaded (from the cache, or compiled) when
+first needed — its class's constructor at a service's start, a caller's compilation, a call;
+running every filter mode over awkward input (gaps, no accelerometer, a zero sample, NaN gyro,
+a huge rate) must not add a second compilation — nothing is compiled on the real-time path —
+and the results stay finite unit quaternions. (tests/unit/test_no_compile_after_start.py: what
+each service loads at its start, and nothing after.)
 """
 import math
+from pathlib import Path
 
 import numba
 import numpy as np
 import pytest
 
+from robovie import jit
 from robovie.fusion import madgwick, tilt, tilt_ekf
 from robovie.fusion.factory import make_filter
 from robovie.fusion.settings import FILTER_MODES, filter_settings
@@ -29,13 +34,19 @@ def _signatures():
 
 
 @pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
-def test_every_kernel_is_compiled_at_import_with_its_one_signature():
+def test_every_kernel_loads_its_one_signature_and_can_compile_no_other():
+    jit.load(*KERNELS.values())
     assert {n: len(s) for n, s in _signatures().items()} == {n: 1 for n in KERNELS}
+    assert [n for n, k in KERNELS.items() if k._can_compile] == []
+    with pytest.raises(TypeError):
+        tilt._rodrigues("not", "a", "float", "dt")
+    assert len(tilt._rodrigues.signatures) == 1
 
 
 @pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT=1: the kernels run as Python")
 @pytest.mark.parametrize("mode", FILTER_MODES)
 def test_running_a_filter_compiles_nothing_more(mode):
+    jit.load(*KERNELS.values())
     before = _signatures()
     f = make_filter(filter_settings(mode=mode))
     rng = np.random.default_rng(3)
@@ -53,3 +64,32 @@ def test_running_a_filter_compiles_nothing_more(mode):
         q = f.update(t, gyro, acc)
         assert np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-9
     assert _signatures() == before
+
+
+_FMA_CASES = [(0.1, 10.0, -1.0), (1e308, 10.0, 0.0), (-1e308, 10.0, 1.0), (1.0 / 3.0, 3.0, -1.0),
+              (2.0 ** -1074, 0.5, 0.0), (math.inf, 0.0, 1.0), (1.5, -2.25, math.nan)]
+
+
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="compares against the compiled fma")
+def test_fma_rounds_once_compiled_and_interpreted_alike():
+    """robovie.jit.fma is LLVM's fma in a kernel and exact rationals under NUMBA_DISABLE_JIT=1
+    (the kernels' one source runs interpreted): the same bits, not a * b + c rounded twice."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    @numba.njit
+    def compiled(a, b, c):
+        return jit.fma(a, b, c)
+
+    want = [repr(compiled(*c)) for c in _FMA_CASES]
+    assert want[0] != repr(0.1 * 10.0 - 1.0)            # the case tells one rounding from two
+    code = ("import json, math, sys\nfrom robovie.jit import fma\n"
+            f"print(json.dumps([repr(fma(*c)) for c in {_FMA_CASES!r}]))").replace("inf", "math.inf").replace(
+                "nan", "math.nan")
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env=dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=src))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout) == want
