@@ -592,8 +592,19 @@ EVENT_SCHEMA = _s(EVENTS, "robovie.Event", "Something a service reports once: a 
                   Field("detail", "str", "human-readable detail", max_len=400))
 
 
+def arming_apply(offsets_deg: dict, gain: float, max_offset_deg: float) -> dict:
+    """What the usb-bridge writes of ``offsets_deg`` (robovie/bridge/arming's meaning, for the
+    bridge that writes them and the slope estimator that reads what is in force): each clamped
+    to ±max_offset_deg (0: no limit), then times the gain."""
+    m = max_offset_deg
+    if m > 0:
+        return {n: gain * max(-m, min(m, float(v))) for n, v in offsets_deg.items()}
+    return {n: gain * float(v) for n, v in offsets_deg.items()}
+
+
 def arming_gain(msg: dict | None, t: float) -> float:
-    """The share of an offset a robovie/bridge/arming state writes at time ``t`` (1 without one)."""
+    """The share of an offset a robovie/bridge/arming state writes at time ``t`` (1 without one);
+    the bridge's own gain is this function of its state too."""
     if msg is None:
         return 1.0
     a, b = msg["ramp_start_t"], msg["ramp_end_t"]

@@ -94,13 +94,19 @@ class BridgeStage:
             raise ConfigError("bridge.arming_every_s", "must be > 0")
 
     # -- shadow mode: arm / disarm, the gain, the first-run limit ----------------------------
+    def _arming(self) -> dict:
+        """The gain's ramp as robovie/bridge/arming states it (no ramp: start = end = 0)."""
+        t0 = self._gain_t0
+        ramp = (0.0, 0.0) if t0 is None else (t0, t0 + float(self.cfg["arm_ramp_s"]))
+        return dict(gain_from=self._gain_from, gain_to=self._gain_to, ramp_start_t=ramp[0],
+                    ramp_end_t=ramp[1], max_offset_deg=float(self.cfg["max_offset_deg"]))
+
     def gain(self, now: float | None = None) -> float:
-        """The share of the offsets written now: ramps linearly over arm_ramp_s."""
+        """The share of the offsets written now: ramps linearly over arm_ramp_s (the one
+        formula, bus.arming_gain, that the slope estimator reads it with)."""
         if self._gain_t0 is None:
             return self._gain_to
-        now = self.clock() if now is None else now
-        k = min(1.0, max(0.0, (now - self._gain_t0) / self.cfg["arm_ramp_s"]))
-        return self._gain_from + (self._gain_to - self._gain_from) * k
+        return bus.arming_gain(self._arming(), self.clock() if now is None else now)
 
     def _ramp_to(self, target: float, now: float | None) -> None:
         now = self.clock() if now is None else now
@@ -130,20 +136,13 @@ class BridgeStage:
             return "armed" if self.armed else "shadow"
         return "arming" if self.armed else "disarming"
 
-    def limit(self, offsets_deg: dict) -> dict:
-        """The first-run limit: every offset within ±max_offset_deg (0: no limit here)."""
-        m = float(self.cfg["max_offset_deg"])
-        if m <= 0:
-            return dict(offsets_deg)
-        out = {n: max(-m, min(m, float(v))) for n, v in offsets_deg.items()}
-        if any(out[n] != v for n, v in offsets_deg.items()):
-            self.counters["offsets_limited"] += 1
-        return out
-
     def _submit(self, offsets_deg: dict, now: float) -> None:
-        """The one path from accepted offsets to the core: limited, times the gain."""
-        g = self.gain(now)
-        self.core.submit({n: g * v for n, v in self.limit(offsets_deg).items()}, now)
+        """The one path from accepted offsets to the core: the first-run limit (every offset
+        within ±max_offset_deg; 0: no limit here), then times the gain (bus.arming_apply)."""
+        m = float(self.cfg["max_offset_deg"])
+        if m > 0 and any(abs(float(v)) > m for v in offsets_deg.values()):
+            self.counters["offsets_limited"] += 1
+        self.core.submit(bus.arming_apply(offsets_deg, self.gain(now), m), now)
 
     def _ramp_step(self, now: float) -> None:
         """While the gain ramps, resubmit the latest offsets with it each cycle (they may not
@@ -167,10 +166,7 @@ class BridgeStage:
                                            or now - self._arming_sent_t < self.cfg["arming_every_s"]):
             return []
         self._arming_sent, self._arming_sent_t = state, now
-        g0, g1, t0, limit = state
-        ramp = (0.0, 0.0) if t0 is None else (t0, t0 + float(self.cfg["arm_ramp_s"]))
-        return [(bus.BRIDGE_ARMING, dict(t=now, gain_from=g0, gain_to=g1, ramp_start_t=ramp[0],
-                                         ramp_end_t=ramp[1], max_offset_deg=limit))]
+        return [(bus.BRIDGE_ARMING, dict(t=now, **self._arming()))]
 
     def commands(self) -> dict:
         """Run-time commands (robovie/@cmd/usb-bridge/<name>): handler(request dict) -> reply dict."""

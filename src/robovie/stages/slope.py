@@ -115,8 +115,7 @@ class SlopeStage:
         if now - a["t"] > self.cfg["arming_max_age_s"]:
             self.arming = None                 # not repeated: the bridge writes them whole again
             return off
-        g, m = bus.arming_gain(a, t), a["max_offset_deg"]   # the bridge: limit, then the gain
-        return {n: g * (max(-m, min(m, v)) if m > 0 else v) for n, v in off.items()}
+        return bus.arming_apply(off, bus.arming_gain(a, t), a["max_offset_deg"])
 
     def on_orient(self, msg: dict, now: float) -> dict | None:
         """The robovie/slope message for this orientation (None while fusion initialises)."""
