@@ -508,20 +508,30 @@ class PhysicsBody:
         R = self.torso_matrix()
         return math.atan2(R[1, 0], R[0, 0])
 
-    def truth(self) -> dict:
+    def attitude(self) -> dict:
+        """The part of :meth:`truth` a monitor reads at every tick (robovie.physics.lockstep):
+        the torso's orientation, the plane under the robot, the heading and the feet's contacts,
+        the same values under the same keys, without the joints, positions and progress."""
         if self.t_s is None:
             raise RuntimeError("body has not been stepped yet")
         q = matrix_to_quat(self.torso_matrix())
         roll, pitch = roll_pitch_from_quat(q)
         plane_pitch, plane_roll = self.plane_tilt()
-        joints = np.degrees(self._joints_rad(self.d.qpos))
-        return {"t_s": self.t_s, "torso_quat": q.tolist(), "torso_roll_rad": roll, "torso_pitch_rad": pitch,
+        return {"torso_quat": q.tolist(), "torso_roll_rad": roll, "torso_pitch_rad": pitch,
                 "plane_pitch_rad": plane_pitch, "plane_roll_rad": plane_roll,
+                "heading_rad": self.heading_rad(), "feet_in_contact": self.feet_in_contact()}
+
+    def truth(self) -> dict:
+        a = self.attitude()
+        joints = np.degrees(self._joints_rad(self.d.qpos))
+        return {"t_s": self.t_s, "torso_quat": a["torso_quat"], "torso_roll_rad": a["torso_roll_rad"],
+                "torso_pitch_rad": a["torso_pitch_rad"],
+                "plane_pitch_rad": a["plane_pitch_rad"], "plane_roll_rad": a["plane_roll_rad"],
                 "torso_pos_m": self.torso_pos().tolist(), "progress_m": self.progress_m(),
-                "heading_rad": self.heading_rad(),
+                "heading_rad": a["heading_rad"],
                 "angular_velocity_rad_s": self._omega.tolist(),
                 "fallen": self.fallen, "fall_t_s": self.fall_t_s, "held": self.held,
-                "feet_in_contact": self.feet_in_contact(),
+                "feet_in_contact": a["feet_in_contact"],
                 "commanded_joints_deg": dict(self.commanded_deg),
                 "joints_deg": dict(zip(self.names, joints.tolist()))}
 

@@ -221,6 +221,9 @@ class _Monitor:
         self.lifted = self.walk_ticks = 0
         self.max_off = 0.0
         self.fell_t = self.fall_pose = None
+        # what a tick reads of the body's truth: its attitude (the torso, the plane, heading and
+        # contacts) where the body has one, the whole truth while tracing (issue 18 step 8)
+        self._attitude = self.body.truth if trace else getattr(self.body, "attitude", self.body.truth)
         p.observers.append(self._seen)       # before any tap, as the first tap it was
 
     def _seen(self, t, key, msg) -> None:
@@ -237,8 +240,9 @@ class _Monitor:
         self.board.update()
         if self.on_tick is not None:
             self.on_tick(t, self.body)
-        tr = self.body.truth()
         wt = self.motion.walk_time(t - self.p.t0_s)
+        # the truth is read only when something reads it: walking, tracing, or at the fall
+        tr = self._attitude() if wt is not None or self.trace else None
         est = self.slope
         if wt is not None:
             self.tilts.append(math.degrees(inclination_rad(np.asarray(tr["torso_quat"]))))
@@ -268,6 +272,8 @@ class _Monitor:
                 "feet": dict(tr.get("feet_in_contact", {})), "pos": tr["torso_pos_m"],
                 "offsets": dict(self.offsets)})
         if getattr(self.body, "fallen", False) and self.fell_t is None:
+            if tr is None:
+                tr = self._attitude()
             self.fell_t = self.body.fall_t_s
             self.fall_pose = (math.degrees(tr["torso_pitch_rad"]), math.degrees(tr["torso_roll_rad"]))
             if self.stop_on_fall:

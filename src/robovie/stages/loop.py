@@ -59,11 +59,15 @@ def sim_pipeline(spec, overrides=(), *, corrections: bool = True, oracle: tuple 
     board = build_board(spec, clock)
     configs = pipeline_configs(overrides, services=PIPELINE, walk=spec.walk or "default")
     backend = get_inprocess_backend(board, configs["usb-bridge"]["usb"])
-    holder: dict = {}
-    stages = make_stages(configs, model=board.model, backend=backend, clock=lambda: holder["p"].now())
-    p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s,
+    # the stages' time source is the pipeline's now(), t0_s + clock.now_s(), read without the
+    # two calls through the pipeline (issue 18 step 8: ~7 reads per bridge cycle)
+    t0_s, now_s = float(T0_S), clock.now_s
+
+    def stage_clock() -> float:
+        return t0_s + now_s()
+    stages = make_stages(configs, model=board.model, backend=backend, clock=stage_clock)
+    p = Pipeline(stages, clock=clock, manual=manual, bus_delay_s=bus_delay_s, t0_s=t0_s,
                  bus_cfg={n: c["bus"] for n, c in configs.items()}, hop=hop, stalls=stalls)
-    holder["p"] = p
     if not corrections:
         p.by_name["corrector"].set_enabled(False)
     if oracle:

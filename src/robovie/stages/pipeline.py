@@ -212,10 +212,15 @@ class Pipeline:
                 s for s in self.subscribers.get(key, ()) if s.name != source)
         if targets:
             hop, heap, push = self.hop, self._heap, heapq.heappush
-            for s in targets:     # as _push: on the 1 ns grid, in publication order
-                push(heap, (round(t + self.bus_delay_s if hop is None else hop(t, s.name, key), 9),
-                            self._n, "deliver", s, key, msg))
-                self._n += 1
+            if hop is None:       # one hop for all: the same delivery time, rounded once
+                td = round(t + self.bus_delay_s, 9)
+                for s in targets:     # as _push: on the 1 ns grid, in publication order
+                    push(heap, (td, self._n, "deliver", s, key, msg))
+                    self._n += 1
+            else:
+                for s in targets:
+                    push(heap, (round(hop(t, s.name, key), 9), self._n, "deliver", s, key, msg))
+                    self._n += 1
         return True
 
     def inject(self, key: str, msg: dict, t: float | None = None) -> None:
@@ -233,12 +238,13 @@ class Pipeline:
     def run_until(self, t_end: float) -> None:
         """Run every event up to ``t_end`` (absolute time), then hold the clock there."""
         heap, pop, gates, clock, publish = self._heap, heapq.heappop, self.gates, self.clock, self.publish
+        t0, now_s, stalls = self.t0_s, clock.now_s, self.stalls
         t_last = t_end + 1e-12
         while heap and heap[0][0] <= t_last:
             t, _n, kind, a, b, c = pop(heap)
-            if t - self.t0_s > clock.now_s():
-                clock.set(t - self.t0_s)
-            if self.stalls is not None and self._stalled(t, kind, a, b, c):
+            if t - t0 > now_s():
+                clock.set(t - t0)
+            if stalls is not None and self._stalled(t, kind, a, b, c):
                 continue
             if kind == "deliver":
                 stage, key, msg = a, b, c

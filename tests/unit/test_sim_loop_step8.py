@@ -1,0 +1,123 @@
+"""issue 18 step 8: the in-process loop's cuts deliver and compute what they did.
+
+* the pipeline rounds a publication's delivery time once when every subscriber gets the same
+  hop: the same deliveries, at the same times, in the same order as the per-subscriber path;
+* the stages' clock in the simulated loop reads the pipeline's now() without going through it;
+* the lockstep monitor reads the physics body's attitude (a part of its truth), and only when
+  it uses it: the same values as the whole truth, and the same summary as a traced run.
+"""
+import math
+
+import pytest
+
+from robovie import bus
+from robovie.physics.lockstep import run_lockstep
+from robovie.stages.pipeline import Pipeline
+
+
+class _Rec:
+    """A stage that logs what reaches it (when, what) and passes an orientation on."""
+
+    tick_hz = None
+
+    def __init__(self, name, inputs, log, out=None):
+        self.name, self.inputs, self.outputs, self.log, self.out = name, tuple(inputs), (), log, out
+
+    def on(self, key, msg, now):
+        self.log.append((self.name, now, key, msg["seq"], msg["t"]))
+        if self.out is not None:
+            return [(self.out, dict(quat_wxyz=[1.0, 0.0, 0.0, 0.0], roll_deg=0.0, pitch_deg=0.0,
+                                    gyro_x_rad_s=0.0, gyro_y_rad_s=0.0, quality="ok", mode="tilt",
+                                    vgyro_used=False))]
+        return []
+
+
+def _run(delay, hop_fn, times):
+    log = []
+    stages = [_Rec("fusion", ["x/in"], log, out=bus.ORIENT), _Rec("slope", [bus.ORIENT], log),
+              _Rec("corr", [bus.ORIENT], log), _Rec("third", [bus.ORIENT], log)]
+    p = Pipeline(stages, bus_delay_s=delay, hop=hop_fn)
+    for i, t in enumerate(times):
+        p.inject("x/in", {"t": t, "seq": i, "pub": "rec", "pub_id": "0123456789abcdef"}, t=t)
+    p.run_until(max(times) + 1.0)
+    return log, [e[:2] for e in p._heap], p._n, dict(p.published), dict(p.dropped)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.001, 0.0005, 1e-10, 0.0049999999995, 1 / 3])
+def test_one_rounded_delivery_time_gives_what_rounding_per_subscriber_gave(delay):
+    # awkward times: on the 1 ns grid and just off it, halfway cases, repeated and close ones
+    times = sorted([1000.0 + k * 0.005 for k in range(60)] + [1000.0000000005, 1000.1234567895, 1000.2,
+                   1000.2, 1000.2 + 1e-13, 1000.3000000004999, 1000.0049999999995])
+    fixed = _run(delay, None, times)
+    per = _run(delay, lambda t, s, k: t + delay, times)
+    assert fixed == per
+    log = fixed[0]
+    assert len(log) > 4 * len(times) - 8
+    # every subscriber of a publication got it at the one rounded time
+    by_pub = {}
+    for name, now, key, seq, _t in log:
+        if key == bus.ORIENT:
+            by_pub.setdefault(seq, set()).add(now)
+    assert all(len(v) == 1 for v in by_pub.values())
+
+
+def test_the_stages_clock_in_the_simulated_loop_is_the_pipelines_now():
+    from robovie.sim.factory import board_spec_from_config, sim_config
+    from robovie.stages.loop import sim_pipeline
+    s = sim_config([])["sim"]
+    p, _board = sim_pipeline(board_spec_from_config(s, body="kinematic", scenario="flat", seed=1, walk="standing"))
+    bridge = p.by_name["usb-bridge"]
+    seen = []
+    for t_end in (1000.0, 1000.0051, 1000.3, 1000.30000000049, 1001.7):
+        p.run_until(t_end)
+        seen.append((bridge.clock(), p.now()))
+        assert bridge.core.clock() == p.now() and bridge.core.link.clock() == p.now()
+    assert all(a == b and type(a) is float for a, b in seen)
+    assert seen[-1][1] == 1001.7
+
+
+_ATTITUDE = ("torso_quat", "torso_roll_rad", "torso_pitch_rad", "plane_pitch_rad", "plane_roll_rad",
+             "heading_rad", "feet_in_contact")
+
+
+@pytest.mark.parametrize("scenario,slope", [("incline_sideways", 6.0), ("hand_tilt", 8.0),
+                                            ("flat_then_incline", None)])
+def test_the_physics_bodys_attitude_is_its_truths(scenario, slope):
+    checked = []
+
+    def on_tick(t, body):
+        a, tr = body.attitude(), body.truth()
+        assert list(a) == list(_ATTITUDE)
+        assert {k: tr[k] for k in _ATTITUDE} == a
+        assert all(repr(tr[k]) == repr(a[k]) for k in _ATTITUDE)      # zeros' signs, NaN
+        checked.append(any(a["feet_in_contact"].values()))
+    run_lockstep(scenario, 2, slope_deg=slope, duration_s=1.5, on_tick=on_tick, robot="randomised")
+    assert len(checked) > 200 and any(checked)
+
+
+def _summary(s):
+    d = s.as_dict()
+    for k in ("wall_s", "cpu_s", "build_s"):
+        d.pop(k)
+    d["extra"] = {k: v for k, v in d["extra"].items() if k != "trace"}
+    return repr(d)      # NaN == NaN as text
+
+
+@pytest.mark.parametrize("kw", [
+    dict(scenario="incline_uphill", seed=0, slope_deg=6.0, duration_s=2.0),
+    # falls standing, before the walk (the truth read only at the fall)
+    dict(scenario="incline_sideways", seed=10, slope_deg=20.0, duration_s=2.0, robot="randomised"),
+    # falls walking
+    dict(scenario="incline_uphill", seed=2, slope_deg=12.0, duration_s=6.0, corrections=False,
+         sim_overrides=["sim.hold_s=0"]),
+    dict(scenario="hand_tilt", seed=7, slope_deg=10.0, duration_s=2.0, body="kinematic"),
+])
+def test_the_monitor_reading_the_attitude_when_it_uses_it_sums_up_what_the_whole_truth_did(kw):
+    plain = run_lockstep(**kw)
+    traced = run_lockstep(**kw, trace=True)
+    assert _summary(plain) == _summary(traced)
+    assert traced.extra["trace"] and "trace" not in plain.extra
+    if kw["slope_deg"] >= 12.0:
+        assert plain.fell and plain.extra["fall_pitch_deg"] is not None
+        assert (plain.fall_t_s < 0) == (kw["scenario"] == "incline_sideways")
+    assert math.isfinite(plain.tilt_mean_deg)
