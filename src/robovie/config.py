@@ -29,7 +29,34 @@ def _parsed(text: str) -> dict:
 def _loads(text: str) -> dict:
     """``tomllib.loads(text)``, parsed once per distinct text (building the in-process
     pipeline read the same few files ~70 times); every caller gets its own copy."""
-    return copy.deepcopy(_parsed(text))
+    return copy_data(_parsed(text))
+
+
+def loads_toml(text: str) -> dict:
+    """``tomllib.loads(text)`` for a file read more than once per process (the robot model, a
+    walk: each sim-run builds them twice): parsed once per distinct text, a copy each call;
+    tomllib's TOMLDecodeError as before."""
+    return _loads(text)
+
+
+_ATOMIC = frozenset({str, int, float, bool, type(None)})
+
+
+def copy_data(x):
+    """A deep copy of configuration data: parsed TOML and what is built from it (dicts,
+    lists, strings, numbers, booleans), each dict and list a new one in the same order, as
+    ``copy.deepcopy`` makes it, at a third of its cost (building a sim-run's stages made 15 000
+    deepcopy calls; issue 18 step 8). Anything else (a tuple, a date, an array, a dict
+    subclass) is handed to ``copy.deepcopy``. The data has no shared or cyclic parts (a
+    parse's tables never do), which deepcopy would keep shared."""
+    t = type(x)
+    if t is dict:
+        return {k: copy_data(v) for k, v in x.items()}
+    if t is list:
+        return [copy_data(v) for v in x]
+    if t in _ATOMIC:
+        return x
+    return copy.deepcopy(x)
 
 
 def common_defaults() -> dict:
@@ -82,7 +109,7 @@ def _coerce(key: str, default: Any, value: Any) -> Any:
 
 def merge(base: dict, layer: dict, prefix: str = "") -> dict:
     """``base`` updated by ``layer``; unknown keys and wrong types raise ConfigError."""
-    out = copy.deepcopy(base)
+    out = copy_data(base)
     for k, v in layer.items():
         key = f"{prefix}{k}"
         if k not in out:
@@ -147,7 +174,7 @@ def parse_override(text: str) -> dict:
 
 def layered(defaults: dict, file: str | Path | None = None, overrides: Iterable[str] = (),
             validate: Callable[[dict], None] | None = None) -> dict:
-    cfg = copy.deepcopy(defaults)
+    cfg = copy_data(defaults)
     if file:
         cfg = merge(cfg, load_toml(file))
     for o in overrides:
@@ -174,12 +201,12 @@ def deep_merge(base: dict, extra: dict | None) -> dict:
     """``base`` with ``extra`` laid over it, table by table; new keys are added. For
     composing shipped defaults (a core's file, a site file); user input goes through
     :func:`merge`, which refuses unknown keys."""
-    out = copy.deepcopy(base)
+    out = copy_data(base)
     for k, v in (extra or {}).items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = deep_merge(out[k], v)
         else:
-            out[k] = copy.deepcopy(v)
+            out[k] = copy_data(v)
     return out
 
 

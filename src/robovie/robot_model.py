@@ -17,6 +17,7 @@ from typing import Mapping
 import numpy as np
 
 from robovie import kinematics
+from robovie.config import loads_toml
 from robovie.joints import JOINT_NAMES  # noqa: F401  (re-exported: the board's joints, in board order)
 from robovie.kinematics import LegGeometry  # noqa: F401  (re-exported: the model's leg)
 
@@ -101,7 +102,7 @@ def load_robot_model(path=None) -> RobotModel:
     """Load and validate the robot model (default: the packaged ``robovie_x.toml``)."""
     src = _default_path() if path is None else Path(path)
     try:
-        data = tomllib.loads(src.read_text(encoding="utf-8"))
+        data = loads_toml(src.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise RobotModelError(f"{src}: not valid TOML: {e}") from None
     try:

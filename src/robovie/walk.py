@@ -38,6 +38,7 @@ from typing import Mapping
 
 import numpy as np
 
+from robovie.config import loads_toml
 from robovie.robot_model import RobotModel, load_robot_model
 
 BUILTIN_WALKS = ("default", "standing")
@@ -218,7 +219,7 @@ def load_walk(name_or_path, model: RobotModel | None = None) -> Walk:
             raise WalkFileError(f"no walk {name_or_path!r}: not a built-in ({', '.join(BUILTIN_WALKS)}) "
                                 f"nor an existing file")
     try:
-        data = tomllib.loads(src.read_text(encoding="utf-8"))
+        data = loads_toml(src.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as e:
         raise WalkFileError(f"{src}: not valid TOML: {e}") from None
     try:

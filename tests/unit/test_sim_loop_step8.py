@@ -121,3 +121,79 @@ def test_the_monitor_reading_the_attitude_when_it_uses_it_sums_up_what_the_whole
         assert plain.fell and plain.extra["fall_pitch_deg"] is not None
         assert (plain.fall_t_s < 0) == (kw["scenario"] == "incline_sideways")
     assert math.isfinite(plain.tilt_mean_deg)
+
+
+# -- configuration data copied without copy.deepcopy --------------------------------------------
+
+def _same_tree(a, b, orig):
+    """a and b equal, with the same types and key order throughout, and a shares no dict or list
+    with orig (the data copied)."""
+    assert type(a) is type(b)
+    if isinstance(a, dict):
+        assert list(a) == list(b)
+        assert a is not orig or not isinstance(orig, (dict, list))
+        for k in a:
+            _same_tree(a[k], b[k], orig.get(k) if isinstance(orig, dict) else None)
+    elif isinstance(a, list):
+        assert len(a) == len(b) and a is not orig
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same_tree(x, y, orig[i] if isinstance(orig, list) and i < len(orig) else None)
+    else:
+        assert repr(a) == repr(b)
+
+
+def test_copy_data_gives_what_deepcopy_gave_on_every_shipped_toml_and_odd_values():
+    import copy
+    import datetime
+    import tomllib
+    from pathlib import Path
+
+    import numpy as np
+
+    import robovie
+    from robovie.config import copy_data
+    files = sorted(Path(robovie.__file__).parent.rglob("*.toml"))
+    assert len(files) > 15
+    for f in files:
+        data = tomllib.loads(f.read_text(encoding="utf-8"))
+        _same_tree(copy_data(data), copy.deepcopy(data), data)
+    odd = {"t": (1, [2, 3]), "d": datetime.date(2026, 1, 2), "a": np.arange(3.0), "nan": math.nan, "neg0": -0.0,
+           "big": 10 ** 30, "b": [True, None, "x", [[{}], []]], "sub": {"x": collections_ordered()}}
+    c = copy_data(odd)
+    assert repr(c) == repr(copy.deepcopy(odd))
+    assert c["t"] == odd["t"] and c["t"][1] is not odd["t"][1]          # a tuple: deepcopy's copy
+    assert c["a"] is not odd["a"] and np.array_equal(c["a"], odd["a"])
+    assert type(c["sub"]["x"]) is type(odd["sub"]["x"]) and c["sub"]["x"] is not odd["sub"]["x"]
+    c["b"][3][0][0]["new"] = 1
+    assert odd["b"][3][0][0] == {}
+
+
+def collections_ordered():
+    import collections
+    return collections.OrderedDict(a=[1], b={"c": 2.5})
+
+
+def test_the_pipeline_configs_and_the_board_are_built_as_with_deepcopy(monkeypatch):
+    import copy
+
+    from robovie import config
+    from robovie.robot_model import load_robot_model
+    from robovie.stages.config import PIPELINE, pipeline_configs
+    from robovie.walk import load_walk
+    overrides = ["corrector:gains.c_walking=0.02", "fusion:filter.beta=0.05", "slope-estimator:mode.walking_from_first_pose=true"]
+    new = [pipeline_configs(o, services=PIPELINE, walk="default") for o in ([], overrides)]
+    walk_new, model_new = load_walk("default"), load_robot_model()
+    monkeypatch.setattr(config, "copy_data", copy.deepcopy)
+    import tomllib
+
+    import robovie.robot_model
+    import robovie.walk
+    monkeypatch.setattr(robovie.walk, "loads_toml", tomllib.loads)           # the parse of before
+    monkeypatch.setattr(robovie.robot_model, "loads_toml", tomllib.loads)
+    old = [pipeline_configs(o, services=PIPELINE, walk="default") for o in ([], overrides)]
+    for a, b in zip(new, old):
+        _same_tree(a, b, None)
+    assert new[1]["corrector"]["gains"]["c_walking"] == 0.02
+    assert load_walk("default").joints_deg_at(0.37) == walk_new.joints_deg_at(0.37)
+    m = load_robot_model()
+    assert repr(m.joints) == repr(model_new.joints) and m.leg == model_new.leg

@@ -234,7 +234,7 @@ class _Monitor:
         elif key == bus.OFFSETS:
             self.offsets = msg["offsets_deg"]
             if self.offsets:
-                self.max_off = max(self.max_off, max(abs(v) for v in self.offsets.values()))
+                self.max_off = max(self.max_off, max(map(abs, self.offsets.values())))
 
     def tick(self, t: float):
         self.board.update()
