@@ -197,3 +197,34 @@ def test_the_pipeline_configs_and_the_board_are_built_as_with_deepcopy(monkeypat
     assert load_walk("default").joints_deg_at(0.37) == walk_new.joints_deg_at(0.37)
     m = load_robot_model()
     assert repr(m.joints) == repr(model_new.joints) and m.leg == model_new.leg
+
+
+# -- the randomised robot's bus hop draws its exponentials in blocks ---------------------------
+
+@pytest.mark.parametrize("mean_s,max_s", [(0.0004, 0.005), (0.004, 0.02), (1e-300, 1e-3), (3.0, 1e300), (0.0, 0.005)])
+def test_the_bus_jitter_drawing_in_blocks_gives_the_scalar_draws_delays(mean_s, max_s):
+    import numpy as np
+
+    from robovie.physics.randomisation import BusJitter
+
+    class Scalar(BusJitter):              # the hop as it drew before: one scalar draw per delivery
+        def __call__(self, t, subscriber, key):
+            extra = min(float(self._rng.exponential(self.mean_s)), self.max_s) if self.mean_s > 0 else 0.0
+            at = t + self.base_s + extra
+            last = self._last.get((subscriber, key))
+            if last is not None and at < last:
+                at = last
+            self._last[(subscriber, key)] = at
+            self.extra_max_s = max(self.extra_max_s, extra)
+            self.n += 1
+            return at
+
+    rng = np.random.default_rng(7)
+    new, old = BusJitter(0.001, mean_s, max_s, seed=11), Scalar(0.001, mean_s, max_s, seed=11)
+    t = 1000.0
+    for i in range(3 * BusJitter.DRAW_BLOCK + 77):          # across block ends
+        t += float(rng.choice([0.0, 0.005, 1e-9, 0.0001]))
+        sub, key = ("fusion", "slope", "corrector")[i % 3], ("a", "b")[i % 2]
+        a, b = new(t, sub, key), old(t, sub, key)
+        assert repr(a) == repr(b)
+    assert (new.n, new.extra_max_s, new._last) == (old.n, old.extra_max_s, old._last)

@@ -97,12 +97,26 @@ class BusJitter:
             raise ValueError(f"bus jitter needs finite base, mean, max >= 0 (got {base_s}, {mean_s}, {max_s})")
         self.base_s, self.mean_s, self.max_s = float(base_s), float(mean_s), float(max_s)
         self._rng = np.random.default_rng([int(seed), 19, _STREAM["bus"], 1])
+        # the draws in blocks: the Generator fills an array draw by draw, as many scalar calls
+        # draw in turn (issue 18 step 8: one scalar draw was ~1 us, once per delivery); the
+        # Generator is this hop's alone, so drawing ahead changes no value
+        self._draws: list = []
+        self._next = 0
         self._last: dict = {}
         self.extra_max_s = 0.0
         self.n = 0
 
+    DRAW_BLOCK = 512
+
+    def _draw(self) -> float:
+        i = self._next
+        if i >= len(self._draws):
+            self._draws, i = self._rng.exponential(self.mean_s, self.DRAW_BLOCK).tolist(), 0
+        self._next = i + 1
+        return self._draws[i]
+
     def __call__(self, t: float, subscriber: str, key: str) -> float:
-        extra = min(float(self._rng.exponential(self.mean_s)), self.max_s) if self.mean_s > 0 else 0.0
+        extra = min(self._draw(), self.max_s) if self.mean_s > 0 else 0.0
         at = t + self.base_s + extra
         last = self._last.get((subscriber, key))
         if last is not None and at < last:
