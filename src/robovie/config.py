@@ -45,8 +45,8 @@ _ATOMIC = frozenset({str, int, float, bool, type(None)})
 def copy_data(x):
     """A deep copy of configuration data: parsed TOML and what is built from it (dicts,
     lists, strings, numbers, booleans), each dict and list a new one in the same order, as
-    ``copy.deepcopy`` makes it, at a third of its cost (building a sim-run's stages made 15 000
-    deepcopy calls; issue 18 step 8). Anything else (a tuple, a date, an array, a dict
+    ``copy.deepcopy`` makes it, ~4x faster (the corrector service's defaults: 390 -> 88 us;
+    building a sim-run's stages made 15 000 deepcopy calls; issue 18 step 8). Anything else (a tuple, a date, an array, a dict
     subclass) is handed to ``copy.deepcopy``. The data has no shared or cyclic parts (a
     parse's tables never do), which deepcopy would keep shared."""
     t = type(x)
