@@ -318,11 +318,15 @@ def simrun_rt(repeats: int = 3) -> dict:
 
 
 def start_cost() -> dict:
-    """Import the cores and the in-process pipeline (what a service's start imports)."""
+    """Import the cores and the in-process pipeline, and build it once (the kinematic loop of
+    stage_costs): what a service's start does. Since the kernels load in the constructors of
+    the classes that call them (robovie/jit.py), importing alone no longer loads them; the
+    build counts them, as a service's start does."""
     c0, w0 = time.process_time(), time.perf_counter()
     import robovie.fusion.factory  # noqa: F401
     import robovie.physics.lockstep  # noqa: F401
     import robovie.stages.loop  # noqa: F401
+    robovie.stages.loop.ClosedLoop(scenario="fixed:pitch_deg=6", walk="default", seed=0)
     return {"cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - w0}
 
 
@@ -402,7 +406,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
          "the ratios within one table are what to read. Per-call costs are this process's CPU time "
          "(`time.process_time`), which leaves out the other processes' turns but not their cache "
          "pressure; the real-time factors are given by wall and by CPU time.", ""]
-    L += ["## Start: importing the cores and the in-process pipeline (numba kernels compiled or loaded here)", "",
+    L += ["## Start: importing the cores and building the in-process pipeline once (the kinematic loop; numba kernels compiled or loaded here)", "",
           "| | " + head_vals[2:] + head_ups, rule(3 + P + 1 + P)]
     for k in ("cpu_s", "wall_s"):
         r = cols(("start", k), "{:.2f} s")
