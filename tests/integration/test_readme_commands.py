@@ -9,8 +9,12 @@ fails on a traceback anywhere in its output or an unexpected exit status.
 
 Everything runs in a scratch directory (run.mcap, recordings/, figs/ land there) on private
 port bases: the `robovie up` lines one after another on one base, the bus tools against a
-pipeline of their own on another. Options the README writes in ``[...]`` are optional: the
-line runs once without them and once with all of them."""
+pipeline of their own on another; the lines that use no bus (the offline tools, the in-process
+sim-run) with neither running. The lines run grouped that way (the `up` lines, then the tools',
+then the offline ones, each group in the README's order), so the tools' pipeline starts once
+and no pipeline runs beside the offline lines: every line still runs, as written, after the
+lines whose files it reads. Options the README writes in ``[...]`` are optional: the line
+runs once without them and once with all of them."""
 from __future__ import annotations
 
 import os
@@ -50,7 +54,8 @@ def readme_lines() -> list[str]:
 class Run:
     """One concrete command. kind: short | long. ``ready``: text in its output after which a
     long command has run for ``then_s`` more and gets SIGINT. ``bus``: "up" (a base with
-    nothing on it: the line starts the pipeline) or "pipeline" (the tools' running one)."""
+    nothing on it: the line starts the pipeline), "pipeline" (the tools' running one) or
+    "none" (the line uses no bus: run with no pipeline anywhere, on the empty base)."""
     cmd: str
     kind: str = "short"
     codes: tuple = (0,)
@@ -86,14 +91,14 @@ PLAN: dict[str, list[Run] | str] = {
     "robovie status": [Run("robovie status", expect="corrector")],
     "robovie udev-rule --config robot/usb-bridge.toml | sudo tee /etc/udev/rules.d/99-robovie-x.rules": [
         # the robovie half, with the README's own robot/usb-bridge.toml; `sudo tee` needs root
-        Run("robovie udev-rule --config robot/usb-bridge.toml", expect='ATTRS{idVendor}=="1234", ATTRS{idProduct}=="5678"')],
+        Run("robovie udev-rule --config robot/usb-bridge.toml", bus="none", expect='ATTRS{idVendor}=="1234", ATTRS{idProduct}=="5678"')],
     "robovie up --record-dir recordings": [up("robovie up --record-dir recordings", then_s=5.0)],
     # 12 s of it (the play line below starts at 10 s), then Ctrl-C
     "robovie record -o run.mcap --duration 60": [Run("robovie record -o run.mcap --duration 60", "long",
                                                      ready="first sample", then_s=12.0)],
-    "robovie rec info run.mcap": [Run("robovie rec info run.mcap", expect="robovie/imu/raw")],
-    "robovie rec export run.mcap --csv out/": [Run("robovie rec export run.mcap --csv out/", expect=".csv")],
-    "robovie plot run.mcap -o figs/": [Run("robovie plot run.mcap -o figs/", expect="orientation.png")],
+    "robovie rec info run.mcap": [Run("robovie rec info run.mcap", bus="none", expect="robovie/imu/raw")],
+    "robovie rec export run.mcap --csv out/": [Run("robovie rec export run.mcap --csv out/", bus="none", expect=".csv")],
+    "robovie plot run.mcap -o figs/": [Run("robovie plot run.mcap -o figs/", bus="none", expect="orientation.png")],
     "robovie play run.mcap [--rate 2] [--start 10 --end 40] [--keys robovie/imu/raw] [--loop]": [
         Run("robovie play run.mcap", expect="replayed"),
         Run("robovie play run.mcap --rate 2 --start 10 --end 40 --keys robovie/imu/raw --loop", "long",
@@ -101,9 +106,9 @@ PLAN: dict[str, list[Run] | str] = {
     "robovie play run.mcap --max --keys robovie/imu/raw": [
         Run("robovie play run.mcap --max --keys robovie/imu/raw", expect="replayed")],
     "robovie replay-pipeline run.mcap -o redo.mcap [--set fusion:filter.tilt_beta_walking=0.2]": [
-        Run("robovie replay-pipeline run.mcap -o redo.mcap", expect="refused"),
+        Run("robovie replay-pipeline run.mcap -o redo.mcap", bus="none", expect="refused"),
         Run("robovie replay-pipeline run.mcap -o redo.mcap --set fusion:filter.tilt_beta_walking=0.2",
-            expect="refused", fresh="redo.mcap")],
+            bus="none", expect="refused", fresh="redo.mcap")],
     # the Docker section's host-side tools: they need the compose stack, which
     # scripts/compose-check (CI's step after this suite) starts and runs them against
     "robovie rec info ./lab-recordings/robovie-<time>.mcap":
@@ -120,11 +125,13 @@ PLAN: dict[str, list[Run] | str] = {
     # the in-process closed loop: runs to its end and prints its summary
     "robovie sim-run --sim physics --scenario incline_uphill --slope 6 --seed 0 --corrections on --duration 10 --json": [
         Run("robovie sim-run --sim physics --scenario incline_uphill --slope 6 --seed 0 --corrections on "
-            "--duration 10 --json", expect='"rt_factor"')],
+            "--duration 10 --json", bus="none", expect='"rt_factor"')],
     "robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5": [
-        Run("robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5", expect="simulated in")],
+        Run("robovie sim-run --sim kinematic --scenario hand_tilt --corrections off --duration 5", bus="none",
+            expect="simulated in")],
     "robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02": [
-        Run("robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02", expect="simulated in")],
+        Run("robovie sim-run --scenario flat --set corrector:gains.c_walking=0.02", bus="none",
+            expect="simulated in")],
     # issue 19's tuner: a real study is hours of physics; test_tune.py runs the command, resumes
     # it, cuts it off, and applies its result with sim-run --tuned, on a tiny budget
     "robovie tune --study runs/tune.journal --trials 60":
@@ -223,7 +230,7 @@ class Buses:
             self.start()
         else:
             self.stop()
-        return self.envs[r.bus]
+        return self.envs["up" if r.bus == "none" else r.bus]
 
     def start(self) -> None:
         if self.pipe is not None and self.pipe.poll() is None:
@@ -264,9 +271,11 @@ def buses(scratch):
         b.stop()
 
 
-# the README's order: `rec info` and the rest read what `record` wrote
-RUNNABLE = [(line, i, r) for line, plan in PLAN.items() if not isinstance(plan, str)
-            for i, r in enumerate(plan)]
+# the `up` lines, the tools' lines, the offline lines, each group in the README's order (sorted
+# is stable): `rec info` and the rest read what `record` wrote, and run after it
+GROUP = {"up": 0, "pipeline": 1, "none": 2}
+RUNNABLE = sorted([(line, i, r) for line, plan in PLAN.items() if not isinstance(plan, str)
+                   for i, r in enumerate(plan)], key=lambda x: GROUP[x[2].bus])
 
 
 @pytest.mark.parametrize("line, i, r", RUNNABLE, ids=[f"{r.cmd}" for _l, _i, r in RUNNABLE])
