@@ -98,27 +98,35 @@ class Procs:
                 p.wait()
 
 
-# The longest files first (wall s of each, bench/results/suite_time.md, serial run): with
-# `--dist loadfile` (scripts/test) a worker takes the next file in collection order when it
-# is free, so long files started last would leave one worker running alone at the end.
-# Within a file the order is kept (test_readme_commands' lines depend on theirs). A file not
-# listed keeps its place after these.
+# The longest files first (the sum of each file's test durations in s, `--durations=0` of a
+# 2-worker run, bench/results/suite_time.md): with `--dist loadfile` (scripts/test) a worker
+# takes the next file in collection order when it is free, so long files started last would
+# leave one worker running alone at the end. Within a file the order is kept
+# (test_readme_commands' lines depend on theirs). A file not listed keeps its place after these.
 LONG_FILES_S = {
-    "tests/integration/test_readme_commands.py": 199, "tests/integration/test_physics_walk_60s.py": 92,
-    "tests/integration/test_closed_loop.py": 88, "tests/integration/test_recorder_pipeline.py": 86,
-    "tests/integration/test_physics_live.py": 61, "tests/integration/test_tune.py": 61,
-    "tests/integration/test_bad_input_pipeline.py": 53, "tests/unit/test_fuzz_decoders.py": 51,
-    "tests/integration/test_faults_pipeline.py": 48, "tests/integration/test_calibration_wizard.py": 44,
-    "tests/integration/test_foxglove_live.py": 43, "tests/integration/test_bridge_sim.py": 43,
-    "tests/integration/test_up_refusal.py": 29, "tests/integration/test_first_contact.py": 29,
-    "tests/integration/test_tools_beside_up.py": 28, "tests/integration/test_closed_loop_walk.py": 27,
-    "tests/integration/test_security_acl.py": 25, "tests/integration/test_runtime_services.py": 21,
-    "tests/unit/test_stages_loop.py": 19, "tests/integration/test_pipeline_launcher.py": 17,
-    "tests/integration/test_recorder_service.py": 16, "tests/integration/test_fusion_sim.py": 15,
-    "tests/integration/test_shadow_mode.py": 15, "tests/unit/test_terms_physics.py": 14,
-    "tests/integration/test_calibrate_servo.py": 12,
-    "tests/golden/test_golden_traces.py": 10,
+    "tests/integration/test_readme_commands.py": 155, "tests/integration/test_closed_loop.py": 92,
+    "tests/integration/test_recorder_pipeline.py": 92, "tests/integration/test_physics_walk_60s.py": 88,
+    "tests/integration/test_tune.py": 73, "tests/integration/test_physics_live.py": 58,
+    "tests/integration/test_bad_input_pipeline.py": 46, "tests/integration/test_bridge_sim.py": 43,
+    "tests/integration/test_faults_pipeline.py": 41, "tests/unit/test_fuzz_decoders.py": 39,
+    "tests/integration/test_foxglove_live.py": 38, "tests/integration/test_calibration_wizard.py": 37,
+    "tests/unit/test_stages_loop.py": 24, "tests/integration/test_first_contact.py": 24,
+    "tests/integration/test_closed_loop_walk.py": 22, "tests/integration/test_up_refusal.py": 21,
+    "tests/integration/test_tools_beside_up.py": 20, "tests/unit/test_physics_lockstep.py": 20,
+    "tests/integration/test_security_acl.py": 20, "tests/integration/test_fusion_sim.py": 13,
+    "tests/integration/test_shadow_mode.py": 13, "tests/integration/test_runtime_services.py": 13,
+    "tests/integration/test_recorder_service.py": 12, "tests/integration/test_pipeline_launcher.py": 9,
+    "tests/unit/test_slope_kernel.py": 8, "tests/unit/test_terms_physics.py": 8,
+    "tests/golden/test_golden_traces.py": 6,
 }
+
+
+def pytest_configure(config):
+    """pytest-xdist (3.x) reorders `--dist loadfile`'s files by their number of tests, most
+    first, unless told not to: that put the one-test 46 s test_bad_input_pipeline last and the
+    order below unused. Its own order (the collection's, sorted below) is the one kept."""
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):
