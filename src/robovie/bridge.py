@@ -365,15 +365,22 @@ class BridgeCore:
         return cycle
 
     def shutdown(self) -> bool:
-        """Zero every offset on exit; True once a read after the writes came back (writes
-        get no reply, §4.2.1; packets are in order, so the board has processed them)."""
+        """Zero every offset on exit; True once the board is seen holding the zeros. Writes
+        get no reply (§4.2.1) and the board handles packets in order, so the last variable
+        written, read back as 0, says every write before it landed. A read of the status
+        variable would not: the late reply to a status read that timed out in the last cycle
+        is still in the pipe and matches it. The offset variables are read by no cycle, so
+        no late reply of theirs can be waiting."""
         if not self.link.connected:
             return False
         try:
-            for var, units in self.writer.zero_all():
+            writes = self.writer.zero_all()
+            for var, units in writes:
                 self.link.write_var(var, units)
-            self.link.read_var(self.status_var)
-            return True
+            if not writes:
+                return True
+            last_var, zero = writes[-1]
+            return self.link.read_var(last_var) == zero
         except (Disconnected, LinkTimeout):
             return False
         finally:

@@ -195,6 +195,34 @@ def test_zero_on_exit(rig):
     assert not link.connected
 
 
+def test_zero_on_exit_is_confirmed_by_the_board_not_by_a_late_status_reply(rig, monkeypatch):
+    """A status read that timed out in the last cycle leaves its late reply in the pipe; on
+    exit a status read would take it for the answer and call writes confirmed that the board
+    never got. The exit's confirmation is the last zeroed variable read back."""
+    board, backend, link, _, core, clock = rig
+    core.step()
+    clock.advance(1.0)
+    core.submit({n: 1.0 for n in MODEL.joints})
+    core.step()
+    last = max(j.offset_var for j in MODEL.joints.values())
+    assert board.var(last) != 0
+    backend._queue.append(p.var_reply_packet(MODEL.status_var, 7))    # the late status reply
+    monkeypatch.setattr(link, "write_var", lambda var, value: None)   # the writes never land
+    assert core.shutdown() is False
+    assert board.var(last) != 0
+
+
+def test_zero_on_exit_with_a_late_status_reply_waiting(rig):
+    board, backend, link, _, core, clock = rig
+    core.step()
+    clock.advance(1.0)
+    core.submit({KNEE: 2.0})
+    core.step()
+    backend._queue.append(p.var_reply_packet(MODEL.status_var, 7))
+    assert core.shutdown() is True
+    assert all(board.var(j.offset_var) == 0 for j in MODEL.joints.values())
+
+
 def test_shutdown_while_unplugged_returns_false(rig):
     _, backend, _, _, core, _ = rig
     core.step()
