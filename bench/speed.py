@@ -377,6 +377,29 @@ def _best(runs: list[dict], path: tuple, low=True):
     return (min(vals) if low else max(vals)) if vals else None
 
 
+# The two targets this bench does not run (each takes its own hour or a fresh clone), as measured
+# on 2026-12-24 (issue 18): the figures and their sources.
+TARGETS_MEASURED_APART = [
+    "- The slope table over 16 seeds, all five scenarios, corrections off and on, in ≤ 15 min: **not met**. "
+    "Measured once in one run (`bench/slopes/run.py --out …`, its defaults: the tuning seeds 0–15, the randomised "
+    "robot, the bisection at 0.5° for half / 75 % / every seed; main `b2005d7`, before step 8; the table itself is "
+    "`bench/results/slopes_tuning16.md`): 1664 runs, 31 432 s simulated, 3944 s of CPU in the runs (8.0× real "
+    "time by CPU), 80.7 min of wall on 2 processes beside two helpers' test suites (load average 2–13). On two "
+    "otherwise idle cores that CPU alone is ≥ 32.9 min; at the quiet uphill run's factor (~12× by CPU) the table "
+    "would take ~22 min. 15 min needs ~17.5× real time by CPU over this mix of runs, i.e. about the sim-run "
+    "target. The runs are the search's own: 104 levels × 16 seeds (70 levels probed for the half, 20 for 75 %, 14 "
+    "for every seed); stopping an every-seed probe at its first failure would save 43 runs (3 %).",
+    "- `.ci/run` on a fresh clone in ≤ 6 min (the tests): **not met**. The suite (1200 tests) took 573 s in the "
+    "last fresh-clone `.ci/run` before this step (the compose check after it 86 s) and 594 s on main today "
+    "beside a helper's work; the sum of its tests' durations is ~1160 s and its processes' CPU 880–980 s "
+    "(`bench/results/suite_time.md`). Two cores give 720 core-seconds in 6 min, so even perfectly packed the "
+    "suite needs ≥ ~455 s; ~300 s of its test time is real-time waiting by design (live pipelines of real "
+    "processes, each ~0.8 core while it runs: the closed loop's planes, the recorder's 30 s, the physics walks "
+    "live, the README's `up` and `record`/`play` lines). The rest follows the service shells' and Zenoh's "
+    "per-message CPU and the in-process simulations (`suite_time.md`, the citime section).",
+]
+
+
 def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] | None = None) -> str:
     P = bool(prev)
     pc = f"prev (`{args.prev}`)" if P else ""
@@ -469,14 +492,18 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           f"- `sim-run --sim physics` ≥ 20× real time: {met(sim >= 20)} ({sim:.1f}× by CPU).",
           f"- `replay-pipeline` ≥ 300× real time: {met(rep >= 300)} ({rep:.1f}× by CPU in this table's run; "
           "the replay-pipeline step below measured 13.7× on the same 8 s walk and 12.6× on a 21.7 s `robovie up` "
-          "recording, 1.13–1.33× faster than before in its own run).",
+          "recording, 1.13–1.33× faster than before in its own run). Why: writing the output as the recorder "
+          "writes it (each message's JSON and msgpack records, ~20 µs a message in the writer's bench; ~6.8 messages "
+          "per raw sample of a `robovie up` recording, 29 554 for 21.7 s) caps a replay at ~37× even with the stages "
+          "free, where 300× leaves ~17 µs per raw sample for everything; and the stages' batch paths cannot replace "
+          "the loop while the corrector is Python and the slope ↔ corrector loop, the bus hops and the input gates "
+          "must give the live path's results message for message (the replay-pipeline step below).",
           (f"- FusionCore ≤ 3× imufusion: the whole per-sample path, conditioning included, "
            + (f"batch {met(batch <= 3 * imuf)} ({batch / imuf:.1f}× imufusion's per-sample cost), "
               if batch else "(no batch entry), ")
            + f"per dict through `process` {met(proc <= 3 * imuf)} ({proc / imuf:.1f}×: the dict in and out "
            "is Python)." if imuf and proc else "- FusionCore ≤ 3× imufusion: imufusion not installed."),
-          "- The slope table over 16 seeds in ≤ 15 min, `.ci/run` in ≤ 6 min: not measured here "
-          "(they follow from the sim-run factor, far from its target).", ""]
+          ] + TARGETS_MEASURED_APART + [""]
     L += ["## What each step did, and where the time goes now", "",
           "- Step 1 (`2aaace1` → `5fa084f`): the hot small-vector helpers in plain float math (no numpy "
           "dispatch on 3- and 4-vectors), the slope Kalman filter as two scalar filters.",
@@ -497,7 +524,7 @@ def report(base: list[dict], new: list[dict], args, load: str, prev: list[dict] 
           "(FusionCore.process with its conditioning state, the slope measurement with its FK) and the "
           "batch entry points of the issue, not more per-function kernels: a numba call from Python "
           "costs about 1 µs, a Python function call 0.1–0.3 µs, so compiling small pieces gains little.", ""]
-    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY + STEP6 + STEP7
+    L += STEP3 + STEP4 + STEP5 + STEP_REPLAY + STEP6 + STEP7 + STEP8
     return "\n".join(L)
 
 
@@ -982,6 +1009,40 @@ STEP7 = [
     "accumulation in floats (~0.3 %): each below what this machine's noise lets one see.",
     "- Load during this step: 2 cores shared with another helper and the main session's test runs; load "
     "average 1.2–6. The CPU-time ratios from alternated runs are what to read.",
+    "",
+]
+
+
+STEP8 = [
+    "## Step 8: the monitor's truth, one rounding per publication, the build's copies, the jittered hop's draws (sim-run)",
+    '',
+    "Four commits on branch simfast3 (base: main `b2005d7`). Nothing is compiled and no kernel changed; the bridge still talks to the simulated board through pyusb's `Device.write`/`read` and the in-process backend, every message is validated by the bus contract and admitted by each subscriber's `InputGate` as before (neither was touched), the service shells are unchanged, and numba loads nowhere new (`import robovie.walk, robovie.robot_model, robovie.bus, robovie.kinematics, robovie.cli.main` still leaves it out). In the tables above prev is main before this step (`b2005d7`) and now is main after it (the start row also counts the kernels' load since this step: it builds the kinematic loop once, where importing alone had stopped loading them after the kernels moved into the constructors); the figures in this section's paragraphs are from its own runs. In that re-run (3 rounds, load 0.7 at its start) the loop lines of now came out below prev (sim-run 12.3× → 10.1×, the kinematic loop 7.9× → 6.6× by CPU) while the per-call rows agree within ~10 %; four child runs right after it, alternating the two trees, gave the sim-run's best CPU 1.661 and 1.305 s for prev, 1.256 and 1.292 s for now: a child's best moves by ±25 % from one to the next on this machine, and the in-process alternation below (the same process and caches for both trees) is the measure of this step.",
+    '',
+    '- 8a (`dc837c3`) the lockstep and the pipeline:',
+    "  - the monitor read the physics body's whole `truth()` at every 50 Hz tick (the joints in degrees, positions, progress, commanded joints, contacts: ~25 µs alone). It now reads `PhysicsBody.attitude()` — the torso's quaternion, roll and pitch, the plane, the heading and the feet's contacts, the values `truth()` gives under the same keys (`truth()` is built on it) — and only when it uses them: walking, tracing (then the whole truth, as before), or at a fall. In the 4.5 s of standing and blending it reads nothing;",
+    "  - `Pipeline.publish` rounds a publication's delivery time (`round(t + bus_delay_s, 9)`, ~0.55 µs) once when every subscriber gets the same hop, not once per subscriber (two per message on average); a jittered hop (the randomised robot's) is still asked per subscriber. `run_until` hoists `t0_s`, the clock's `now_s` and the stall plan out of its loop;",
+    "  - the simulated loop's stage clock (`robovie.stages.loop.sim_pipeline`, ~7 reads per bridge cycle) is `t0_s + clock.now_s()` itself, the arithmetic of `Pipeline.now()`, without the lambda and the two calls through the pipeline.",
+    "- 8b (`3d7aae4`) building a run: `robovie.config.copy_data` copies configuration data (dicts and lists rebuilt in order, strings, numbers, booleans and None as they are, anything else handed to `copy.deepcopy`) where `copy.deepcopy` made ~15 000 calls per build; the robot model and the walk file are parsed once per text (`config.loads_toml`, as the config files already were: each run parsed them twice). Building the board and the stages: 30 → 21 ms CPU per run (a sweep builds every run). The monitor's largest offset is `max(map(abs, …))`.",
+    "- 8c (`91dec65`) the randomised robot's bus hop (`BusJitter`) draws its exponentials 512 at a time: the Generator fills an array draw by draw, as the scalar calls drew in turn (the same values, bit for bit, across block ends; the Generator is the hop's alone), instead of one scalar numpy call (~1 µs) for each of the ~19 000 deliveries of a randomised 14.5 s run.",
+    "- Equal results: bench/simrun_equal.py (new: the 16 runs below through the CLI's main in one process, every field but wall_s, cpu_s, rt_factor, build_s and loop_rt_factor; `--diff FILE` compares) on main's tree (`b2005d7`) and after each commit: all 16 identical — physics uphill 6° seed 0, downhill 6° seed 1 corrections off, downhill 8° seed 11 randomised `--hold 0`, sideways 5° seed 4 nominal, sideways 6° seed 9 randomised `--set corrector:gains.c_walking=0.02`, hand tilt 8° seed 3, flat seed 5, flat seed 1 randomised, uphill 4° seed 2 randomised, uphill 7° seed 6 `--hold 0`, sideways 15° seed 10 randomised; kinematic flat_then_incline seed 2 and hand tilt 10° seed 7 corrections off; and the three that fall: sideways 20° seed 10 randomised (to the right, standing), downhill 14° seed 3 randomised `--hold 0` (forward, standing), uphill 12° seed 2 corrections off `--hold 0` (backward, walking), the same fall, time and cause. tests/golden pass unregenerated. tests/unit/test_sim_loop_step8.py: the one rounding against the per-subscriber one on awkward times (on and just off the 1 ns grid, halfway cases, repeats) and delays (0, 1e-10, 1/3, …): the same deliveries, times, order, heap and counters; the stage clock against `now()`; `attitude()` against `truth()`'s entries by repr on a fixed, a moving and a two-floor scene; a traced run (the whole truth) against a plain one, their summaries by repr, for a walk, a fall standing, a fall walking and the kinematic body; `copy_data` against `copy.deepcopy` on every shipped TOML file and odd values (tuples, dates, arrays, an OrderedDict, NaN, −0.0), the pipeline configs, walk and robot model built as with deepcopy and tomllib; the block-drawing hop against the scalar one (5 means incl. 1e-300 and 0).",
+    "- Measured. On this machine in this step (2 cores, another session's slope table on both of them all along; load average 3.9–6.6), alternating child processes moved by ±15 % between rounds of the same tree, so the trees were also alternated run by run inside one process (bench/simrun_ab.py, new: each tree's modules imported from its own `git archive`, swapped into `sys.modules` before each of its runs; the same process, load and caches for all). The uphill 6° run (14.5 s simulated), CPU seconds:",
+    '',
+    '  | tree | best | median | real time by the best |',
+    '  |---|---|---|---|',
+    '  | main `b2005d7` | 1.276 | 1.463 | 11.4× |',
+    '  | 8a `dc837c3` | 1.223 | 1.430 | 11.9× |',
+    '  | 8b `3d7aae4` | 1.217 | 1.346 | 11.9× |',
+    '  | 8c `91dec65` | 1.179 | 1.375 | 12.3× |',
+    '',
+    "  (16 runs per tree, `bench/simrun_ab.py --runs 16`, load 3.9–4.8.) The randomised sideways 6° seed 9 run (`--scenario randomised --runs 12`, load 6.3–8.5): main 1.348 s best, 1.518 s median; 8b 1.297, 1.425; 8c 1.253, 1.445 (10.8× → 11.6× real time by the best, 1.08×; 8c's block draws 1.297 → 1.253 by the best, within the median's noise). 8c does not touch the uphill run (a spread robot: no jittered hop), so 8b → 8c (1.217 → 1.179 best, 1.346 → 1.375 median) is this method's noise, ~3 %. Read together: main → step 8 is 1.06× by the median, 1.08× by the best (11.4× → 12.3× real time); the paired child processes (both trees at once, 5 rounds of 4 runs) gave 1.254 → 1.214 s best (1.03×), 1.435 → 1.285 s for the median of the rounds' bests (1.12×). A count that does not depend on the load: Python and builtin calls per run under cProfile 2 273 068 → 2 115 677 (−6.9 %, 784 → 730 per bridge cycle) for the uphill run, 2 327 595 → 2 216 539 (−4.8 %) for the randomised sideways 6° seed 9 run.",
+    "- Where the time goes now (signal-sampled CPU profile, ITIMER_PROF, 5 uphill runs, 1936 samples; a C call is counted in the Python function that made it): `_physics_step` 20.6 % (MuJoCo's `mj_step` and the servo kernel); the bridge's cycle 43 % inclusive, of it the board's handling 27 % (the body's step 26 %) and pyusb's own code 8–10 % (its `synchronized` wrapper alone 4.6 %); `Pipeline.publish` 11.5 % inclusive (the contract's check 3.4 %); the monitor's tick 11 % (most of it the body steps that fall due on its tick: the board brings itself up to date there); the slope stage 8 % (the `SlopeEstimate` it builds, a frozen dataclass of 13 fields set one `object.__setattr__` at a time, 1.7 %), the corrector's tick 7.6 %, fusion 7 %. No Python function's own time is above 7 % (publish).",
+    "- The whole suite once (tests/, 2 workers, load 5–8 from another session's slope table): 1220 passed, 1 failed — `test_readme_line_runs[scripts/up]`, which waited 90 s for `scripts/up` while `scripts/setup` made this worktree's first `.venv` (a pip install); run again with the venv there: passed (19 s).",
+    '- Looked at and not done (sizes measured alone, each ≤ 1 % of a run):',
+    "  - calling the numba kernels' compiled entry points instead of their dispatchers (`servo_ctrl_k` 1.26 → 0.73 µs per call; ~24 000 kernel calls per run, ~12 ms): the entry point skips the dispatcher's type checks, so an array of another dtype would be read as the wrong numbers instead of refused;",
+    "  - the body's per-step accumulation in floats, the command's defaults built lazily, the IMU model's draws into kept buffers (~3, ~1 and ~4 ms): physics/body.py and sim/imu_model.py are kernel sources, whose edit recompiles every kernel (robovie/jit.py), for less than this machine's noise;",
+    '  - flattening the per-packet chain (backend → board → protocol, ~8–10 µs per cycle alone) or the `SlopeEstimate` construction (~2.4 µs alone, ~7 µs in the loop): ~1 % each;',
+    '  - the garbage collector: 1–2 generation-0 collections per run, nothing to gain.',
+    "- What 20× needs: ~0.725 s CPU for the 14.5 s run against ~1.18–1.38 s now (~410 µs per 5 ms bridge cycle). MuJoCo's `mj_step` is ~0.25 s of it, pyusb's path ~0.12 s and the contract's per-message check with the gates' admissions ~0.08 s, which the issue's rules keep: ~0.27 s would be left for everything else, against ~0.75 s now. The Python left is ~730 calls per bridge cycle spread over ~100 functions, the largest 7 %; a 2.5× cut of it does not come from more of this step's kind. It needs the simulated board's whole cycle (the packet's handling, the body's step bookkeeping, the IMU conversion, the reply) as one compiled unit behind the in-process backend, and each stage's dict in and out as one call into its kernel, with the bus contract's check and the gates where they are.",
     "",
 ]
 
