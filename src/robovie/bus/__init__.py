@@ -767,34 +767,28 @@ class InputGate:
             b = self._stale_by_key[key] = self.stale_s.get(key_class(key), self.default_stale_s)
         return b
 
-    def _seen(self, key: str, msg: dict, now: float) -> tuple[Any, PublisherSeen]:
+    def _add_publisher(self, key: str, table: dict, pid, msg: dict, now: float) -> PublisherSeen:
+        """A publisher new to ``key``'s table; a full table forgets its longest silent one, never the owner."""
+        others = [k for k in table if k != self.owner.get(key, _NOBODY)]
+        if len(table) >= MAX_PUBLISHERS_TRACKED and others:
+            gone = min(others, key=lambda k: table[k].last_recv)
+            del table[gone]
+            self._source_now.pop((key, gone), None)
+        p = table[pid] = PublisherSeen(msg.get("pub", "?") if pid is not None else "(v1)", now, now)
+        return p
+
+    def check(self, key: str, msg: dict, now: float) -> str | None:
+        """The reason ``msg`` (decoded, on ``key``, received at ``now``) is refused, or
+        None; the bookkeeping (publishers, owner, counts) is done either way."""
         pid = msg.get("pub_id")                 # None: a version-1 publisher
         table = self.publishers.get(key)
         if table is None:
             table = self.publishers[key] = {}
         p = table.get(pid)
         if p is None:
-            others = [k for k in table if k != self.owner.get(key, _NOBODY)]
-            if len(table) >= MAX_PUBLISHERS_TRACKED and others:   # forget the longest silent, never the owner
-                gone = min(others, key=lambda k: table[k].last_recv)
-                del table[gone]
-                self._source_now.pop((key, gone), None)
-            p = table[pid] = PublisherSeen(msg.get("pub", "?") if pid is not None else "(v1)", now, now)
+            p = self._add_publisher(key, table, pid, msg, now)
         p.received += 1
         p.last_recv = now
-        return pid, p
-
-    def check(self, key: str, msg: dict, now: float) -> str | None:
-        """The reason ``msg`` (decoded, on ``key``, received at ``now``) is refused, or
-        None; the bookkeeping (publishers, owner, counts) is done either way."""
-        table = self.publishers.get(key)
-        p = None if table is None else table.get(msg.get("pub_id"))
-        if p is None:
-            pid, p = self._seen(key, msg, now)
-        else:                  # a publisher already in the table: _seen's bookkeeping, written here
-            pid = msg.get("pub_id")
-            p.received += 1
-            p.last_recv = now
         seq, t = msg["seq"], msg["t"]
         restarted = p.last_seq is not None and seq < p.last_seq
         p.last_seq = seq
