@@ -2,7 +2,8 @@
 
 * ``UsbLink``: finds/opens the board with pyusb (ids, interface, endpoints, timeouts
   from the ``[usb]`` config), reads the IMU and variables, writes variables. Any USB
-  error other than a read timeout becomes ``Disconnected``.
+  error other than a timeout (a read with no reply, a write the board does not take in)
+  becomes ``Disconnected``.
 * ``OffsetWriter``: what to write, pure. Coalesces to the latest value per variable,
   degrees → servo units via the robot model, clamps to the joint limits, writes only
   changed values, at most ``offset_rate_hz``; ``forget()`` after a disconnect so an
@@ -89,7 +90,8 @@ class UsbLink:
         self.clock = clock
         self.dev = None
         self.kernel_driver_detached = False
-        self.counters = {"connects": 0, "disconnects": 0, "stale_replies": 0, "timeouts": 0}
+        self.counters = {"connects": 0, "disconnects": 0, "stale_replies": 0, "timeouts": 0,
+                         "write_timeouts": 0}
 
     @property
     def connected(self) -> bool:
@@ -166,6 +168,9 @@ class UsbLink:
             # as an array('B'), the type pyusb hands its backend: the same bytes, without
             # pyusb's conversion of bytes through a TypeError it catches (usb._interop.as_array)
             self.dev.write(self.ep_out, array.array("B", packet), self.write_timeout_ms)
+        except usb.core.USBTimeoutError as e:   # the board took nothing in: the cycle is lost, not the link
+            self.counters["write_timeouts"] += 1
+            raise LinkTimeout(f"write not taken within {self.write_timeout_ms} ms") from e
         except usb.core.USBError as e:   # a write that cannot go out: treat as unplugged
             raise self._lost(e) from e
 

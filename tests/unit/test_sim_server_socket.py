@@ -7,7 +7,7 @@ import pytest
 import usb.core
 
 from robovie import protocol as p
-from robovie.bridge import BridgeCore, OffsetWriter, UsbLink
+from robovie.bridge import BridgeCore, Disconnected, LinkTimeout, OffsetWriter, UsbLink
 from robovie.stages.config import service_defaults
 from robovie.robot_model import load_robot_model
 from robovie.sim.clock import ManualClock
@@ -83,7 +83,10 @@ def test_one_client_at_a_time(served):
 def test_bridge_over_socket_with_real_walk_status_and_offsets(served):
     server, board, path, clock = served
     model = load_robot_model()
-    link = UsbLink(USB["usb"], backend=get_backend(path, USB["usb"]), clock=clock.now_s)
+    # the board's thread shares this process: a loaded machine can keep it from answering
+    # within the shipped 50 ms, and this test is about what is answered, not when
+    usb_cfg = {**USB["usb"], "read_timeout_ms": 5000}
+    link = UsbLink(usb_cfg, backend=get_backend(path, usb_cfg), clock=clock.now_s)
     core = BridgeCore(link, OffsetWriter(model, USB["bridge"]["offset_rate_hz"]), model.status_var,
                       USB["bridge"]["reconnect_interval_s"], clock.now_s)
     statuses = set()
@@ -135,3 +138,105 @@ def test_set_scenario_hook_validates(served):
     with pytest.raises(ValueError):
         server.set_scenario({"kind": "nope"})
     server.set_scenario({"kind": "ramp", "roll_deg": 3})
+
+
+def _in_thread(fn, join_s: float = 30.0):
+    """Run ``fn`` in a thread; (finished, result or exception). The join is a hang detector, not
+    a time limit: each call below returns at once when it works and never when it does not."""
+    import threading
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except BaseException as e:        # noqa: BLE001 — handed to the test
+            out["error"] = e
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(join_s)
+    return not t.is_alive(), out
+
+
+def test_connect_to_a_board_that_accepts_nothing_fails_instead_of_hanging(tmp_path):
+    """A listener that accepts no one (a sim busy or stuck) with three earlier attempts in its
+    backlog: a closed client leaves its place there, so a blocking connect waited for good and
+    the bridge could not stop on SIGTERM. The connect now fails like an absent board."""
+    import socket
+    path = str(tmp_path / "stuck.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    listener.bind(path)
+    listener.listen(2)
+    try:
+        for _ in range(3):                # earlier attempts, given up, still in the backlog
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            s.connect(path)
+            s.close()
+        link = UsbLink(USB["usb"], backend=get_backend(path, USB["usb"]))
+        finished, out = _in_thread(link.connect)
+        assert finished, "connect to a listener that accepts nothing did not return"
+        assert isinstance(out.get("error"), Disconnected) and not link.connected
+    finally:
+        listener.close()
+
+
+def test_a_write_the_board_does_not_take_times_out_and_keeps_the_link(tmp_path):
+    """A board that takes no packet in (its socket buffer full): the write times out after
+    the configured write timeout, as libusb's does, instead of blocking the bridge's loop; it
+    is a lost cycle (LinkTimeout), not an unplugged board."""
+    import socket
+    path = str(tmp_path / "deaf.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    listener.bind(path)
+    listener.listen(1)
+    held = []
+    try:
+        import threading
+        link = UsbLink(USB["usb"], backend=get_backend(path, USB["usb"]))
+        connecting = threading.Thread(target=link.connect, daemon=True)
+        connecting.start()
+        conn, _ = listener.accept()
+        conn.send(b"OK")
+        held.append(conn)                                  # accepted, greeted, never read
+        connecting.join(30.0)
+        assert link.connected
+
+        def write_until_refused():
+            for n in range(1, 200_000):
+                link.write_var(90, n % 100)
+            return n
+        finished, out = _in_thread(write_until_refused)
+        assert finished, "a write to a board that takes nothing in blocked"
+        assert isinstance(out.get("error"), LinkTimeout)
+        assert link.connected and link.counters["write_timeouts"] == 1
+    finally:
+        for c in held:
+            c.close()
+        listener.close()
+
+
+def test_a_client_that_reads_nothing_does_not_stall_the_board(served):
+    """The client sends and never reads: once its socket buffer is full the board's replies
+    are dropped and counted (an IN endpoint the host does not poll), the board goes on
+    handling packets and the server stops on request; a blocking send held the board's lock
+    for good, which also blocked the sim's stop."""
+    import socket
+    server, board, path, clock = served
+    client = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    client.connect(path)
+    assert client.recv(16) == b"OK"
+    client.settimeout(1.0)
+    try:
+        sent, refused = 0, 0
+        while server.counters.get("replies_dropped", 0) < 10 and sent < 200_000 and refused < 5:
+            try:
+                client.send(p.read_imu_packet())
+                sent, refused = sent + 1, 0
+            except TimeoutError:          # the server took nothing in for 1 s
+                refused += 1
+        assert server.counters.get("replies_dropped", 0) >= 10, f"{sent} sent, then the server stopped reading"
+        finished, out = _in_thread(server.truth)          # the board's lock is free
+        assert finished and "error" not in out
+        finished, _ = _in_thread(server.stop)
+        assert finished and not server._thread.is_alive()
+    finally:
+        client.close()

@@ -57,7 +57,7 @@ class SimServer:
         self._plugged = True
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.counters = {"clients": 0, "busy_refusals": 0, "packets": 0}
+        self.counters = {"clients": 0, "busy_refusals": 0, "packets": 0, "replies_dropped": 0}
 
     # --- hooks ------------------------------------------------------------------------
     def truth(self) -> dict:
@@ -185,9 +185,19 @@ class SimServer:
             return
         try:
             if self.fault == "foreign":          # not our board: nothing reaches its memory
-                self._client.send(foreign_reply(data))
+                self._reply(foreign_reply(data))
                 return
             for reply in self.board.handle(data):
-                self._client.send(reply)
+                self._reply(reply)
         except OSError:
             self._drop_client()
+
+    def _reply(self, packet: bytes) -> None:
+        """Send without waiting. A client that reads nothing fills its socket buffer (hundreds
+        of replies): a board's IN endpoint holds what the host has not fetched and the firmware
+        goes on, so the reply is dropped and counted. A blocking send would stall the board,
+        its lock and the sim's stop behind a client that stopped reading."""
+        try:
+            self._client.send(packet, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            self.counters["replies_dropped"] += 1

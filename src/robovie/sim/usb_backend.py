@@ -9,7 +9,8 @@ returns a real ``usb.core.Device`` whose transfers go to
 Unplugged (socket gone, server closed the link, ``set_plugged(False)``): ``find``
 returns None and transfers raise ``usb.core.USBError`` with errno ENODEV (EPIPE when
 the link broke mid-write), as libusb does for a pulled cable. A read with no reply
-pending raises ``usb.core.USBTimeoutError`` (errno ETIMEDOUT).
+pending, or a write the board does not take in within the write timeout, raises
+``usb.core.USBTimeoutError`` (errno ETIMEDOUT).
 
 The device has one configuration, one interface with an OUT and an IN endpoint, of the
 transfer type in the USB config (``data/boards/usb_default.toml``).
@@ -90,7 +91,7 @@ class _SimBackendBase(usb.backend.IBackend):
     def _present(self) -> bool: raise NotImplementedError
     def _open(self): raise NotImplementedError
     def _close(self, handle) -> None: raise NotImplementedError
-    def _send(self, handle, packet: bytes) -> None: raise NotImplementedError
+    def _send(self, handle, packet: bytes, timeout_ms: int) -> None: raise NotImplementedError
     def _recv(self, handle, timeout_ms: int) -> bytes: raise NotImplementedError
 
     def enumerate_devices(self):
@@ -162,7 +163,7 @@ class _SimBackendBase(usb.backend.IBackend):
         if ep != self.desc.endpoints[0].bEndpointAddress:
             raise usb.core.USBError(f"endpoint 0x{ep:02X} is not the OUT endpoint", errno=errno.EINVAL)
         packet = bytes(data)
-        self._send(dev_handle, packet)
+        self._send(dev_handle, packet, timeout)
         return len(packet)
 
     def _read(self, dev_handle, ep, buff, timeout):
@@ -222,7 +223,7 @@ class InProcessBackend(_SimBackendBase):
         if not self.plugged or handle != self._generation:
             raise _unplugged("simulated board unplugged")
 
-    def _send(self, handle, packet):
+    def _send(self, handle, packet, timeout_ms):
         self._check(handle)
         self._queue.extend(self.board.handle(packet))
 
@@ -246,8 +247,11 @@ class SocketBackend(_SimBackendBase):
     def _open(self):
         s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         try:
-            s.connect(self.socket_path)
+            # the timeout before the connect: a blocking connect to a listener that accepts
+            # nothing (a sim busy or stuck; three earlier attempts still in its backlog, which a
+            # closed client does not leave) waits forever, and SIGTERM cannot end the bridge then
             s.settimeout(HELLO_TIMEOUT_S)
+            s.connect(self.socket_path)
             hello = s.recv(16)
         except PermissionError as e:   # the socket file's mode, like a device node without a udev rule
             s.close()
@@ -271,10 +275,14 @@ class SocketBackend(_SimBackendBase):
     def _close(self, handle):
         handle.close()
 
-    def _send(self, handle, packet):
+    def _send(self, handle, packet, timeout_ms):
+        # libusb's write timeout: a board that takes nothing in (a sim that has stopped
+        # reading, its socket buffer full) times the write out instead of blocking the bridge
         try:
-            handle.settimeout(None)
+            handle.settimeout(timeout_ms / 1000.0 if timeout_ms else None)
             handle.send(packet)
+        except TimeoutError as e:
+            raise usb.core.USBTimeoutError("write timed out", error_code=-7, errno=errno.ETIMEDOUT) from e
         except OSError as e:
             raise _unplugged(f"simulated board gone: {e}", errno.EPIPE) from e
 
