@@ -65,3 +65,46 @@ def test_status_liveliness_and_graceful_stop(name, procs, probe, tmp_path):
     assert rc == 0
     assert stopped_in < 1.0, f"{name} took {stopped_in:.2f} s to stop"
     wait_for(lambda: name not in alive_services(probe.session, 0.3), 5, 0.1, "liveliness token gone")
+
+
+
+SLOW_STOP = """
+import os, sys, time
+fd = os.open(sys.argv[2], os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+os.dup2(fd, 2)                          # this process's stderr: where its stacks go
+from robovie.bus.service import Service, exit_now
+svc = Service("corrector", None, "a stop hook that takes HOLD_S", tool="slowstop")
+svc.configure([])
+svc.on_stop(lambda: time.sleep(float(sys.argv[1])))
+exit_now(svc.run())
+"""
+
+
+@pytest.mark.parametrize("hold_s", (0.0, 30.0))
+def test_a_child_that_does_not_stop_shows_where_it_waits_before_it_is_killed(hold_s, port_base, tmp_path):
+    """`robovie up`'s stop: a child still running after the grace (a killed bridge leaves its
+    offsets on the board) is asked for its stacks (SIGUSR1: every thread's, printed from C by
+    the service runtime) and then killed; a child that stops in time is neither, and a running
+    service asked for its stacks prints them and goes on."""
+    from robovie.cli.up import Child, Launcher
+    script, child_log = tmp_path / "slow_stop.py", tmp_path / "child.log"
+    script.write_text(SLOW_STOP)
+    c = Child("slowstop", [sys.executable, str(script), str(hold_s), str(child_log)], env=None)
+    with open(tmp_path / "launcher.log", "w") as out:
+        la = Launcher([c], out=out)
+        la.start_all()
+        try:
+            wait_for(lambda: child_log.exists() and "state: running" in child_log.read_text(), 30, 0.05,
+                     "the service running")
+            if hold_s == 0.0:             # asked while running: it prints and goes on
+                c.proc.send_signal(signal.SIGUSR1)
+                wait_for(lambda: "(most recent call first)" in child_log.read_text(), 30, 0.05, "the stacks")
+        finally:
+            la.stop_all(grace_s=1.0)
+    said, printed = (tmp_path / "launcher.log").read_text(), child_log.read_text()
+    if hold_s == 0.0:
+        assert c.proc.returncode == 0 and "did not stop" not in said and "stopped" in printed
+        return
+    assert "slowstop did not stop in 1.0 s" in said and c.proc.returncode == -signal.SIGKILL
+    # the stop hook's sleep, called from the loop's stop, is where it waited
+    assert "slow_stop.py" in printed and "in <lambda>" in printed and "in run" in printed

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import faulthandler
 import json
 import logging
 import os
@@ -356,6 +357,10 @@ class Service:
         s = self._ensure_session()
         signal.signal(signal.SIGINT, self.stop)
         signal.signal(signal.SIGTERM, self.stop)
+        # SIGUSR1 prints every thread's stack on stderr, from C, even while the loop is stuck in
+        # a call no signal ends: `robovie up` asks for it before it kills a process that did not
+        # stop (a killed bridge leaves its offsets on the board; where did it wait?)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
         token = s.liveliness().declare_token(bus.alive_key(self.bus_name))
         self._status_q = s.declare_queryable(bus.status_key(self.bus_name))
         if self.state == "starting":

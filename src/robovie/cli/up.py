@@ -124,6 +124,7 @@ class Launcher:
     # The robot (or its simulator) and the router go last: the bridge writes every offset
     # back to zero on exit, which needs the board and the bus still there.
     INFRASTRUCTURE = ("sim", "router")
+    STACKS_WAIT_S = 0.3   # for a stuck child's stack dump (SIGUSR1) to be written before the SIGKILL
 
     def stop_all(self, grace_s: float = 3.0) -> None:
         self._stopping = True
@@ -140,8 +141,19 @@ class Launcher:
                 try:
                     c.proc.wait(timeout=max(0.05, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    self.say(f"{c.name} did not stop in {grace_s} s; killing it")
-                    os.killpg(c.proc.pid, signal.SIGKILL)
+                    self.say(f"{c.name} did not stop in {grace_s} s; where it waits (its stacks on SIGUSR1), "
+                             "then killing it")
+                    # a service prints every thread's stack on SIGUSR1 (robovie.bus.service): the
+                    # next time a bridge has to be killed (its offsets left on the board), the log says why
+                    try:
+                        c.proc.send_signal(signal.SIGUSR1)
+                        c.proc.wait(timeout=self.STACKS_WAIT_S)
+                    except (subprocess.TimeoutExpired, ProcessLookupError):
+                        pass
+                    try:
+                        os.killpg(c.proc.pid, signal.SIGKILL)   # its whole group, as before
+                    except ProcessLookupError:
+                        pass
                     c.proc.wait()
         self.say("all stopped")
 
