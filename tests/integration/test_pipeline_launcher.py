@@ -110,3 +110,46 @@ def test_malformed_payloads_on_every_key_are_counted_and_services_keep_running(p
     for k in (bus.IMU_RAW, bus.ORIENT, bus.SLOPE, bus.OFFSETS):
         probe.collect(k, 3, 10)
     assert up.poll() is None
+
+
+def test_a_killed_launcher_takes_its_pipeline_with_it(procs, probe, tmp_path):
+    """kill -9 of `robovie up` (or its crash): every process it started gets SIGTERM from the
+    kernel (PR_SET_PDEATHSIG, robovie.bus.service.follow_launcher) and stops as on Ctrl-C, the
+    bridge zeroing the offsets, instead of running on without a supervisor, holding the robot
+    and the port base (the next `robovie up` was refused: "port base in use")."""
+    import re
+    from robovie.bus.session import port_base, ports_in_use
+    up = procs.robovie("up", "up", "--sim-socket", str(tmp_path / "sim.sock"), "--status-every", "0")
+    wait_for(lambda: "started sim (pid" in procs.log_of("up"), 60, 0.1, "the simulated robot started")
+    names = ("usb-bridge", "fusion", "slope-estimator", "corrector", "sim")
+    wait_for(lambda: all(probe.status(n, 0.5) for n in names), 60, 0.2, "every process in its loop")
+    wait_for(lambda: probe.status("usb-bridge", 0.5)["state"] == "running", 60, 0.2, "the bridge on the board")
+    started = {name: int(pid) for name, pid in re.findall(r"started (\S+) \(pid (\d+)\)", procs.log_of("up"))}
+    assert set(started) == set(names)
+    os.kill(up.pid, signal.SIGKILL)
+    up.wait()
+    try:
+        wait_for(lambda: all(_gone(p) for p in started.values()), 30, 0.1, "every child of the killed launcher gone")
+    except AssertionError:
+        for pid in started.values():      # a failure leaves no orphan running beside the next tests
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)
+        raise
+    log = procs.log_of("up")
+    assert "the launcher that started this process is gone" not in log     # each was told by SIGTERM, not at its start
+    assert log.count("stopped ") >= len(started) - 1, log[-3000:]          # graceful: each service's own stop line
+    assert "offsets zeroed on exit" in log
+    from robovie.config import common_defaults
+    base, slots = port_base(), common_defaults()["zenoh"]["slots"]
+    assert not ports_in_use("127.0.0.1", [base + s for s in slots.values()])  # free for the next `up`
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:                           # a zombie is gone too (its parent, the launcher, is dead: init reaps it)
+        return open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+    except OSError:
+        return True

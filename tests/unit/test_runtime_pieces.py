@@ -158,3 +158,23 @@ def test_free_port_base_draws_from_robovie_free_ports(monkeypatch):
     assert hi0 <= lo1 and lo0 >= 20000 and hi1 <= 32768
     monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "1")
     assert _worker_port_share() is None                  # one process: the whole range
+
+
+def test_follow_launcher_knows_whether_its_launcher_is_still_there():
+    """Run in a child (prctl changes the calling process): with the launcher's pid its parent's,
+    it follows it (True); with another pid the launcher is already gone (False); without the
+    variable (compose, a service started by hand) nothing is followed (True)."""
+    import os
+    import subprocess
+    from robovie.bus.service import LAUNCHER_PID_ENV
+    code = "from robovie.bus.service import follow_launcher; print(follow_launcher())"
+
+    def ask(pid):
+        env = {k: v for k, v in os.environ.items() if k != LAUNCHER_PID_ENV}
+        if pid is not None:
+            env[LAUNCHER_PID_ENV] = str(pid)
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              timeout=60).stdout.strip()
+    assert ask(os.getpid()) == "True"
+    assert ask(os.getpid() + 100000) == "False"
+    assert ask(None) == "True"

@@ -361,6 +361,9 @@ class Service:
         # a call no signal ends: `robovie up` asks for it before it kills a process that did not
         # stop (a killed bridge leaves its offsets on the board; where did it wait?)
         faulthandler.register(signal.SIGUSR1, all_threads=True)
+        if not follow_launcher():
+            self.log.warning("the launcher that started this process is gone: stopping")
+            self.stop()
         token = s.liveliness().declare_token(bus.alive_key(self.bus_name))
         self._status_q = s.declare_queryable(bus.status_key(self.bus_name))
         if self.state == "starting":
@@ -464,6 +467,27 @@ class Service:
     def on_stop(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread after the last sample, before the session closes."""
         self._on_stop.append(fn)
+
+
+LAUNCHER_PID_ENV = "ROBOVIE_LAUNCHER_PID"   # set by `robovie up` for the processes it starts
+
+
+def follow_launcher() -> bool:
+    """A process started by `robovie up` gets SIGTERM when the launcher dies (Linux
+    PR_SET_PDEATHSIG), so a launcher killed (kill -9, a crash) leaves no pipeline behind holding
+    its ports and the robot, and the bridge still zeroes the offsets on its way out. False if
+    the launcher is already gone (it died before this call); True otherwise, and where the
+    variable is not set (compose, a service started by hand) or the OS has no such call."""
+    want = os.environ.get(LAUNCHER_PID_ENV, "")
+    if not want.isdigit():
+        return True
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)     # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return True
+    return os.getppid() == int(want)
 
 
 def service_argv(args) -> list[str]:

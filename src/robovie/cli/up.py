@@ -62,7 +62,10 @@ class Child:
     ready: Callable[[], bool] | None = None   # start_all waits for it (the secure router's port)
 
     def start(self, now: float) -> None:
-        self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
+        from robovie.bus.service import LAUNCHER_PID_ENV
+        # the services follow this process: if it dies, they get SIGTERM (bus.service.follow_launcher)
+        env = {**(os.environ if self.env is None else self.env), LAUNCHER_PID_ENV: str(os.getpid())}
+        self.proc = subprocess.Popen(self.argv, env=env, start_new_session=True)
         self.started_at = now
 
     @property
@@ -79,6 +82,7 @@ class Launcher:
         self.backoff_s, self.backoff_max_s, self.healthy_after_s = backoff_s, backoff_max_s, healthy_after_s
         self.out = out
         self._stopping = False
+        self._stopped = False
 
     def say(self, text: str) -> None:
         print(f"[robovie up] {text}", file=self.out, flush=True)
@@ -127,6 +131,9 @@ class Launcher:
     STACKS_WAIT_S = 0.3   # for a stuck child's stack dump (SIGUSR1) to be written before the SIGKILL
 
     def stop_all(self, grace_s: float = 3.0) -> None:
+        """Stop every child (the pipeline, then the infrastructure); once: a second call returns."""
+        if self._stopped:
+            return
         self._stopping = True
         first = [c for c in self.children if c.name not in self.INFRASTRUCTURE]
         last = [c for c in self.children if c.name in self.INFRASTRUCTURE]
@@ -155,7 +162,55 @@ class Launcher:
                     except ProcessLookupError:
                         pass
                     c.proc.wait()
+        self._stopped = True
         self.say("all stopped")
+
+
+def supervise(session, launcher: "Launcher", children: list[Child], robot_side: list[str], args, stop: dict) -> None:
+    """Start the robot once every service is alive, then restart what crashes and print the
+    health every ``--status-every`` s, until ``stop["flag"]`` or ``--duration``."""
+    from robovie.bus.tools import alive_services, query_json
+    t0 = time.monotonic()
+    next_health = t0 + max(args.status_every, 1.0)
+    if robot_side:
+        wanted = {c.name for c in children if c.name in PIPELINE and c.shell_note == ""}
+        deadline = time.monotonic() + args.start_timeout
+        while not stop["flag"] and time.monotonic() < deadline:
+            if wanted <= set(alive_services(session, 0.5)):
+                break
+            launcher.poll()
+            time.sleep(0.1)
+        else:
+            if not stop["flag"]:
+                launcher.say(f"not every service came up in {args.start_timeout:g} s; starting the robot anyway")
+        launcher.start_all(robot_side)
+    while not stop["flag"]:
+        launcher.poll()
+        now = time.monotonic()
+        if args.duration and now - t0 >= args.duration:
+            break
+        if args.status_every and now >= next_health:
+            next_health = now + args.status_every
+            alive = set(alive_services(session, 0.5))
+            status = {d.get("service"): d for d in query_json(session, f"{bus.STATUS_PREFIX}/*", timeout_s=0.5)}
+            parts = []
+            for c in children:
+                if c.name == "router":
+                    parts.append(f"router: {'up' if c.proc and c.proc.poll() is None else 'DOWN'}")
+                    continue
+                st = status.get(c.name)
+                if st is None and c.shell_note:
+                    parts.append(f"{c.name}: {replaced_health(c, status, c.name in alive)}")
+                elif st is None:
+                    parts.append(f"{c.name}: {'alive' if c.name in alive else 'DOWN'}")
+                else:
+                    outs = ",".join(f"{k.split('robovie/')[-1]}@{v['rate_hz']:.0f}Hz"
+                                    for k, v in st["outputs"].items())
+                    parts.append(f"{c.name}: {st['state']}{' ' + outs if outs else ''}"
+                                 f"{' drop=' + str(st['counters']['dropped']) if st['counters']['dropped'] else ''}"
+                                 f"{shadow_note(st)}")
+            launcher.say(" | ".join(parts))
+        time.sleep(0.1)
 
 
 def _port_base() -> int:
@@ -448,7 +503,6 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from robovie.bus.tools import alive_services, query_json
     from robovie.bus.session import tool_session
     if args.port_base is not None:
         if not 1024 <= args.port_base <= 65535 - 16:
@@ -473,54 +527,19 @@ def run(args) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGHUP, on_signal)        # the terminal closed: stop as on Ctrl-C
     # The robot comes last: the simulated board starts its erect stand (sim.stand_s) when it
     # starts, so every stage is up by then and initialises on the robot at rest, as on the
     # real robot, where the walk is started once the PC is ready (§7.1.2).
     robot_side = [c.name for c in children if c.name in ("sim", "vgyro-sim")]
     launcher.start_all([c.name for c in children if c.name not in robot_side])
-    t0 = time.monotonic()
-    next_health = t0 + max(args.status_every, 1.0)
     try:
         with tool_session(identity="launcher" if getattr(args, "secure", False) else None) as session:
-            if robot_side:
-                wanted = {c.name for c in children if c.name in PIPELINE and c.shell_note == ""}
-                deadline = time.monotonic() + args.start_timeout
-                while not stop["flag"] and time.monotonic() < deadline:
-                    if wanted <= set(alive_services(session, 0.5)):
-                        break
-                    launcher.poll()
-                    time.sleep(0.1)
-                else:
-                    if not stop["flag"]:
-                        launcher.say(f"not every service came up in {args.start_timeout:g} s; starting the robot anyway")
-                launcher.start_all(robot_side)
-            while not stop["flag"]:
-                launcher.poll()
-                now = time.monotonic()
-                if args.duration and now - t0 >= args.duration:
-                    break
-                if args.status_every and now >= next_health:
-                    next_health = now + args.status_every
-                    alive = set(alive_services(session, 0.5))
-                    status = {d.get("service"): d for d in query_json(session, f"{bus.STATUS_PREFIX}/*", timeout_s=0.5)}
-                    parts = []
-                    for c in children:
-                        if c.name == "router":
-                            parts.append(f"router: {'up' if c.proc and c.proc.poll() is None else 'DOWN'}")
-                            continue
-                        st = status.get(c.name)
-                        if st is None and c.shell_note:
-                            parts.append(f"{c.name}: {replaced_health(c, status, c.name in alive)}")
-                        elif st is None:
-                            parts.append(f"{c.name}: {'alive' if c.name in alive else 'DOWN'}")
-                        else:
-                            outs = ",".join(f"{k.split('robovie/')[-1]}@{v['rate_hz']:.0f}Hz"
-                                            for k, v in st["outputs"].items())
-                            parts.append(f"{c.name}: {st['state']}{' ' + outs if outs else ''}"
-                                         f"{' drop=' + str(st['counters']['dropped']) if st['counters']['dropped'] else ''}"
-                                         f"{shadow_note(st)}")
-                    launcher.say(" | ".join(parts))
-                time.sleep(0.1)
+            try:
+                supervise(session, launcher, children, robot_side, args, stop)
+            finally:
+                # the children before the session's close: a close that hangs must not leave them running
+                launcher.stop_all()
     finally:
-        launcher.stop_all()
+        launcher.stop_all()          # the session did not open: nothing was stopped yet
     return 0
