@@ -58,6 +58,9 @@ def _hold_router(cfg: zenoh.Config, banner: str, what: str, hint: str = "") -> i
     stop = {"flag": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    from robovie.bus.service import follow_launcher
+    if not follow_launcher():           # `robovie up --secure`'s router dies with its launcher too
+        return 0
     try:
         session = zenoh.open(cfg)
     except zenoh.ZError as e:  # mostly: the port is taken (another router, another `robovie up`)
