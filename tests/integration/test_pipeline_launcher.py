@@ -131,7 +131,11 @@ def test_a_killed_launcher_takes_its_pipeline_with_it(procs, probe, tmp_path):
     try:
         wait_for(lambda: all(_gone(p) for p in started.values()), 30, 0.1, "every child of the killed launcher gone")
     except AssertionError:
-        for pid in started.values():      # a failure leaves no orphan running beside the next tests
+        left = [pid for pid in started.values() if not _gone(pid)]
+        for pid in left:                  # where each survivor waits, into the log shown with the failure
+            os.kill(pid, signal.SIGUSR1)
+        time.sleep(0.5)
+        for pid in left:                  # and no orphan running beside the next tests
             if not _gone(pid):
                 os.kill(pid, signal.SIGKILL)
         raise
