@@ -114,7 +114,8 @@ def test_malformed_payloads_on_every_key_are_counted_and_services_keep_running(p
 
 def test_a_killed_launcher_takes_its_pipeline_with_it(procs, probe, tmp_path):
     """kill -9 of `robovie up` (or its crash): every process it started gets SIGTERM from the
-    kernel (PR_SET_PDEATHSIG, robovie.bus.service.follow_launcher) and stops as on Ctrl-C, the
+    kernel (PR_SET_PDEATHSIG, robovie.bus.service.follow_launcher; its loop also sees its parent
+    change, within poll_s, if that signal is lost) and stops as on Ctrl-C, the
     bridge zeroing the offsets, instead of running on without a supervisor, holding the robot
     and the port base (the next `robovie up` was refused: "port base in use")."""
     import re
@@ -140,7 +141,6 @@ def test_a_killed_launcher_takes_its_pipeline_with_it(procs, probe, tmp_path):
                 os.kill(pid, signal.SIGKILL)
         raise
     log = procs.log_of("up")
-    assert "the launcher that started this process is gone" not in log     # each was told by SIGTERM, not at its start
     assert log.count("stopped ") >= len(started) - 1, log[-3000:]          # graceful: each service's own stop line
     assert "offsets zeroed on exit" in log
     from robovie.config import common_defaults

@@ -361,7 +361,8 @@ class Service:
         # a call no signal ends: `robovie up` asks for it before it kills a process that did not
         # stop (a killed bridge leaves its offsets on the board; where did it wait?)
         faulthandler.register(signal.SIGUSR1, all_threads=True)
-        if not follow_launcher():
+        launcher = launcher_pid()
+        if launcher is not None and not follow_launcher():
             self.log.warning("the launcher that started this process is gone: stopping")
             self.stop()
         token = s.liveliness().declare_token(bus.alive_key(self.bus_name))
@@ -407,6 +408,10 @@ class Service:
                     # every queryable after every sample cost more than the sample did.
                     queries_due = now_m + poll
                     self._serve_queries()
+                    if launcher is not None and os.getppid() != launcher and not self._stop:
+                        # the backstop of the kernel's SIGTERM (follow_launcher): reparented
+                        self.log.warning("the launcher that started this process is gone: stopping")
+                        self.stop()
         finally:
             self.set_state("stopping")
             for fn in self._on_stop:
@@ -472,14 +477,20 @@ class Service:
 LAUNCHER_PID_ENV = "ROBOVIE_LAUNCHER_PID"   # set by `robovie up` for the processes it starts
 
 
+def launcher_pid() -> int | None:
+    """The pid of the `robovie up` that started this process, or None (compose, by hand)."""
+    want = os.environ.get(LAUNCHER_PID_ENV, "")
+    return int(want) if want.isdigit() else None
+
+
 def follow_launcher() -> bool:
     """A process started by `robovie up` gets SIGTERM when the launcher dies (Linux
     PR_SET_PDEATHSIG), so a launcher killed (kill -9, a crash) leaves no pipeline behind holding
     its ports and the robot, and the bridge still zeroes the offsets on its way out. False if
     the launcher is already gone (it died before this call); True otherwise, and where the
     variable is not set (compose, a service started by hand) or the OS has no such call."""
-    want = os.environ.get(LAUNCHER_PID_ENV, "")
-    if not want.isdigit():
+    want = launcher_pid()
+    if want is None:
         return True
     try:
         import ctypes
@@ -487,7 +498,7 @@ def follow_launcher() -> bool:
         libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)     # 1 = PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         return True
-    return os.getppid() == int(want)
+    return os.getppid() == want
 
 
 def service_argv(args) -> list[str]:

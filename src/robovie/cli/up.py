@@ -63,8 +63,11 @@ class Child:
 
     def start(self, now: float) -> None:
         from robovie.bus.service import LAUNCHER_PID_ENV
-        # the services follow this process: if it dies, they get SIGTERM (bus.service.follow_launcher)
-        env = {**(os.environ if self.env is None else self.env), LAUNCHER_PID_ENV: str(os.getpid())}
+        # our services follow this process: if it dies, they stop (bus.service.follow_launcher).
+        # A --replace'd program is the user's: it may run ours under a shell, whose parent we are not
+        env = {k: v for k, v in (os.environ if self.env is None else self.env).items() if k != LAUNCHER_PID_ENV}
+        if not self.shell_note:
+            env[LAUNCHER_PID_ENV] = str(os.getpid())
         self.proc = subprocess.Popen(self.argv, env=env, start_new_session=True)
         self.started_at = now
 
