@@ -178,3 +178,18 @@ def test_follow_launcher_knows_whether_its_launcher_is_still_there():
     assert ask(os.getpid()) == "True"
     assert ask(os.getpid() + 100000) == "False"
     assert ask(None) == "True"
+
+
+def test_stop_wakes_the_loop_with_an_item_and_the_loop_skips_it():
+    """stop() (the SIGTERM handler) puts a wake-up item into the service loop's queue: run as a
+    handler inside the loop's SimpleQueue.get(timeout), CPython 3.11 can go on waiting with a
+    negative timeout, i.e. forever, when no sample comes (an idle service never stopped). The
+    item ends that wait; dispatching it does nothing."""
+    from robovie.bus.service import Service
+    svc = Service("corrector", None, "")
+    svc.stop()
+    assert svc._queue.get_nowait() is None and svc._queue.empty()
+    svc.stop()                            # a second request: no second item
+    assert svc._queue.empty()
+    svc._dispatch(None)                   # skipped: nothing counted
+    assert svc.counters["received"] == 0

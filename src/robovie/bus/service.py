@@ -265,6 +265,13 @@ class Service:
     def stop(self, *_: Any) -> None:
         if not self._stop:
             self._stop_requested_at = time.monotonic()
+            # Wake the loop with an item. Run as a signal handler, this executes inside the loop's
+            # SimpleQueue.get(timeout): CPython 3.11's get, interrupted there near its deadline,
+            # goes on with a negative timeout, which means "wait forever" (its lock acquire lacks
+            # the check threading's has), so a service with no input in flight never saw the stop
+            # (seen: fusion after the bridge had gone, killed by the launcher 3 s later). An item
+            # in the queue ends that wait at once.
+            self._queue.put(None)
         self._stop = True
 
     # -- status --------------------------------------------------------------------------
@@ -302,6 +309,8 @@ class Service:
 
     # -- the loop ------------------------------------------------------------------------
     def _dispatch(self, item) -> None:
+        if item is None:                  # stop()'s wake-up
+            return
         index, key, payload, zts = item
         sub = self._subs[index]
         now = time.time()
