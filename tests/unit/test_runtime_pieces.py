@@ -158,3 +158,38 @@ def test_free_port_base_draws_from_robovie_free_ports(monkeypatch):
     assert hi0 <= lo1 and lo0 >= 20000 and hi1 <= 32768
     monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "1")
     assert _worker_port_share() is None                  # one process: the whole range
+
+
+def test_follow_launcher_knows_whether_its_launcher_is_still_there():
+    """Run in a child (prctl changes the calling process): with the launcher's pid its parent's,
+    it follows it (True); with another pid the launcher is already gone (False); without the
+    variable (compose, a service started by hand) nothing is followed (True)."""
+    import os
+    import subprocess
+    from robovie.bus.service import LAUNCHER_PID_ENV
+    code = "from robovie.bus.service import follow_launcher; print(follow_launcher())"
+
+    def ask(pid):
+        env = {k: v for k, v in os.environ.items() if k != LAUNCHER_PID_ENV}
+        if pid is not None:
+            env[LAUNCHER_PID_ENV] = str(pid)
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              timeout=60).stdout.strip()
+    assert ask(os.getpid()) == "True"
+    assert ask(os.getpid() + 100000) == "False"
+    assert ask(None) == "True"
+
+
+def test_stop_wakes_the_loop_with_an_item_and_the_loop_skips_it():
+    """stop() (the SIGTERM handler) puts a wake-up item into the service loop's queue: run as a
+    handler inside the loop's SimpleQueue.get(timeout), CPython 3.11 can go on waiting with a
+    negative timeout, i.e. forever, when no sample comes (an idle service never stopped). The
+    item ends that wait; dispatching it does nothing."""
+    from robovie.bus.service import Service
+    svc = Service("corrector", None, "")
+    svc.stop()
+    assert svc._queue.get_nowait() is None and svc._queue.empty()
+    svc.stop()                            # a second request: no second item
+    assert svc._queue.empty()
+    svc._dispatch(None)                   # skipped: nothing counted
+    assert svc.counters["received"] == 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import faulthandler
 import json
 import logging
 import os
@@ -264,6 +265,13 @@ class Service:
     def stop(self, *_: Any) -> None:
         if not self._stop:
             self._stop_requested_at = time.monotonic()
+            # Wake the loop with an item. Run as a signal handler, this executes inside the loop's
+            # SimpleQueue.get(timeout): CPython 3.11's get, interrupted there near its deadline,
+            # goes on with a negative timeout, which means "wait forever" (its lock acquire lacks
+            # the check threading's has), so a service with no input in flight never saw the stop
+            # (seen: fusion after the bridge had gone, killed by the launcher 3 s later). An item
+            # in the queue ends that wait at once.
+            self._queue.put(None)
         self._stop = True
 
     # -- status --------------------------------------------------------------------------
@@ -301,6 +309,8 @@ class Service:
 
     # -- the loop ------------------------------------------------------------------------
     def _dispatch(self, item) -> None:
+        if item is None:                  # stop()'s wake-up
+            return
         index, key, payload, zts = item
         sub = self._subs[index]
         now = time.time()
@@ -356,6 +366,14 @@ class Service:
         s = self._ensure_session()
         signal.signal(signal.SIGINT, self.stop)
         signal.signal(signal.SIGTERM, self.stop)
+        # SIGUSR1 prints every thread's stack on stderr, from C, even while the loop is stuck in
+        # a call no signal ends: `robovie up` asks for it before it kills a process that did not
+        # stop (a killed bridge leaves its offsets on the board; where did it wait?)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        launcher = launcher_pid()
+        if launcher is not None and not follow_launcher():
+            self.log.warning("the launcher that started this process is gone: stopping")
+            self.stop()
         token = s.liveliness().declare_token(bus.alive_key(self.bus_name))
         self._status_q = s.declare_queryable(bus.status_key(self.bus_name))
         if self.state == "starting":
@@ -399,6 +417,10 @@ class Service:
                     # every queryable after every sample cost more than the sample did.
                     queries_due = now_m + poll
                     self._serve_queries()
+                    if launcher is not None and os.getppid() != launcher and not self._stop:
+                        # the backstop of the kernel's SIGTERM (follow_launcher): reparented
+                        self.log.warning("the launcher that started this process is gone: stopping")
+                        self.stop()
         finally:
             self.set_state("stopping")
             for fn in self._on_stop:
@@ -459,6 +481,33 @@ class Service:
     def on_stop(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread after the last sample, before the session closes."""
         self._on_stop.append(fn)
+
+
+LAUNCHER_PID_ENV = "ROBOVIE_LAUNCHER_PID"   # set by `robovie up` for the processes it starts
+
+
+def launcher_pid() -> int | None:
+    """The pid of the `robovie up` that started this process, or None (compose, by hand)."""
+    want = os.environ.get(LAUNCHER_PID_ENV, "")
+    return int(want) if want.isdigit() else None
+
+
+def follow_launcher() -> bool:
+    """A process started by `robovie up` gets SIGTERM when the launcher dies (Linux
+    PR_SET_PDEATHSIG), so a launcher killed (kill -9, a crash) leaves no pipeline behind holding
+    its ports and the robot, and the bridge still zeroes the offsets on its way out. False if
+    the launcher is already gone (it died before this call); True otherwise, and where the
+    variable is not set (compose, a service started by hand) or the OS has no such call."""
+    want = launcher_pid()
+    if want is None:
+        return True
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)     # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return True
+    return os.getppid() == want
 
 
 def service_argv(args) -> list[str]:
