@@ -57,6 +57,9 @@ EVENTS = "robovie/events"  # robovie/events/<service>: falls, resets, mode chang
 ALIVE_PREFIX = "robovie/@alive"
 STATUS_PREFIX = "robovie/@status"
 CMD_PREFIX = "robovie/@cmd"
+# robovie/@session/<zid>: a liveliness token every peer-mode session holds from its open
+# (robovie.bus.session), so a session opening beside it can tell when it has its declarations
+SESSION_PREFIX = "robovie/@session"
 
 SERVICE_NAMES = ("usb-bridge", "fusion", "slope-estimator", "corrector", "recorder")
 _NAME_RE = re.compile(r"^[a-z][a-z0-9-]{0,40}$")
@@ -66,6 +69,16 @@ def _check_name(name: str) -> str:
     if not isinstance(name, str) or not _NAME_RE.match(name):
         raise ValueError(f"bad service or command name {name!r}")
     return name
+
+
+_ZID_RE = re.compile(r"^[0-9a-f]{1,32}$")
+
+
+def session_key(zid: str) -> str:
+    """The session token of the Zenoh session ``zid`` (hex, as ``str(session.zid())``)."""
+    if not isinstance(zid, str) or not _ZID_RE.match(zid):
+        raise ValueError(f"bad Zenoh id {zid!r}")
+    return f"{SESSION_PREFIX}/{zid}"
 
 
 def alive_key(service: str) -> str:
