@@ -185,11 +185,16 @@ def test_stop_wakes_the_loop_with_an_item_and_the_loop_skips_it():
     handler inside the loop's SimpleQueue.get(timeout), CPython 3.11 can go on waiting with a
     negative timeout, i.e. forever, when no sample comes (an idle service never stopped). The
     item ends that wait; dispatching it does nothing."""
+    from robovie import bus
     from robovie.bus.service import Service
-    svc = Service("corrector", None, "")
-    svc.stop()
-    assert svc._queue.get_nowait() is None and svc._queue.empty()
-    svc.stop()                            # a second request: no second item
-    assert svc._queue.empty()
-    svc._dispatch(None)                   # skipped: nothing counted
-    assert svc.counters["received"] == 0
+    named = bus.identity()[0]
+    try:
+        svc = Service("corrector", None, "")   # (names this process as a publisher: restored below)
+        svc.stop()
+        assert svc._queue.get_nowait() is None and svc._queue.empty()
+        svc.stop()                             # a second request: no second item
+        assert svc._queue.empty()
+        svc._dispatch(None)                    # skipped: nothing counted
+        assert svc.counters["received"] == 0
+    finally:
+        bus.identify(named)
