@@ -32,8 +32,19 @@ def test_free_port_base_skips_a_range_whose_base_port_is_taken(monkeypatch):
     import random
     import socket
     assert common_defaults()["zenoh"]["router_slot"] == 0
+    def free(port):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+                return True
+            except OSError:
+                return False
     held = socket.socket()
-    for base in range(20000, 32768, 16):  # the first base whose own port we can hold
+    # the first base whose own port we can hold and whose next range is free now (the suite's
+    # other worker runs pipelines on ports of this span: a taken next range made a third pick)
+    for base in range(20000, 32768 - 32, 16):
+        if not all(free(p) for p in range(base + 16, base + 32)):
+            continue
         try:
             held.bind(("127.0.0.1", base))
             break
