@@ -285,9 +285,14 @@ def main() -> None:
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {k} starts per process and tree "
         f"(`robovie up`: {len(res.get((lbls[0], 'robovie up'), []))}), load average at the end "
         f"{os.getloadavg()[0]:.2f}; trees: " + ", ".join(f"{l} = `{d}`" for l, d in trees), ""] + rows) + "\n"
+    report(text, a.out)
+
+
+def report(text: str, out: str | None) -> None:
+    """Print a result table and append it to ``out`` (a markdown file), if given."""
     print(text)
-    if a.out:
-        with open(a.out, "a") as f:
+    if out:
+        with open(out, "a") as f:
             f.write("\n" + text)
 
 

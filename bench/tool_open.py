@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from service_start import pct, report, tree_env   # bench/ is this script's sys.path[0]
+
 REPO = Path(__file__).resolve().parents[1]
 EXPECTED = {"usb-bridge", "fusion", "slope-estimator", "corrector", "sim"}
 
@@ -38,13 +40,6 @@ OPEN_ONLY = (
     "t = time.monotonic(); s = tool_session(); dt = time.monotonic() - t\n"
     "n = len(query_json(s, 'robovie/@status/*', timeout_s=1.5)); s.close()\n"
     "print(json.dumps([dt, n]))\n")
-
-
-def tree_env(tree: Path, base: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree / "src"), ROBOVIE_SERVICES_DIR=str(tree / "services"),
-               ROBOVIE_ZENOH_PORT_BASE=str(base))
-    env.pop("NUMBA_DISABLE_JIT", None)
-    return env
 
 
 def status(env: dict) -> tuple[float, float, int]:
@@ -91,11 +86,6 @@ def stop(p: subprocess.Popen) -> None:
         p.wait()
 
 
-def pct(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tree", action="append", metavar="LABEL=DIR", help="a checkout to measure (repeatable)")
@@ -138,10 +128,7 @@ def main() -> None:
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, `bench/tool_open.py`, {k} of each per tree "
         f"({a.rounds} pipeline starts), load average at the end {os.getloadavg()[0]:.2f}; trees: "
         + ", ".join(f"{l} = `{d}`" for l, d in trees), ""] + rows) + "\n"
-    print(text)
-    if a.out:
-        with open(a.out, "a") as f:
-            f.write("\n" + text)
+    report(text, a.out)
 
 
 if __name__ == "__main__":
